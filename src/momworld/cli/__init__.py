@@ -1,0 +1,1 @@
+"""The `momworld` command line."""

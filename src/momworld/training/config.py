@@ -1,0 +1,30 @@
+"""Optimisation settings (paper Table app_config defaults)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["TrainConfig"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    optimizer: str = "adam"
+    lr: float = 2e-4
+    weight_decay: float = 0.0
+    grad_clip: float = 5.0
+    epochs: int = 20
+    batch_size: int = 2
+    precision: str = "auto"  # "auto": 16-mixed on CUDA, 32 on CPU (or "bf16-mixed")
+    num_workers: int = 0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.optimizer not in ("adam", "adamw"):
+            raise ValueError(f"train.optimizer must be 'adam' or 'adamw', got {self.optimizer!r}")
+        if self.lr <= 0:
+            raise ValueError(f"train.lr must be positive, got {self.lr}")
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError("train.epochs and train.batch_size must be >= 1")
+        if self.precision not in ("auto", "32", "32-true", "16-mixed", "bf16-mixed"):
+            raise ValueError(f"train.precision: unknown value {self.precision!r}")
