@@ -1,0 +1,116 @@
+"""One sample in numpy (inputs, targets and meta kept apart) and `collate` into a `Batch`.
+
+Glossary: B batch, H rollout steps, T waypoints, A agent slots, E evaluation boxes,
+N vocabulary candidates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+import torch
+
+from momworld.data.batch import Batch, Observation, PlannerInputs, PlanningTargets, SampleMeta
+from momworld.data.features import ObservationArrays
+
+__all__ = ["Sample", "SampleInputs", "SampleMetaArrays", "SampleTargets", "collate"]
+
+
+@dataclass
+class SampleInputs:
+    """What the planner may see: observations at t and t - history_interval, v_t in {0, 1}."""
+
+    current: ObservationArrays
+    history: ObservationArrays
+    history_valid: float
+
+
+@dataclass
+class SampleTargets:
+    """Ground truth of one sample (shapes without the batch dim, see `PlanningTargets`).
+
+    trajectory (T, 3); future_observations (leading dim H); future_ego (H, 4);
+    future_agents (H, A, 5); future_presence (H, A); eval_boxes (T, E, 5);
+    eval_boxes_mask (T, E); candidate_scores (N, 7) or None.
+    """
+
+    trajectory: np.ndarray
+    future_observations: ObservationArrays
+    future_ego: np.ndarray
+    future_agents: np.ndarray
+    future_presence: np.ndarray
+    eval_boxes: np.ndarray
+    eval_boxes_mask: np.ndarray
+    candidate_scores: np.ndarray | None = None
+
+
+@dataclass
+class SampleMetaArrays:
+    """scene_index, time_index (log step t), ego_pose (3,) global x, y, heading at t."""
+
+    scene_index: int
+    time_index: int
+    ego_pose: np.ndarray
+    scene_id: str
+
+
+@dataclass
+class Sample:
+    inputs: SampleInputs
+    targets: SampleTargets
+    meta: SampleMetaArrays
+
+
+def _tensor(arrays: list[np.ndarray]) -> torch.Tensor:
+    """Stack along a new batch dim: floats -> float32, ints -> int64, bools stay bool."""
+    stacked = np.stack(arrays)
+    if stacked.dtype == bool:
+        return torch.from_numpy(stacked)
+    if np.issubdtype(stacked.dtype, np.integer):
+        return torch.from_numpy(stacked.astype(np.int64))
+    return torch.from_numpy(stacked.astype(np.float32))
+
+
+def _observation(obs: list[ObservationArrays]) -> Observation:
+    return Observation(**{f.name: _tensor([getattr(o, f.name) for o in obs])
+                          for f in fields(ObservationArrays)})
+
+
+def _candidate_scores(targets: list[SampleTargets]) -> torch.Tensor | None:
+    present = [t.candidate_scores is not None for t in targets]
+    if not any(present):
+        return None
+    if not all(present):
+        raise ValueError("collate: some samples have candidate_scores and some do not; "
+                         "build all samples of a batch with the same target cache")
+    return _tensor([t.candidate_scores for t in targets])
+
+
+def collate(samples: list[Sample]) -> Batch:
+    """Stack samples into a typed `Batch` (float32 features, float64 `meta.ego_pose`)."""
+    if not samples:
+        raise ValueError("collate: empty list of samples")
+    inputs = [s.inputs for s in samples]
+    targets = [s.targets for s in samples]
+    meta = [s.meta for s in samples]
+    planner_inputs = PlannerInputs(
+        current=_observation([x.current for x in inputs]),
+        history=_observation([x.history for x in inputs]),
+        history_valid=torch.tensor([float(x.history_valid) for x in inputs],
+                                   dtype=torch.float32))
+    planning_targets = PlanningTargets(
+        trajectory=_tensor([t.trajectory for t in targets]),
+        future_observations=_observation([t.future_observations for t in targets]),
+        future_ego=_tensor([t.future_ego for t in targets]),
+        future_agents=_tensor([t.future_agents for t in targets]),
+        future_presence=_tensor([t.future_presence for t in targets]),
+        eval_boxes=_tensor([t.eval_boxes for t in targets]),
+        eval_boxes_mask=_tensor([t.eval_boxes_mask for t in targets]),
+        candidate_scores=_candidate_scores(targets))
+    sample_meta = SampleMeta(
+        scene_index=torch.tensor([m.scene_index for m in meta], dtype=torch.int64),
+        time_index=torch.tensor([m.time_index for m in meta], dtype=torch.int64),
+        ego_pose=torch.from_numpy(np.stack([m.ego_pose for m in meta]).astype(np.float64)),
+        scene_ids=[m.scene_id for m in meta])
+    return Batch(planner_inputs, planning_targets, sample_meta)

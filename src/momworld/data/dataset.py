@@ -1,0 +1,219 @@
+"""`MomWorldDataset`: MomWorld training samples from a generated data folder.
+
+Each sample at planning step t holds, in the ego frame at t, the planner's inputs (the frame at
+t and the history frame one planning interval earlier, with the temporal-validity flag v_t of
+Eq. app_temporal_fallback), the targets (expert trajectory, future observations for the
+future-query targets, future ego and slot-agent states, GT boxes for the metrics) and where it
+came from. Samples are ordered scene by scene; scenes are loaded lazily into a small cache that
+each DataLoader worker holds for itself.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from torch.utils.data import Dataset
+
+from momworld.data.collate import Sample, SampleInputs, SampleMetaArrays, SampleTargets
+from momworld.data.config import DataConfig
+from momworld.data.features import encode_observations
+from momworld.data.manifest import SceneEntry, read_manifest
+from momworld.data.map_features import MapArrays, build_map_arrays
+from momworld.data.sampling import (
+    STEP_TIMES_KEY,
+    DatasetError,
+    history_valid,
+    interval_steps,
+    planning_times,
+    read_scene_header,
+    split_networks,
+)
+from momworld.data.scene_io import load_scene
+from momworld.data.schema import EgoIndex, Scene
+from momworld.data.targets import eval_boxes, future_agents, future_ego, heading_change, trajectory
+
+__all__ = ["MomWorldDataset", "Split"]
+
+Split = Literal["train", "val", "all"]
+
+
+@dataclass
+class _Steps:
+    """A config's intervals in log steps for one scene time step dt."""
+
+    dt: float
+    history: int
+    sample: int
+    waypoint: int
+    rollout: int
+    future: int
+
+    @classmethod
+    def of(cls, config: DataConfig, dt: float) -> _Steps:
+        waypoint = interval_steps(config.waypoint_interval, dt, "waypoint_interval")
+        rollout = interval_steps(config.rollout_interval, dt, "rollout_interval")
+        return cls(dt, interval_steps(config.history_interval, dt, "history_interval"),
+                   interval_steps(config.sample_interval, dt, "sample_interval"),
+                   waypoint, rollout,
+                   max(waypoint * config.num_waypoints, rollout * config.rollout_steps))
+
+
+@dataclass
+class _LoadedScene:
+    scene: Scene
+    map_arrays: MapArrays
+    step_times: np.ndarray | None
+
+
+class MomWorldDataset(Dataset):
+    """Samples of a data folder (`momworld generate` output) for one split.
+
+    folder: holds manifest.json and the scene files. split: "train" or "val" (by network,
+    `DataConfig.val_fraction`; validation maps are never in training) or "all".
+    vocab: (N, T, 3) trajectory vocabulary, or None. candidate_scores: sample index -> (N, 7)
+    cached sub-score targets (`SubScore` order) of the vocabulary, or None.
+    cache_size: scenes kept loaded (per DataLoader worker).
+    """
+
+    def __init__(self, folder: str | Path, config: DataConfig, split: Split = "all",
+                 vocab: np.ndarray | None = None,
+                 candidate_scores: Callable[[int], np.ndarray] | None = None,
+                 cache_size: int = 8) -> None:
+        if split not in ("train", "val", "all"):
+            raise DatasetError(f"split must be 'train', 'val' or 'all', got {split!r}")
+        self.folder = Path(folder)
+        self.config = config
+        self.split = split
+        self.vocab = vocab
+        self._candidate_scores = candidate_scores
+        self._cache_size = max(1, cache_size)
+        self._cache: OrderedDict[int, _LoadedScene] = OrderedDict()
+        manifest = read_manifest(self.folder)
+        self.manifest = manifest
+        self.train_networks, self.val_networks = split_networks(manifest.networks,
+                                                                config.val_fraction)
+        if split == "val" and not self.val_networks:
+            raise DatasetError(
+                f"{self.folder}: {len(manifest.networks)} network(s) "
+                f"({', '.join(manifest.networks) or 'none'}), no validation split by network "
+                "is possible; generate scenes on at least 2 networks, set data.val_fraction "
+                "> 0, or use split='all'")
+        keep = {"train": set(self.train_networks), "val": set(self.val_networks),
+                "all": set(manifest.networks)}[split]
+        self.entries: list[SceneEntry] = [e for e in manifest.scenes if e.network in keep]
+        self._steps: list[_Steps] = []
+        samples = []
+        for scene_index, entry in enumerate(self.entries):
+            dt, times = read_scene_header(self.folder / entry.file)
+            steps = _Steps.of(config, dt)
+            self._steps.append(steps)
+            t = planning_times(entry.frames, steps.sample, steps.future, dt, times)
+            samples.append(np.stack([np.full_like(t, scene_index), t], axis=1))
+        self._samples = (np.concatenate(samples) if samples
+                         else np.zeros((0, 2), np.int64))  # (n, 2) scene index, step t
+
+    # -- indexing ---------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._samples)
+
+    def sample_key(self, index: int) -> tuple[int, int]:
+        """(scene_index, log step t) of sample `index`."""
+        scene_index, step = self._samples[index]
+        return int(scene_index), int(step)
+
+    def scene(self, scene_index: int) -> Scene:
+        """The raw scene behind `sample_key(i)[0]` (cached)."""
+        return self._load(scene_index).scene
+
+    @property
+    def networks(self) -> list[str]:
+        return sorted({e.network for e in self.entries})
+
+    def waypoint_steps(self, index: int) -> np.ndarray:
+        """(T,) log steps of sample `index`'s waypoints."""
+        scene_index, t = self.sample_key(index)
+        steps = self._steps[scene_index]
+        return t + steps.waypoint * np.arange(1, self.config.num_waypoints + 1)
+
+    def heading_change(self, index: int) -> float:
+        """Largest absolute ego heading change (rad) over the sample's waypoints."""
+        scene_index, t = self.sample_key(index)
+        return heading_change(self.scene(scene_index), t, self.waypoint_steps(index))
+
+    def turning(self, index: int, threshold_deg: float = 30.0) -> bool:
+        """Sample belongs to the turning subset: heading change over the horizon > threshold."""
+        return self.heading_change(index) > np.deg2rad(threshold_deg)
+
+    # -- loading ----------------------------------------------------------------------------
+    def _load(self, scene_index: int) -> _LoadedScene:
+        hit = self._cache.get(scene_index)
+        if hit is not None:
+            self._cache.move_to_end(scene_index)
+            return hit
+        entry = self.entries[scene_index]
+        scene = load_scene(self.folder / entry.file)
+        if scene.num_steps != entry.frames:
+            raise DatasetError(f"{self.folder / entry.file}: {scene.num_steps} frames, the "
+                               f"manifest says {entry.frames}; regenerate the data folder")
+        times = scene.metadata.extra.get(STEP_TIMES_KEY)
+        if times is not None:
+            times = np.asarray(times, np.float64)
+            if times.shape != (scene.num_steps,):
+                raise DatasetError(f"{self.folder / entry.file}: metadata.extra."
+                                   f"{STEP_TIMES_KEY} has {times.size} entries, the scene "
+                                   f"{scene.num_steps} frames")
+        loaded = _LoadedScene(scene, build_map_arrays(scene), times)
+        self._cache[scene_index] = loaded
+        while len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return loaded
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_cache"] = OrderedDict()  # workers start with an empty cache of their own
+        return state
+
+    # -- samples ----------------------------------------------------------------------------
+    def __getitem__(self, index: int) -> Sample:
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"sample {index} out of range ({len(self)} samples)")
+        index = int(index) % len(self)
+        scene_index, t = self.sample_key(index)
+        loaded = self._load(scene_index)
+        scene, steps, cfg = loaded.scene, self._steps[scene_index], self.config
+        valid = history_valid(t, steps.history, steps.dt, loaded.step_times)
+        rollout = t + steps.rollout * np.arange(1, cfg.rollout_steps + 1)  # (H,)
+        waypoints = t + steps.waypoint * np.arange(1, cfg.num_waypoints + 1)  # (T,)
+        # one vectorised pass over [t, history, rollout steps]; where v_t = 0 the history
+        # frame is the current one (Eq. app_temporal_fallback)
+        frames = np.concatenate([[t, t - steps.history if valid else t], rollout])
+        obs, slots = encode_observations(scene, loaded.map_arrays, frames, cfg)
+        agents, presence = future_agents(scene, t, rollout, slots.column[0])
+        boxes, box_mask = eval_boxes(scene, t, waypoints, cfg.max_eval_boxes)
+        targets = SampleTargets(
+            trajectory=trajectory(scene, t, waypoints),
+            future_observations=obs[2:],
+            future_ego=future_ego(scene, t, rollout),
+            future_agents=agents,
+            future_presence=presence,
+            eval_boxes=boxes,
+            eval_boxes_mask=box_mask,
+            candidate_scores=self._scores(index))
+        meta = SampleMetaArrays(scene_index, t, scene.ego.states[t, : EgoIndex.HEADING + 1].copy(),
+                                scene.metadata.scene_id)
+        return Sample(SampleInputs(obs[0], obs[1], float(valid)), targets, meta)
+
+    def _scores(self, index: int) -> np.ndarray | None:
+        if self._candidate_scores is None:
+            return None
+        scores = np.asarray(self._candidate_scores(index), np.float64)
+        n = None if self.vocab is None else len(self.vocab)
+        if scores.ndim != 2 or scores.shape[1] != 7 or (n is not None and scores.shape[0] != n):
+            raise DatasetError(f"candidate_scores({index}): expected ({n or 'N'}, 7), got "
+                               f"{scores.shape}; rebuild the target cache for this vocabulary")
+        return scores

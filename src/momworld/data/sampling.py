@@ -1,0 +1,106 @@
+"""Which planning times a log yields, the temporal-validity flag, and the split by network.
+
+A scene may carry its logged time stamps as `metadata.extra["step_times"]` (T floats, seconds);
+without them the steps are taken to be exactly `metadata.dt` apart.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "STEP_TIMES_KEY",
+    "DatasetError",
+    "history_valid",
+    "interval_steps",
+    "planning_times",
+    "read_scene_header",
+    "split_networks",
+    "steps_regular",
+]
+
+STEP_TIMES_KEY = "step_times"
+# a step counts as regular when its duration is within this fraction of dt
+_TOLERANCE = 0.25
+
+
+class DatasetError(ValueError):
+    """A data folder cannot make the requested samples (split, horizons, scene files)."""
+
+
+def interval_steps(seconds: float, dt: float, name: str) -> int:
+    """A config interval as a whole number of log steps; raises if it is not a multiple of dt."""
+    steps = seconds / dt
+    if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
+        raise DatasetError(f"data.{name}={seconds} s is not a whole multiple of the scenes' "
+                           f"time step {dt} s; choose a multiple of {dt}")
+    return int(round(steps))
+
+
+def steps_regular(step_times: np.ndarray | None, start: int, stop: int, dt: float) -> bool:
+    """True when every step between log indices start and stop (inclusive) lasts dt
+    (within 25 %). Without time stamps the log is regular by construction."""
+    if step_times is None or stop <= start:
+        return True
+    gaps = np.diff(step_times[start: stop + 1])
+    return bool(np.all(np.abs(gaps - dt) <= _TOLERANCE * dt))
+
+
+def history_valid(time_index: int, offset_steps: int, dt: float,
+                  step_times: np.ndarray | None = None) -> bool:
+    """v_t of the paper's Eq. app_temporal_fallback for the history frame `offset_steps` before
+    `time_index`: 0 at the scene's first frames (no predecessor), 0 when the predecessor is
+    missing or any frame interval in between is broken (a dropped or stretched step), else 1."""
+    previous = time_index - offset_steps
+    if previous < 0:
+        return False
+    return steps_regular(step_times, previous, time_index, dt)
+
+
+def planning_times(num_steps: int, sample_steps: int, future_steps: int, dt: float,
+                   step_times: np.ndarray | None = None) -> np.ndarray:
+    """Planning steps t = 0, s, 2s, ... whose whole future (t + future_steps) lies inside the
+    log and is regularly timed; samples whose future leaves the log are skipped. (n,) int64."""
+    last = num_steps - 1 - future_steps
+    if last < 0:
+        return np.zeros(0, np.int64)
+    times = np.arange(0, last + 1, sample_steps, dtype=np.int64)
+    if step_times is None:
+        return times
+    broken = np.abs(np.diff(step_times) - dt) > _TOLERANCE * dt  # (T-1,) step i -> i+1
+    count = np.concatenate([[0], np.cumsum(broken)])  # broken steps before each index
+    return times[count[times + future_steps] == count[times]]
+
+
+def split_networks(networks: list[str], val_fraction: float) -> tuple[list[str], list[str]]:
+    """(train, val) network names; validation maps are never seen in training.
+
+    From the sorted names, round(val_fraction x n) networks (at least one when there are >= 2
+    networks and val_fraction > 0, never all) are taken evenly spread over the sorted list, so
+    that procedural families named alike are not all sent to one side.
+    """
+    names = sorted(set(networks))
+    n = len(names)
+    if n < 2 or val_fraction <= 0:
+        return names, []
+    n_val = min(max(1, int(round(val_fraction * n))), n - 1)
+    picks = {int((i + 0.5) * n / n_val) for i in range(n_val)}
+    val = [names[i] for i in sorted(picks)]
+    return [x for x in names if x not in val], val
+
+
+def read_scene_header(path: str | Path) -> tuple[float, np.ndarray | None]:
+    """(dt, step_times or None) of a scene file, reading only its small metadata entry."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(bytes(z["meta_json"]).decode())
+        md = meta["metadata"]
+        dt = float(md["dt"])
+        times = md.get("extra", {}).get(STEP_TIMES_KEY)
+    except (OSError, KeyError, ValueError, EOFError) as exc:
+        raise DatasetError(f"{path}: not a readable scene file ({exc}); regenerate it with "
+                           "`momworld generate`") from exc
+    return dt, None if times is None else np.asarray(times, np.float64)
