@@ -18,6 +18,7 @@ class TrainConfig:
     precision: str = "auto"  # "auto": 16-mixed on CUDA, 32 on CPU (or "bf16-mixed")
     num_workers: int = 0
     seed: int = 0
+    checkpoint_every_steps: int = 100  # the `last` checkpoint is also written at each epoch end
 
     def __post_init__(self) -> None:
         if self.optimizer not in ("adam", "adamw"):
@@ -26,5 +27,8 @@ class TrainConfig:
             raise ValueError(f"train.lr must be positive, got {self.lr}")
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError("train.epochs and train.batch_size must be >= 1")
+        if self.checkpoint_every_steps < 1:
+            raise ValueError("train.checkpoint_every_steps must be >= 1, "
+                             f"got {self.checkpoint_every_steps}")
         if self.precision not in ("auto", "32", "32-true", "16-mixed", "bf16-mixed"):
             raise ValueError(f"train.precision: unknown value {self.precision!r}")

@@ -1,0 +1,151 @@
+"""Data for training: a LightningDataModule over `MomWorldDataset` (train / val splits).
+
+The training loader is resumable: its order is a pure function of (seed, epoch, rank), and it
+reports how many batches of the current epoch it has handed out, so a run resumed from a
+mid-epoch checkpoint continues with exactly the batches the interrupted run had not seen yet
+(Lightning saves and restores loaders that have `state_dict` / `load_state_dict`). It also
+shards across DDP replicas itself, so the Trainer runs with `use_distributed_sampler=False`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+__all__ = ["MomWorldDataModule", "ResumableLoader", "ShardedEpochSampler"]
+
+
+class ShardedEpochSampler(Sampler[int]):
+    """Indices of one replica's shard for one epoch, optionally starting part-way through.
+
+    The dataset's indices are shuffled with a generator seeded by (seed, epoch), padded by
+    wrapping to a multiple of `num_replicas` (so every replica takes the same number of steps)
+    and dealt round-robin: replica r takes positions r, r + R, r + 2R, ...
+    """
+
+    def __init__(self, size: int, shuffle: bool, seed: int, num_replicas: int = 1,
+                 rank: int = 0) -> None:
+        if size < 1:
+            raise ValueError("the training split is empty")
+        if not 0 <= rank < num_replicas:
+            raise ValueError(f"rank {rank} outside [0, {num_replicas})")
+        self.size, self.shuffle, self.seed = size, shuffle, seed
+        self.num_replicas, self.rank = num_replicas, rank
+        self.epoch = 0
+        self.start = 0  # positions of this shard to skip (set on resume, used once)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return -(-self.size // self.num_replicas)
+
+    def shard(self) -> torch.Tensor:
+        """(len(self),) int64: this replica's indices for the current epoch, in order."""
+        if self.shuffle:
+            gen = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+            order = torch.randperm(self.size, generator=gen)
+        else:
+            order = torch.arange(self.size)
+        total = len(self) * self.num_replicas
+        order = torch.cat([order, order[: total - self.size]])  # pad by wrapping
+        return order[self.rank:: self.num_replicas]
+
+    def __iter__(self) -> Iterator[int]:
+        start, self.start = self.start, 0
+        yield from self.shard()[start:].tolist()
+
+
+class ResumableLoader(DataLoader):
+    """A DataLoader over a `ShardedEpochSampler` that can resume mid-epoch.
+
+    `state_dict()` -> {"epoch", "batches"}: batches of that epoch already handed out.
+    `load_state_dict` makes the next iteration skip them (without loading their samples).
+    """
+
+    def __init__(self, dataset: Dataset, sampler: ShardedEpochSampler, batch_size: int,
+                 **kwargs: Any) -> None:
+        super().__init__(dataset, batch_size=batch_size, sampler=sampler, **kwargs)
+        self._batches = 0
+        self._resume_batches = 0
+
+    def __iter__(self) -> Iterator[Any]:
+        skip, self._resume_batches = self._resume_batches, 0
+        self.sampler.start = skip * self.batch_size
+        self._batches = skip
+        for batch in super().__iter__():
+            self._batches += 1
+            yield batch
+
+    def state_dict(self) -> dict[str, int]:
+        return {"epoch": int(self.sampler.epoch), "batches": int(self._batches)}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        self.sampler.set_epoch(int(state["epoch"]))
+        self._resume_batches = int(state["batches"])
+
+
+class MomWorldDataModule(L.LightningDataModule):
+    """Train / val `MomWorldDataset`s of one data folder, batched with `collate`.
+
+    folder: a generated data folder; config: the run's MomWorldConfig; vocab: (N, T, 3) the
+    trajectory vocabulary; candidate_scores: the target cache for that vocabulary, or None.
+    """
+
+    def __init__(self, folder: str | Path, config: Any, vocab: torch.Tensor,
+                 candidate_scores: Any = None) -> None:
+        super().__init__()
+        self.folder, self.config = Path(folder), config
+        self.vocab, self.candidate_scores = vocab, candidate_scores
+        self.train_set: Dataset | None = None
+        self.val_set: Dataset | None = None
+
+    def _dataset(self, split: str) -> Dataset:
+        from momworld.data.dataset import MomWorldDataset
+
+        return MomWorldDataset(self.folder, self.config.data, split=split, vocab=self.vocab,
+                               candidate_scores=self.candidate_scores)
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.train_set is None:
+            self.train_set = self._dataset("train")
+            self.val_set = self._dataset("val")
+
+    def _loader_kwargs(self) -> dict[str, Any]:
+        from momworld.data.dataset import collate
+
+        workers = self.config.train.num_workers
+        return dict(collate_fn=collate, num_workers=workers, persistent_workers=workers > 0)
+
+    def train_dataloader(self) -> ResumableLoader:
+        assert self.train_set is not None, "call setup() first"
+        world = self.trainer.world_size if self.trainer is not None else 1
+        rank = self.trainer.global_rank if self.trainer is not None else 0
+        sampler = ShardedEpochSampler(len(self.train_set), shuffle=True,
+                                      seed=self.config.train.seed, num_replicas=world, rank=rank)
+        # the loader's own generator keeps data loading off the global RNG
+        gen = torch.Generator().manual_seed(self.config.train.seed)
+        return ResumableLoader(self.train_set, sampler, self.config.train.batch_size,
+                               generator=gen, **self._loader_kwargs())
+
+    @property
+    def has_val(self) -> bool:
+        self.setup()
+        return len(self.val_set) > 0
+
+    def val_dataloader(self) -> DataLoader | list:
+        """In order, sharded across replicas (at most R - 1 samples repeat as padding)."""
+        assert self.val_set is not None, "call setup() first"
+        if len(self.val_set) == 0:
+            return []
+        world = self.trainer.world_size if self.trainer is not None else 1
+        rank = self.trainer.global_rank if self.trainer is not None else 0
+        sampler = ShardedEpochSampler(len(self.val_set), shuffle=False, seed=0,
+                                      num_replicas=world, rank=rank)
+        return DataLoader(self.val_set, batch_size=self.config.train.batch_size,
+                          sampler=sampler, **self._loader_kwargs())

@@ -1,0 +1,53 @@
+"""The thin LightningModule around the planner: the model computes, Lightning loops.
+
+Training step = `model(batch)` then `model.loss(batch, output)`; every loss term is logged
+(`train/<term>`, `val/<term>`). Optimiser settings come from `TrainConfig` (paper Table
+app_config: Adam, lr 2e-4); gradient clipping (5.0) and precision are the Trainer's.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning as L
+import torch
+
+from momworld.training.config import TrainConfig
+
+__all__ = ["MomWorldModule"]
+
+
+class MomWorldModule(L.LightningModule):
+    """Wraps any planner with `forward(batch) -> output` and `loss(batch, output) ->
+    (total, terms)`, as navsim's AgentLightningModule wraps an agent."""
+
+    def __init__(self, model: torch.nn.Module, train_config: TrainConfig) -> None:
+        super().__init__()
+        self.model = model
+        self.train_config = train_config
+
+    def forward(self, batch: Any) -> Any:
+        return self.model(batch)
+
+    def _step(self, batch: Any, stage: str) -> torch.Tensor:
+        output = self.model(batch)
+        total, terms = self.model.loss(batch, output)
+        size = batch.batch_size
+        on_step = stage == "train"
+        self.log(f"{stage}/loss", total, prog_bar=True, batch_size=size, on_step=on_step,
+                 on_epoch=True, sync_dist=not on_step)
+        for name, value in terms.items():
+            self.log(f"{stage}/{name}", value, batch_size=size, on_step=on_step, on_epoch=True,
+                     sync_dist=not on_step)
+        return total
+
+    def training_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
+        return self._step(batch, "train")
+
+    def validation_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
+        return self._step(batch, "val")
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        cfg = self.train_config
+        optim = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
+        return optim(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
