@@ -169,3 +169,21 @@ def test_bad_input_is_named():
         evaluate_open_loop(pred, gt, *_no_boxes(2, 4), **_meta(2))
     with pytest.raises(ValueError, match="must both be"):
         evaluate_open_loop(pred[:, :3], gt, *_no_boxes(2, 4), **_meta(2))
+
+
+def test_collision_per_step_agrees_with_shapely_brute_force():
+    from momworld.metrics import collision_per_step
+
+    rng = np.random.default_rng(2)
+    b, k, e = 6, 4, 10
+    xy = np.cumsum(rng.normal([2.0, 0.0], 1.0, (b, k, 2)), 1)
+    boxes = np.concatenate([rng.uniform(-4, 12, (b, k, e, 2)), rng.uniform(-3, 3, (b, k, e, 1)),
+                            rng.uniform(0.5, 6, (b, k, e, 2))], -1)
+    mask = rng.random((b, k, e)) < 0.7
+    fast = collision_per_step(xy, boxes, mask)
+    ego = ego_box_corners(xy)
+    other = box_corners(*np.moveaxis(boxes, -1, 0))
+    slow = np.array([[any(mask[i, j, n] and Polygon(ego[i, j]).intersects(Polygon(other[i, j, n]))
+                          for n in range(e)) for j in range(k)] for i in range(b)])
+    np.testing.assert_array_equal(fast, slow)
+    assert 0.1 < fast.mean() < 0.9

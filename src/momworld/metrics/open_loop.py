@@ -20,7 +20,7 @@ import numpy as np
 
 from momworld.data.geometry import box_corners
 from momworld.data.commands import endpoint_commands
-from momworld.metrics.ego_box import boxes_overlap, ego_box_corners
+from momworld.metrics.ego_box import EGO_LENGTH, EGO_WIDTH, boxes_overlap, ego_box_corners
 from momworld.metrics.tpc import aligned_tpc_distances, legacy_tpc_distances, tpc_at_horizon
 
 __all__ = [
@@ -37,7 +37,6 @@ __all__ = [
 PROTOCOL_STEP = 0.5  # seconds between the protocol's waypoints (2 Hz)
 CONVENTIONS = ("stp3", "uniad")
 TPC_CONVENTIONS = ("aligned", "legacy")
-_CHUNK = 256  # samples per vectorised collision pass (bounds memory at ~100 MB for E = 64)
 
 
 def _array(x, dtype=np.float64) -> np.ndarray:
@@ -73,15 +72,17 @@ def collision_per_step(xy: np.ndarray, boxes: np.ndarray, boxes_mask: np.ndarray
     """Whether the open-loop ego box at each waypoint touches any valid GT box then.
 
     xy: (B, K, 2) trajectory (ego frame at t); boxes: (B, K, E, 5) x, y, heading, length,
-    width; boxes_mask: (B, K, E) bool. Returns (B, K) bool. Chunked over B, vectorised over
-    (B, K, E).
+    width; boxes_mask: (B, K, E) bool. Returns (B, K) bool. Vectorised over (B, K, E): a
+    bounding-circle test keeps the pairs that can touch, the separating-axis test decides them.
     """
+    ego = ego_box_corners(xy)  # (B, K, 4, 2)
+    centre = ego.mean(-2)  # (B, K, 2)
+    reach = np.hypot(EGO_LENGTH, EGO_WIDTH) / 2 + np.hypot(boxes[..., 3], boxes[..., 4]) / 2
+    dist = np.linalg.norm(boxes[..., :2] - centre[:, :, None], axis=-1)  # (B, K, E)
+    b, k, e = np.nonzero(boxes_mask & (dist <= reach + 1e-6))  # candidate pairs (M,)
+    hit = boxes_overlap(ego[b, k], _box_corners5(boxes[b, k, e]))  # (M,)
     out = np.zeros(xy.shape[:2], bool)
-    for s in range(0, len(xy), _CHUNK):
-        ego = ego_box_corners(xy[s:s + _CHUNK])[:, :, None]  # (b, K, 1, 4, 2)
-        other = _box_corners5(boxes[s:s + _CHUNK])  # (b, K, E, 4, 2)
-        hit = boxes_overlap(ego, other) & boxes_mask[s:s + _CHUNK]  # (b, K, E)
-        out[s:s + _CHUNK] = hit.any(-1)
+    out[b[hit], k[hit]] = True
     return out
 
 
