@@ -1,0 +1,219 @@
+"""Model configuration: one frozen dataclass per component, nested into `ModelConfig`.
+
+Every ablation row of the paper (Tables component_ablation, momentum_mechanism_ablation,
+moflow_design_ablation) is a flag here. Flags change only the computation they name: all
+sub-modules are always built (same parameters for the same seed), a flag only changes what the
+forward pass does with them. Horizons (T, H, dt) live in `DataConfig`, not here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+__all__ = [
+    "CandidateInteraction",
+    "EncoderConfig",
+    "EncoderKind",
+    "FlowConditioning",
+    "FlowConfig",
+    "MemoryConfig",
+    "ModelConfig",
+    "QueryLoss",
+    "RefineConfig",
+    "ScorerConfig",
+    "WorldConfig",
+]
+
+
+class EncoderKind(str, Enum):
+    """Scene encoder. Only the vector encoder exists today; a camera encoder plugs in later."""
+
+    VECTOR = "vector"
+
+
+class QueryLoss(str, Enum):
+    """d_Q of Eq. app_future_loss.
+
+    The target queries Q*_{t+k} come from the same encoder, whose learnable scene queries are
+    fixed slots, so slot q of the prediction corresponds to slot q of the target: a per-query
+    loss is well defined and no set matching is needed.
+    SMOOTH_L1: mean smooth-L1 over slots and channels. COSINE: mean (1 - cosine) over slots.
+    """
+
+    SMOOTH_L1 = "smooth_l1"
+    COSINE = "cosine"
+
+
+class CandidateInteraction(str, Enum):
+    """CandEnc of Algorithm 2. INDUCED: induced-set attention (O(N M D), fast for N = 16384);
+    NONE: skip the interaction stage."""
+
+    INDUCED = "induced"
+    NONE = "none"
+
+
+class FlowConditioning(str, Enum):
+    """Context of v_theta (Eq. flow_loss): p0, M_t, both or neither."""
+
+    NONE = "none"
+    P0 = "p0"
+    MEMORY = "memory"
+    BOTH = "both"
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    kind: EncoderKind = EncoderKind.VECTOR
+    num_queries: int = 16  # Q learnable scene queries
+    layers: int = 2  # token transformer layers
+
+    def __post_init__(self) -> None:
+        if self.num_queries < 1 or self.layers < 0:
+            raise ValueError("model.encoder.num_queries must be >= 1 and layers >= 0")
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """MoLWM (Section 3.2). `fwm`, `lwr`, `smd` are the component-table switches.
+
+    fwm=False: no world model at all (base planner: candidates attend to Q_t alone).
+    lwr=False: no latent rollout: z_k = z_0 and p_k = p_0 for every k (a static memory).
+    smd=False: rollout without momentum dynamics: p_k = p_{k-1} (constant momentum),
+               z_k = z_{k-1} + dt pi_p(p_k).
+    The remaining flags are the MoLWM design rows (they act only where SMD runs).
+    """
+
+    fwm: bool = True
+    lwr: bool = True
+    smd: bool = True
+    historical_variation: bool = True  # False: Pool(Q_t) - Pool(Q_{t-1}^in) replaced by 0
+    smd_horizon_embedding: bool = True  # False: r_k^time replaced by 0 in f_gate
+    learned_retention: bool = True  # False: rho_k fixed to persistence_init
+    proposal: bool = True  # False: u_k = 0
+    reset_gate: bool = True  # False: g_k = 0
+    persistence_init: float = 0.9  # rho at initialisation (and the fixed value)
+    query_loss: QueryLoss = QueryLoss.SMOOTH_L1
+    future_weight: float = 1.0  # Eq. world_loss
+    momentum_weight: float = 0.5
+    aux_weight: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.persistence_init < 1.0:
+            raise ValueError("model.world.persistence_init must be in (0, 1), "
+                             f"got {self.persistence_init}")
+        if self.lwr and not self.fwm:
+            raise ValueError("model.world.lwr=true needs model.world.fwm=true (the rollout only "
+                             "feeds Future World Memory); set model.world.lwr=false too")
+        if self.smd and not self.lwr:
+            raise ValueError("model.world.smd=true needs model.world.lwr=true; "
+                             "set model.world.smd=false too")
+
+
+@dataclass(frozen=True)
+class MemoryConfig:
+    """FWM (Eqs. memory_token, world_memory)."""
+
+    horizon_embedding: bool = True  # False: r_k^time replaced by 0 in the token MLP
+    momentum_injection: bool = True  # False: p_k replaced by 0 in the token MLP
+    temporal_aggregation: bool = True  # False: M_t = [m_1..m_H] without self-attention
+    layers: int = 1
+
+
+@dataclass(frozen=True)
+class ScorerConfig:
+    """Candidate planning (Algorithm 2) and its losses (PROTOCOLS.md section 4)."""
+
+    num_candidates: int = 8192  # N, must equal the vocabulary's N
+    decoder_layers: int = 3  # L
+    interaction: CandidateInteraction = CandidateInteraction.INDUCED
+    inducing_points: int = 32
+    vocab_keep: float = 0.5  # vocabulary dropout keeps this share at train time
+    imitation_sigma: float = 0.5
+    imitation_interval: float = 0.5  # s between the waypoints used by the imitation target
+    # BCE weights in SubScore order: NC, DAC, TTC, EP, DDC, LK, TLC
+    subscore_weights: tuple[float, ...] = (3.0, 3.0, 4.0, 2.0, 1.0, 2.0, 3.0)
+
+    def __post_init__(self) -> None:
+        if self.num_candidates < 1 or self.decoder_layers < 1 or self.inducing_points < 1:
+            raise ValueError("model.scorer.num_candidates, decoder_layers and inducing_points "
+                             "must be >= 1")
+        if not 0.0 < self.vocab_keep <= 1.0:
+            raise ValueError(f"model.scorer.vocab_keep must be in (0, 1], got {self.vocab_keep}")
+        if len(self.subscore_weights) != 7:
+            raise ValueError("model.scorer.subscore_weights needs 7 values (NC, DAC, TTC, EP, "
+                             f"DDC, LK, TLC), got {len(self.subscore_weights)}")
+        if self.imitation_sigma <= 0 or self.imitation_interval <= 0:
+            raise ValueError("model.scorer.imitation_sigma and imitation_interval must be > 0")
+
+
+@dataclass(frozen=True)
+class FlowConfig:
+    """MoFlow / MGRF (Section 3.3). enabled=False: the refined plan is the base plan."""
+
+    enabled: bool = True
+    conditioning: FlowConditioning = FlowConditioning.BOTH
+    euler_steps: int = 4  # J
+    layers: int = 2
+    pos_scale: float = 50.0  # s_pos of Eq. trajectory_state
+
+    def __post_init__(self) -> None:
+        if self.euler_steps < 1 or self.layers < 1:
+            raise ValueError("model.flow.euler_steps and model.flow.layers must be >= 1")
+        if self.pos_scale <= 0:
+            raise ValueError(f"model.flow.pos_scale must be > 0, got {self.pos_scale}")
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """HARF (Eqs. bounded_residual, residual_fusion).
+
+    enabled=False and direct_replacement=True compute the same thing: the refined plan is the
+    flow output tau_hat (the component table's "+MGRF" row and the design table's "direct
+    replacement" row).
+    learned_gate=False: sigma(b) replaced by 1.
+    """
+
+    enabled: bool = True
+    direct_replacement: bool = False
+    residual_clip: bool = True
+    clip_delta: float = 2.0
+    horizon_factor: bool = True
+    learned_gate: bool = True
+    gate_init: float = -4.0
+
+    def __post_init__(self) -> None:
+        if self.clip_delta <= 0:
+            raise ValueError(f"model.refine.clip_delta must be > 0, got {self.clip_delta}")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    dim: int = 256  # D
+    ffn: int = 1024
+    heads: int = 8
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    memory: MemoryConfig = field(default_factory=MemoryConfig)
+    scorer: ScorerConfig = field(default_factory=ScorerConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+
+    def __post_init__(self) -> None:
+        if self.dim < 1 or self.ffn < 1 or self.heads < 1:
+            raise ValueError("model.dim, model.ffn and model.heads must be >= 1")
+        if self.dim % self.heads:
+            raise ValueError(f"model.dim ({self.dim}) must be divisible by model.heads "
+                             f"({self.heads})")
+        if self.refine.enabled and not self.refine.direct_replacement and not self.flow.enabled:
+            raise ValueError("model.refine.enabled=true needs model.flow.enabled=true (HARF fuses "
+                             "the flow output); set model.refine.enabled=false too")
+        needs_world = self.flow.enabled and self.flow.conditioning != FlowConditioning.NONE
+        if needs_world and not self.world.fwm:
+            raise ValueError(f"model.flow.conditioning={self.flow.conditioning.value} needs "
+                             "model.world.fwm=true (p0 and M_t come from MoLWM); set "
+                             "model.flow.conditioning=none")
+
+    @property
+    def uses_refinement(self) -> bool:
+        return self.flow.enabled

@@ -1,0 +1,81 @@
+"""Checkpoints: weights as safetensors, the config as JSON beside them (`<name>.json`) and
+inside the safetensors metadata. Loading a checkpoint into another config is an error that
+names the differing fields."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save
+
+from momworld.config import ConfigError, MomWorldConfig, config_diff
+from momworld.data.scene_io import atomic_write_bytes
+from momworld.model.validation import ModelInputError
+
+__all__ = ["CheckpointError", "config_path", "load_model", "save_model"]
+
+
+class CheckpointError(ModelInputError):
+    """A checkpoint is missing, unreadable or belongs to another configuration."""
+
+
+def config_path(path: str | Path) -> Path:
+    return Path(path).with_suffix(".json")
+
+
+def save_model(model, path: str | Path) -> None:
+    """Write `path` (safetensors) and `config_path(path)` (JSON), each atomically."""
+    path = Path(path)
+    text = model.config.to_json()
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    atomic_write_bytes(path, save(tensors, metadata={"momworld_config": text}))
+    atomic_write_bytes(config_path(path), text.encode())
+
+
+def _read_config(path: Path) -> MomWorldConfig:
+    cfg_file = config_path(path)
+    if not cfg_file.exists():
+        raise CheckpointError(f"{cfg_file}: config JSON missing beside checkpoint {path}")
+    try:
+        return MomWorldConfig.from_json(cfg_file.read_text())
+    except (ConfigError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{cfg_file}: not a valid MomWorld config ({exc})") from exc
+
+
+def load_model(path: str | Path, config: MomWorldConfig | None = None,
+               map_location: str | torch.device = "cpu"):
+    """Rebuild the model of checkpoint `path`. With `config`, it must equal the checkpoint's
+    model/data configuration (training settings may differ)."""
+    from momworld.model.planner import MomWorld
+
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    saved = _read_config(path)
+    if config is not None:
+        diff = config_diff(saved.model, config.model, "model.") + \
+            config_diff(saved.data, config.data, "data.")
+        if diff:
+            raise CheckpointError(f"{path}: checkpoint was trained with another config; "
+                                  f"differs in: {'; '.join(diff)}")
+        saved = MomWorldConfig(saved.data, saved.model, config.train)
+    try:
+        state = load_file(str(path), device=str(map_location))
+    except (SafetensorError, OSError) as exc:
+        raise CheckpointError(f"{path}: cannot read safetensors ({exc})") from exc
+    if "vocab" not in state:
+        raise CheckpointError(f"{path}: no 'vocab' tensor; not a MomWorld checkpoint")
+    model = MomWorld(saved, state["vocab"])
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    extra = sorted(set(state) - set(expected))
+    wrong = [k for k in expected if k in state and state[k].shape != expected[k].shape]
+    if missing or extra or wrong:
+        raise CheckpointError(f"{path}: weights do not match its config "
+                              f"(missing {missing[:3]}, unexpected {extra[:3]}, "
+                              f"wrong shape {wrong[:3]})")
+    model.load_state_dict(state)
+    return model.to(map_location)

@@ -1,0 +1,207 @@
+"""MomWorld: encoder -> MoLWM -> FWM -> candidate scoring -> MoFlow + HARF.
+
+`forward(batch) -> MomWorldOutput` reads only `batch.inputs` (never future targets);
+`loss(batch, output) -> (total, terms)` implements Eq. total_loss with every term separate.
+
+Training path of the refined plan: the base plan tau0 chosen by the scorer (a vocabulary row,
+so it carries no gradient) is refined by the same J-step Euler solver as at inference; L_tau
+back-propagates through the solver into v_theta, the HARF gate b and the conditioning (p0,
+M_t). L_FM uses one eps ~ U(0, 1) per sample on the path from X0 = phi(tau0) to X1 = phi(tau*).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from momworld.config import MomWorldConfig
+from momworld.data.batch import Batch, Observation, PlannerInputs
+from momworld.model.encoder import build_encoder, ego_status_features
+from momworld.model.harf import ResidualFusion, wrap_angle
+from momworld.model.memory import FutureWorldMemory
+from momworld.model.moflow import VectorField, euler_midpoint, flow_path, phi, phi_inverse
+from momworld.model.molwm import MoLWM, WorldRollout
+from momworld.model.scorer import CandidateScorer, ScoreOutput, plan_loss
+from momworld.model.validation import check_inputs, check_targets, check_vocabulary
+
+__all__ = ["MomWorld", "MomWorldOutput"]
+
+
+@dataclass
+class MomWorldOutput:
+    """scene_queries Q_t (B, Q, D); rollout {(z_k, p_k)} with gates, or None without FWM;
+    memory M_t (B, H, D) or None; score: candidate scoring (indices, logits, S);
+    base_plan tau0 (B, T, 3); flow_plan tau_hat (B, T, 3) or None without MGRF;
+    refined_plan tau~ (B, T, 3) (= base_plan without MGRF)."""
+
+    scene_queries: torch.Tensor
+    rollout: WorldRollout | None
+    memory: torch.Tensor | None
+    score: ScoreOutput
+    base_plan: torch.Tensor
+    flow_plan: torch.Tensor | None
+    refined_plan: torch.Tensor
+
+    @property
+    def scores(self) -> torch.Tensor:
+        """S (B, N') over `score.candidate_index`."""
+        return self.score.scores
+
+    @property
+    def subscore_probs(self) -> torch.Tensor:
+        """Sub-score probabilities (B, N', 7), `SubScore` order."""
+        return torch.sigmoid(self.score.subscore_logits)
+
+    @property
+    def imitation_probs(self) -> torch.Tensor:
+        return torch.softmax(self.score.imitation_logits, dim=-1)
+
+
+class MomWorld(nn.Module):
+    def __init__(self, config: MomWorldConfig, vocab: torch.Tensor) -> None:
+        super().__init__()
+        self.config = config
+        m, d = config.model, config.data
+        check_vocabulary(vocab, config)
+        self.register_buffer("vocab", vocab.detach().to(torch.float32).clone())  # (N, T, 3)
+        self.encoder = build_encoder(m)
+        self.world = MoLWM(m, m.encoder.num_queries, d.max_agents)
+        self.memory = FutureWorldMemory(m)
+        self.scorer = CandidateScorer(m, d.num_waypoints)
+        self.vector_field = VectorField(m, d.num_waypoints)
+        self.fusion = ResidualFusion(m.refine)
+
+    # --- the pieces (also timed one by one by `momworld bench planner`) -------------------
+
+    def encode(self, obs: Observation) -> torch.Tensor:
+        """Q_t (B, Q, D)."""
+        return self.encoder(obs)
+
+    def imagine(self, queries: torch.Tensor, prev_queries: torch.Tensor,
+                history_valid: torch.Tensor):
+        """Eqs. app_temporal_fallback, world_init, LWR, FWM -> (rollout, M_t) or (None, None)."""
+        if not self.config.model.world.fwm:
+            return None, None
+        v = history_valid.to(queries.dtype)[:, None, None]
+        prev_in = v * prev_queries + (1.0 - v) * queries  # Q_{t-1}^in
+        state = self.world.initial(queries.mean(1), prev_in.mean(1))
+        dt, h = self.config.data.rollout_interval, self.config.data.rollout_steps
+        rollout = self.world.imagine(state, h, dt)
+        memory = self.memory(rollout, self.world.horizon_embedding(h, dt))
+        return rollout, memory
+
+    def candidate_index(self) -> torch.Tensor:
+        """All rows at inference; a random half (vocabulary dropout) in training."""
+        n = self.vocab.shape[0]
+        if not self.training:
+            return torch.arange(n, device=self.vocab.device)
+        keep = max(1, int(round(n * self.config.model.scorer.vocab_keep)))
+        return torch.randperm(n, device=self.vocab.device)[:keep].sort().values
+
+    def score(self, queries: torch.Tensor, memory: torch.Tensor | None,
+              obs: Observation) -> ScoreOutput:
+        context = queries if memory is None else torch.cat([queries, memory], dim=1)  # C_t
+        return self.scorer(self.vocab, context, ego_status_features(obs), self.candidate_index())
+
+    def flow_context(self, rollout: WorldRollout | None, memory: torch.Tensor | None):
+        p0 = None if rollout is None else rollout.initial.momentum
+        return self.vector_field.context(p0, memory)
+
+    def refine(self, base_plan: torch.Tensor, context: torch.Tensor | None):
+        """Eqs. euler_flow, flow_output, bounded_residual, residual_fusion ->
+        (tau_hat, tau~) or (None, tau0) without MGRF."""
+        f = self.config.model.flow
+        if not f.enabled:
+            return None, base_plan
+        x0 = phi(base_plan.detach(), f.pos_scale)
+        x1 = euler_midpoint(lambda x, eps: self.vector_field(x, eps, context), x0, f.euler_steps)
+        flow_plan = phi_inverse(x1, f.pos_scale)
+        return flow_plan, self.fusion(flow_plan, base_plan.detach())
+
+    # --- public API -------------------------------------------------------------------------
+
+    def plan(self, current: Observation, queries: torch.Tensor, prev_queries: torch.Tensor,
+             history_valid: torch.Tensor) -> MomWorldOutput:
+        """Plan from already encoded scene queries (the streaming planner's entry point)."""
+        rollout, memory = self.imagine(queries, prev_queries, history_valid)
+        score = self.score(queries, memory, current)
+        base = self.vocab[score.best]  # (B, T, 3)
+        flow_plan, refined = self.refine(base, self.flow_context(rollout, memory))
+        return MomWorldOutput(queries, rollout, memory, score, base, flow_plan, refined)
+
+    def forward(self, batch: Batch | PlannerInputs) -> MomWorldOutput:
+        inputs = batch.inputs if isinstance(batch, Batch) else batch
+        check_inputs(inputs, self.config)
+        queries = self.encode(inputs.current)
+        prev = self.encode(inputs.history)
+        return self.plan(inputs.current, queries, prev, inputs.history_valid)
+
+    def loss(self, batch: Batch, output: MomWorldOutput) -> tuple[torch.Tensor, dict]:
+        """Eq. total_loss: L = L_percep + L_plan + L_world + L_MoFlow. Returns the total and
+        every term (sub-score BCE terms absent when the batch has no candidate targets;
+        `subscores_present` says which)."""
+        tg = batch.targets
+        check_targets(tg, self.config)
+        m = self.config.model
+        zero = output.scene_queries.new_zeros(())
+        terms: dict[str, torch.Tensor] = {
+            "percep": self.encoder.perception_loss(batch.inputs.current, output.scene_queries)}
+        stride = max(1, round(m.scorer.imitation_interval / self.config.data.waypoint_interval))
+        plan_terms = plan_loss(output.score, self.vocab[output.score.candidate_index],
+                               tg.trajectory, tg.candidate_scores, m.scorer.subscore_weights,
+                               m.scorer.imitation_sigma, stride)
+        terms.update(plan_terms)
+        terms["plan"] = sum(plan_terms.values())
+        terms["subscores_present"] = zero + float(tg.candidate_scores is not None)
+        terms.update(self._world_terms(batch, output, zero))
+        terms.update(self._flow_terms(tg.trajectory, output, zero))
+        total = terms["percep"] + terms["plan"] + terms["world"] + terms["moflow"]
+        terms["total"] = total
+        return total, terms
+
+    def _world_terms(self, batch: Batch, output: MomWorldOutput, zero) -> dict:
+        w = self.config.model.world
+        if output.rollout is None:
+            return {"future": zero, "momentum": zero, "aux": zero, "world": zero}
+        tg = batch.targets
+        b, h = tg.future_ego.shape[:2]
+        with torch.no_grad():  # Eq. future_targets: Q*_{t+k} = sg(Encoder(O_{t+k}))
+            future_q = self.encode(tg.future_observations.flatten()).detach()
+        future_q = future_q.view(b, h, *future_q.shape[1:])  # (B, H, Q, D)
+        t = self.world.loss(output.rollout, output.scene_queries, future_q, tg.future_ego,
+                            tg.future_agents, tg.future_presence)
+        t["world"] = (w.future_weight * t["future"] + w.momentum_weight * t["momentum"]
+                      + w.aux_weight * t["aux"])
+        return t
+
+    def _flow_terms(self, expert: torch.Tensor, output: MomWorldOutput, zero) -> dict:
+        f = self.config.model.flow
+        if output.flow_plan is None:
+            return {"fm": zero, "traj": zero, "moflow": zero}
+        x0 = phi(output.base_plan.detach(), f.pos_scale)
+        x1 = phi(expert, f.pos_scale)
+        eps = torch.rand(x0.shape[0], device=x0.device, dtype=x0.dtype)
+        context = self.flow_context(output.rollout, output.memory)
+        v = self.vector_field(flow_path(x0, x1, eps), eps, context)
+        fm = (v - (x1 - x0)).square().sum(-1).mean()  # Eq. flow_loss
+        diff = output.refined_plan - expert
+        diff = torch.cat([diff[..., :2], wrap_angle(diff[..., 2:3])], dim=-1)
+        traj = diff.abs().sum(-1).mean()  # Eq. app_trajectory_loss
+        return {"fm": fm, "traj": traj, "moflow": fm + traj}
+
+    # --- checkpoints ------------------------------------------------------------------------
+
+    def save(self, path) -> None:
+        from momworld.model.io import save_model
+
+        save_model(self, path)
+
+    @classmethod
+    def load(cls, path, config: MomWorldConfig | None = None,
+             map_location: str | torch.device = "cpu") -> MomWorld:
+        from momworld.model.io import load_model
+
+        return load_model(path, config, map_location)
+

@@ -1,0 +1,168 @@
+"""Candidate planning (Algorithm 2, Eqs. app_fwm_cross_attention, app_candidate_score) and its
+losses (PROTOCOLS.md section 4).
+
+The scene-independent part (f_tau and the candidate interaction) is computed once at
+inference and cached; the cache is dropped on `train()` and whenever a parameter or the
+vocabulary changes in place (optimizer steps, `load_state_dict`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from momworld.data.batch import SubScore
+from momworld.model.config import CandidateInteraction, ModelConfig
+from momworld.model.encoder import EGO_FEATURES, mlp
+from momworld.model.moflow import phi
+
+__all__ = ["CandidateScorer", "ScoreOutput", "aggregate_score", "imitation_target",
+           "plan_loss"]
+
+NUM_HEADS = 1 + len(SubScore)  # imitation + 7 sub-scores
+
+
+@dataclass
+class ScoreOutput:
+    """candidate_index (N',) rows of the vocabulary that were scored (all N at inference, a
+    random half under vocabulary dropout); imitation_logits (B, N'); subscore_logits
+    (B, N', 7) in `SubScore` order; scores S (B, N'); best (B,) vocabulary row of argmax S."""
+
+    candidate_index: torch.Tensor
+    imitation_logits: torch.Tensor
+    subscore_logits: torch.Tensor
+    scores: torch.Tensor
+    best: torch.Tensor
+
+
+def aggregate_score(imitation_logits: torch.Tensor, subscore_logits: torch.Tensor) -> torch.Tensor:
+    """Eq. app_candidate_score (exact coefficients), (B, N) and (B, N, 7) -> (B, N)."""
+    log_pi = torch.log_softmax(imitation_logits, dim=-1)
+    log_p = nn.functional.logsigmoid(subscore_logits)
+    p = torch.sigmoid(subscore_logits)
+    progress = 7.0 * p[..., SubScore.TTC] + 7.0 * p[..., SubScore.EP] + 3.0 * p[..., SubScore.LK]
+    return (0.03 * log_pi + 0.10 * log_p[..., SubScore.TLC] + 0.10 * log_p[..., SubScore.NC]
+            + 0.90 * log_p[..., SubScore.DAC] + 0.20 * log_p[..., SubScore.DDC]
+            + 6.0 * torch.log(progress))
+
+
+def imitation_target(candidates: torch.Tensor, expert: torch.Tensor, sigma: float,
+                     stride: int) -> torch.Tensor:
+    """softmax_i(-sum_k ||vocab_i[k] - gt[k]||^2 / sigma) over xy at every `stride`-th
+    waypoint (the 0.5 s grid). candidates (N, T, 3), expert (B, T, 3) -> (B, N)."""
+    idx = torch.arange(stride - 1, candidates.shape[1], stride, device=candidates.device)
+    c = candidates[:, idx, :2].flatten(1)  # (N, K*2)
+    e = expert[:, idx, :2].flatten(1)  # (B, K*2)
+    dist = torch.cdist(e, c).square()  # (B, N)
+    return torch.softmax(-dist / sigma, dim=-1)
+
+
+def plan_loss(out: ScoreOutput, candidates: torch.Tensor, expert: torch.Tensor,
+              candidate_scores: torch.Tensor | None, weights: tuple[float, ...], sigma: float,
+              stride: int) -> dict[str, torch.Tensor]:
+    """L_plan terms: CE for imitation, weighted BCE per sub-score (NC, DDC targets binarised
+    0.5 -> 0). candidates (N', T, 3) the scored rows; candidate_scores (B, N, 7) over the whole
+    vocabulary or None (then the BCE terms are absent)."""
+    target = imitation_target(candidates, expert, sigma, stride)
+    log_pi = torch.log_softmax(out.imitation_logits, dim=-1)
+    terms = {"imitation": -(target * log_pi).sum(-1).mean()}
+    if candidate_scores is None:
+        return terms
+    scores = candidate_scores[:, out.candidate_index]  # (B, N', 7)
+    for sub in SubScore:
+        t = scores[..., sub]
+        if sub in (SubScore.NC, SubScore.DDC):
+            t = (t > 0.75).to(t.dtype)
+        bce = nn.functional.binary_cross_entropy_with_logits(out.subscore_logits[..., sub], t)
+        terms[f"bce_{sub.name.lower()}"] = weights[sub] * bce
+    return terms
+
+
+class _InducedInteraction(nn.Module):
+    """Candidate interaction by induced-set attention: M inducing points summarise the N
+    candidates, every candidate attends back to them. O(N M D) instead of O(N^2 D)."""
+
+    def __init__(self, d: int, heads: int, ffn: int, points: int) -> None:
+        super().__init__()
+        self.inducing = nn.Parameter(torch.randn(points, d) * 0.02)
+        self.gather = nn.MultiheadAttention(d, heads, batch_first=True)
+        self.scatter = nn.MultiheadAttention(d, heads, batch_first=True)
+        self.n1, self.n2, self.n3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
+        self.ffn = mlp(d, ffn, d)
+
+    def forward(self, e: torch.Tensor) -> torch.Tensor:
+        x = e.unsqueeze(0)  # (1, N, D)
+        summary = self.gather(self.inducing.unsqueeze(0), self.n1(x), self.n1(x),
+                              need_weights=False)[0]  # (1, M, D)
+        x = x + self.scatter(self.n2(x), summary, summary, need_weights=False)[0]
+        return (x + self.ffn(self.n3(x))).squeeze(0)  # (N, D)
+
+
+class _DecoderLayer(nn.Module):
+    """Candidate queries cross-attend to C_t (Eq. app_fwm_cross_attention), then an FFN."""
+
+    def __init__(self, d: int, heads: int, ffn: int) -> None:
+        super().__init__()
+        self.n1, self.n2 = nn.LayerNorm(d), nn.LayerNorm(d)
+        self.cross_attn = nn.MultiheadAttention(d, heads, batch_first=True)
+        self.ffn = mlp(d, ffn, d)
+
+    def forward(self, h: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        h = h + self.cross_attn(self.n1(h), context, context, need_weights=False)[0]
+        return h + self.ffn(self.n2(h))
+
+
+class CandidateScorer(nn.Module):
+    def __init__(self, cfg: ModelConfig, num_waypoints: int) -> None:
+        super().__init__()
+        d = cfg.dim
+        self.cfg = cfg.scorer
+        self.candidate_encoder = mlp(num_waypoints * 4, cfg.ffn, d)  # f_tau
+        self.interaction = _InducedInteraction(d, cfg.heads, cfg.ffn, cfg.scorer.inducing_points)
+        self.decoder = nn.ModuleList(_DecoderLayer(d, cfg.heads, cfg.ffn)
+                                     for _ in range(cfg.scorer.decoder_layers))
+        self.status = nn.Linear(EGO_FEATURES, d)  # W_s
+        self.out_norm = nn.LayerNorm(d)
+        self.heads = nn.Linear(d, NUM_HEADS)  # g_r for r in R, one linear head each
+        self._cache: tuple[tuple, torch.Tensor] | None = None
+
+    def train(self, mode: bool = True) -> CandidateScorer:
+        self._cache = None
+        return super().train(mode)
+
+    def _embed(self, vocab: torch.Tensor) -> torch.Tensor:
+        e = self.candidate_encoder(phi(vocab).flatten(1))  # (N, T*4) -> (N, D)
+        if self.cfg.interaction == CandidateInteraction.NONE:
+            return e
+        return self.interaction(e)
+
+    def candidate_features(self, vocab: torch.Tensor) -> torch.Tensor:
+        """E_tau (N, D); cached outside training."""
+        if self.training:
+            return self._embed(vocab)
+        params = [*self.candidate_encoder.parameters(), *self.interaction.parameters()]
+        key = (vocab.data_ptr(), vocab._version, tuple(vocab.shape),
+               tuple((p.data_ptr(), p._version) for p in params))
+        if self._cache is None or self._cache[0] != key:
+            with torch.no_grad():
+                self._cache = (key, self._embed(vocab))
+        return self._cache[1]
+
+    def forward(self, vocab: torch.Tensor, context: torch.Tensor, status: torch.Tensor,
+                candidate_index: torch.Tensor) -> ScoreOutput:
+        """vocab (N, T, 3); context C_t (B, C, D); status s_t (B, 9); candidate_index (N',)."""
+        if self.training:
+            e = self._embed(vocab[candidate_index])  # (N', D)
+        else:
+            e = self.candidate_features(vocab)[candidate_index]
+        h = e.unsqueeze(0).expand(context.shape[0], -1, -1)  # (B, N', D)
+        for layer in self.decoder:
+            h = layer(h, context)
+        h = self.out_norm(h) + self.status(status).unsqueeze(1)  # h_{t,i} = H + W_s s_t
+        logits = self.heads(h)  # (B, N', 8)
+        imitation, sub = logits[..., 0], logits[..., 1:]
+        scores = aggregate_score(imitation, sub)
+        best = candidate_index[scores.argmax(dim=-1)]  # (B,)
+        return ScoreOutput(candidate_index, imitation, sub, scores, best)
