@@ -11,7 +11,6 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save
 
-from momworld.config import ConfigError, MomWorldConfig, config_diff
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.model.validation import ModelInputError
 
@@ -35,7 +34,9 @@ def save_model(model, path: str | Path) -> None:
     atomic_write_bytes(config_path(path), text.encode())
 
 
-def _read_config(path: Path) -> MomWorldConfig:
+def _read_config(path: Path):
+    from momworld.config import ConfigError, MomWorldConfig
+
     cfg_file = config_path(path)
     if not cfg_file.exists():
         raise CheckpointError(f"{cfg_file}: config JSON missing beside checkpoint {path}")
@@ -45,10 +46,11 @@ def _read_config(path: Path) -> MomWorldConfig:
         raise CheckpointError(f"{cfg_file}: not a valid MomWorld config ({exc})") from exc
 
 
-def load_model(path: str | Path, config: MomWorldConfig | None = None,
+def load_model(path: str | Path, config=None,
                map_location: str | torch.device = "cpu"):
     """Rebuild the model of checkpoint `path`. With `config`, it must equal the checkpoint's
     model/data configuration (training settings may differ)."""
+    from momworld.config import MomWorldConfig, config_diff
     from momworld.model.planner import MomWorld
 
     path = Path(path)

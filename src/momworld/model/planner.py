@@ -12,11 +12,11 @@ M_t). L_FM uses one eps ~ U(0, 1) per sample on the path from X0 = phi(tau0) to 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
-from momworld.config import MomWorldConfig
 from momworld.data.batch import Batch, Observation, PlannerInputs
 from momworld.model.encoder import build_encoder, ego_status_features
 from momworld.model.harf import ResidualFusion, wrap_angle
@@ -25,6 +25,9 @@ from momworld.model.moflow import VectorField, euler_midpoint, flow_path, phi, p
 from momworld.model.molwm import MoLWM, WorldRollout
 from momworld.model.scorer import CandidateScorer, ScoreOutput, plan_loss
 from momworld.model.validation import check_inputs, check_targets, check_vocabulary
+
+if TYPE_CHECKING:  # momworld.config imports this package
+    from momworld.config import MomWorldConfig
 
 __all__ = ["MomWorld", "MomWorldOutput"]
 

@@ -1,0 +1,61 @@
+"""`momworld bench ...`: latency benchmarks. `bench planner` prints one JSON line."""
+
+from __future__ import annotations
+
+import json
+
+import torch
+import typer
+
+__all__ = ["bench_app", "planner", "register"]
+
+bench_app = typer.Typer(name="bench", help="Latency benchmarks (one JSON line each).",
+                        no_args_is_help=True)
+
+
+@bench_app.command("planner")
+def planner(
+    preset: str = typer.Option("navsim", help="config preset"),
+    candidates: int = typer.Option(0, help="vocabulary size N (0: the preset's)"),
+    batch_size: int = typer.Option(1, help="scenes per forward pass"),
+    repeats: int = typer.Option(5, min=1, help="timed repetitions (median reported)"),
+    threads: int = typer.Option(0, help="torch CPU threads (0: torch default)"),
+    device: str = typer.Option("cpu", help="cpu or cuda"),
+    set_: list[str] = typer.Option([], "--set", help="dotted config override, repeatable"),
+) -> None:
+    """Per-component planner latency (encoder, MoLWM, scoring, MoFlow) on random inputs."""
+    from momworld.cli.main import UsageError
+    from momworld.config import ConfigError, preset_config
+    from momworld.model.example_inputs import arc_vocabulary, example_batch
+    from momworld.model.planner import MomWorld
+    from momworld.model.timing import time_planner
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise UsageError(f"--device {device}: CUDA is not available on this machine")
+    overrides = list(set_) + ([f"model.scorer.num_candidates={candidates}"] if candidates else [])
+    try:
+        cfg = preset_config(preset, overrides)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    if batch_size < 1:
+        raise UsageError("--batch-size must be >= 1")
+    n, d = cfg.model.scorer.num_candidates, cfg.data
+    torch.manual_seed(0)
+    model = MomWorld(cfg, arc_vocabulary(n, d.num_waypoints, d.waypoint_interval)).to(device)
+    inputs = example_batch(d, batch_size).inputs.to(device)
+    t = time_planner(model, inputs, repeats=repeats)
+    print(json.dumps({
+        "preset": preset, "candidates": n, "batch_size": batch_size,
+        "latency_ms": {"encoder": round(t.encoder_ms, 2), "molwm": round(t.molwm_ms, 2),
+                       "scoring": round(t.scoring_ms, 2), "moflow": round(t.moflow_ms, 2)},
+        "total_ms_per_scene": round(t.total_ms / batch_size, 2),
+        "moflow_share": round(t.moflow_ms / t.total_ms, 4),
+        "device": torch.cuda.get_device_name(0) if device.startswith("cuda") else "cpu",
+        "threads": torch.get_num_threads(),
+    }))
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(bench_app, name="bench")
