@@ -1,0 +1,77 @@
+"""`momworld generate`: make a data folder of SUMO scenes (see `momworld.data.sumo.generate`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from momworld.cli.main import UsageError
+
+__all__ = ["register"]
+
+
+def _shard(text: str) -> tuple[int, int]:
+    try:
+        index, count = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise UsageError(f"--shard: expected i/n such as 0/4, got {text!r}") from None
+    return index, count
+
+
+def generate_command(
+    out: Path = typer.Option(..., "--out", help="Data folder to create or resume."),
+    scenes: int = typer.Option(..., "--scenes", help="Number of scenes in the whole run."),
+    seconds: float = typer.Option(30.0, "--seconds", help="Logged seconds per scene (10 Hz)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of everything (networks, traffic, ego)."),
+    workers: int = typer.Option(2, "--workers", help="Parallel SUMO worker processes."),
+    shard: str = typer.Option("0/1", "--shard", help="Make only scenes with index mod n == i."),
+    net: list[Path] = typer.Option([], "--net", help="A SUMO .net.xml to use (repeatable)."),
+    networks: int = typer.Option(-1, "--networks",
+                                 help="Procedural networks (default 4, or 0 with --net)."),
+    kinds: str = typer.Option("grid,spider,random", "--kinds",
+                              help="Procedural kinds, comma-separated."),
+    density: float = typer.Option(400.0, "--density",
+                                  help="New cars per hour per km of lane (randomTrips)."),
+    pedestrians: bool = typer.Option(False, "--pedestrians",
+                                     help="Sidewalks, crossings and pedestrians."),
+    warmup: float = typer.Option(30.0, "--warmup", help="Seconds of traffic before the ego."),
+    sumo_arg: list[str] = typer.Option([], "--sumo-arg",
+                                       help="Extra SUMO option, e.g. --sumo-arg=--scale=2."),
+) -> None:
+    """Simulate driving scenes with SUMO (the ego is SUMO's expert driver), logged at 10 Hz."""
+    from momworld.data.sumo.generate import GenerateConfig, GenerateError, generate
+
+    try:
+        config = GenerateConfig(
+            out=out, scenes=scenes, seconds=seconds, seed=seed, workers=workers,
+            shard=_shard(shard), nets=tuple(str(n) for n in net),
+            networks=(0 if net else 4) if networks < 0 else networks,
+            kinds=tuple(k.strip() for k in kinds.split(",") if k.strip()), density=density,
+            pedestrians=pedestrians, warmup=warmup, sumo_args=tuple(sumo_arg))
+    except GenerateError as exc:
+        raise UsageError(str(exc)) from None
+    console = Console(stderr=True)
+    columns = (TextColumn("generating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TextColumn("{task.fields[frames]} frames"))
+    with Progress(*columns, console=console, transient=True) as progress:
+        bar = progress.add_task("scenes", total=None, frames=0)
+        frames = [0]
+
+        def on_scene(result) -> None:
+            if result.entry is not None:
+                frames[0] += result.entry.frames
+            progress.update(bar, advance=1, frames=frames[0])
+
+        try:
+            summary = generate(config, on_scene=on_scene,
+                               on_plan=lambda n: progress.update(bar, total=n))
+        except GenerateError as exc:
+            raise UsageError(str(exc)) from None
+    typer.echo(summary.line())
+
+
+def register(app: typer.Typer) -> None:
+    app.command("generate")(generate_command)

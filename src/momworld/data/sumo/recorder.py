@@ -1,0 +1,178 @@
+"""Per-step recording of a running libsumo simulation, and its conversion to a `Scene`.
+
+Everything is read through subscriptions: the ego's own variables, a context subscription
+around the ego for vehicles and one for persons (radius `agent_radius`), and each signal's
+state string. Conversions (front bumper -> box centre, SUMO angle -> heading) happen once, on
+whole arrays, in `to_scene`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from momworld.data.schema import (AgentIndex, AgentTracks, EgoIndex, EgoTrack,
+                                  LightState, Scene, SceneMetadata)
+from momworld.data.sumo.conversions import (agent_type_from_vclass, front_to_centre,
+                                            light_states_from_string, sumo_angle_to_heading)
+from momworld.data.sumo.mapping import SumoMap
+from momworld.data.sumo.routing import dedupe_consecutive, extend_route, route_commands
+
+__all__ = ["Recorder"]
+
+
+class Recorder:
+    """Collects one log. Call `subscribe()` once the ego is in the network, then `record()`
+    before every simulation step (False: the log ends here), then `to_scene()`."""
+
+    def __init__(self, sumo_map: SumoMap, agent_radius: float, ego_id: str) -> None:
+        self.sumo_map, self.radius, self.ego_id = sumo_map, agent_radius, ego_id
+        self.tls_ids = sorted({t for t in sumo_map.connector_tls if t})
+        tls_of = np.array(sumo_map.connector_tls, dtype=object)
+        self.tls_conns = [np.flatnonzero(tls_of == t) for t in self.tls_ids]  # each (C_k,)
+        self.ego_rows: list[tuple] = []  # (x, y, angle, speed, lane, lane_pos)
+        self.agent_rows: list[tuple] = []  # (step, col, x, y, angle, speed)
+        self.columns: dict[str, int] = {}
+        self.agent_info: list[tuple[float, float, int]] = []  # (length, width, type)
+        self.lights: list[np.ndarray] = []
+        self.ego_size = (5.0, 1.8)
+        self.collisions = 0
+        self.end_reason = "duration"
+
+    def subscribe(self) -> None:
+        import libsumo
+        from libsumo import constants as tc
+
+        agent_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
+        libsumo.vehicle.subscribe(self.ego_id, agent_vars + [tc.VAR_LANE_ID,
+                                                             tc.VAR_LANEPOSITION])
+        libsumo.vehicle.subscribeContext(self.ego_id, tc.CMD_GET_VEHICLE_VARIABLE, self.radius,
+                                         agent_vars)
+        libsumo.vehicle.subscribeContext(self.ego_id, tc.CMD_GET_PERSON_VARIABLE, self.radius,
+                                         agent_vars)
+        for tls in self.tls_ids:
+            libsumo.trafficlight.subscribe(tls, [tc.TL_RED_YELLOW_GREEN_STATE])
+        self.ego_size = (libsumo.vehicle.getLength(self.ego_id),
+                         libsumo.vehicle.getWidth(self.ego_id))
+
+    def _column(self, agent_id: str) -> int:
+        col = self.columns.get(agent_id)
+        if col is None:
+            import libsumo
+
+            try:
+                vclass, domain = libsumo.vehicle.getVehicleClass(agent_id), libsumo.vehicle
+            except libsumo.TraCIException:  # not a vehicle: a person
+                vclass, domain = "pedestrian", libsumo.person
+            col = self.columns[agent_id] = len(self.columns)
+            self.agent_info.append((domain.getLength(agent_id), domain.getWidth(agent_id),
+                                    int(agent_type_from_vclass(vclass))))
+        return col
+
+    def record(self) -> bool:
+        """Log the current step; False when the ego has left (arrived or teleporting)."""
+        import libsumo
+        from libsumo import constants as tc
+
+        ego = libsumo.vehicle.getSubscriptionResults(self.ego_id)
+        if not ego:
+            self.end_reason = "arrived"
+            return False
+        if self.ego_id in libsumo.simulation.getStartingTeleportIDList():
+            self.end_reason = "teleport"
+            return False
+        step = len(self.ego_rows)
+        pos = ego[tc.VAR_POSITION]
+        self.ego_rows.append((pos[0], pos[1], ego[tc.VAR_ANGLE], ego[tc.VAR_SPEED],
+                              ego[tc.VAR_LANE_ID], ego[tc.VAR_LANEPOSITION]))
+        found = libsumo.vehicle.getContextSubscriptionResults(self.ego_id)  # vehicles + persons
+        for agent_id, values in found.items():
+            if agent_id == self.ego_id:
+                continue
+            p = values[tc.VAR_POSITION]
+            self.agent_rows.append((step, self._column(agent_id), p[0], p[1],
+                                    values[tc.VAR_ANGLE], values[tc.VAR_SPEED]))
+        self.lights.append(self._light_row(libsumo.trafficlight.getAllSubscriptionResults()))
+        if self.ego_id in libsumo.simulation.getCollidingVehiclesIDList():
+            self.collisions += 1
+        return True
+
+    def _light_row(self, results: dict) -> np.ndarray:
+        row = np.full(len(self.sumo_map.map.connectors), int(LightState.GREEN), np.int64)
+        for tls, conns in zip(self.tls_ids, self.tls_conns):
+            state = results.get(tls, {}).get(32, "")
+            links = self.sumo_map.connector_link[conns]
+            ok = links < len(state)
+            row[conns[ok]] = light_states_from_string(state, links[ok])
+        return row
+
+    def remaining_route(self) -> list[str]:
+        """Edges of the ego's route after its current one ([] once it has arrived)."""
+        import libsumo
+
+        if self.ego_id not in libsumo.vehicle.getIDList():
+            return []
+        route = list(libsumo.vehicle.getRoute(self.ego_id))
+        return route[libsumo.vehicle.getRouteIndex(self.ego_id) + 1:]
+
+    def _ego_track(self, dt: float) -> tuple[EgoTrack, np.ndarray]:
+        rows = np.array([r[:4] for r in self.ego_rows], np.float64)  # (T, 4)
+        heading = sumo_angle_to_heading(rows[:, 2])
+        centre = front_to_centre(rows[:, :2], heading, np.full(len(rows), self.ego_size[0]))
+        states = np.zeros((len(rows), len(EgoIndex)))
+        states[:, EgoIndex.X], states[:, EgoIndex.Y] = centre[:, 0], centre[:, 1]
+        states[:, EgoIndex.HEADING] = heading
+        if len(rows) > 1:  # velocities of the box centre (lateral motion of lane changes too)
+            vel = np.gradient(centre, dt, axis=0)  # (T, 2)
+            acc = np.gradient(vel, dt, axis=0)
+            yaw_rate = np.gradient(np.unwrap(heading), dt)
+        else:
+            vel = rows[:, 3:4] * np.stack([np.cos(heading), np.sin(heading)], -1)
+            acc, yaw_rate = np.zeros_like(vel), np.zeros(len(rows))
+        states[:, EgoIndex.VX:EgoIndex.VY + 1] = vel
+        states[:, EgoIndex.AX:EgoIndex.AY + 1] = acc
+        states[:, EgoIndex.YAW_RATE] = yaw_rate
+        return EgoTrack(states, float(self.ego_size[0]), float(self.ego_size[1])), centre
+
+    def _agent_tracks(self, num_steps: int) -> AgentTracks:
+        count = len(self.columns)
+        states = np.zeros((num_steps, count, len(AgentIndex)))
+        valid = np.zeros((num_steps, count), bool)
+        if self.agent_rows:
+            rows = np.array(self.agent_rows, np.float64)  # (R, 6)
+            step, col = rows[:, 0].astype(np.int64), rows[:, 1].astype(np.int64)
+            info = np.array(self.agent_info, np.float64)  # (A, 3)
+            heading = sumo_angle_to_heading(rows[:, 4])
+            length, width = info[col, 0], info[col, 1]
+            centre = front_to_centre(rows[:, 2:4], heading, length)
+            speed = rows[:, 5]
+            packed = np.stack([centre[:, 0], centre[:, 1], heading, speed * np.cos(heading),
+                               speed * np.sin(heading), length, width], -1)  # (R, 7)
+            states[step, col] = packed
+            valid[step, col] = True
+        types = np.array([t for _, _, t in self.agent_info], np.int64).reshape(count)
+        return AgentTracks(states, valid, types, list(self.columns))
+
+    def _route(self, planned_edges: list[str]) -> tuple[list[str], np.ndarray, np.ndarray]:
+        seg, offset = self.sumo_map.segment_to_element, self.sumo_map.segment_offset
+        lanes = [seg.get(r[4], "") for r in self.ego_rows]
+        positions = np.array([r[5] + offset.get(r[4], 0.0) for r in self.ego_rows])
+        route, step_element = dedupe_consecutive(lanes)
+        full, _ = dedupe_consecutive(extend_route(route, planned_edges, self.sumo_map))
+        full = route + full[len(route):] if full[:len(route)] == route else route
+        return full, step_element, positions
+
+    def to_scene(self, request, dt: float, ego_edges: list[str], planned: list[str]) -> Scene:
+        """The log as a validated `Scene` (global frame, box centres, radians)."""
+        ego, _ = self._ego_track(dt)
+        num_steps = ego.num_steps
+        route, step_element, positions = self._route(planned)
+        commands = route_commands(route, step_element, positions, self.sumo_map.map)
+        agents = self._agent_tracks(num_steps)
+        extra = {"warmup": request.warmup, "ego_route_edges": ego_edges,
+                 "ego_collision_steps": self.collisions,
+                 "end_reason": self.end_reason,
+                 "density": request.traffic.density, **request.extra}
+        metadata = SceneMetadata(request.scene_id, request.network, int(request.seed), dt,
+                                 "sumo", extra)
+        return Scene(metadata, ego, agents, self.sumo_map.map, np.stack(self.lights),
+                     route, commands)

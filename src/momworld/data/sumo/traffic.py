@@ -1,0 +1,111 @@
+"""Traffic demand: background trips from SUMO's `randomTrips.py`, and the ego's route.
+
+`--density` is randomTrips' `--insertion-density`: new vehicles per hour per kilometre of
+lane. Pedestrians (where the network has sidewalks) come from `randomTrips.py --pedestrians`
+and bicycles from `--vehicle-class bicycle`, each at a fraction of the car density.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from momworld.data.sumo.mapping import SumoMap
+
+__all__ = ["NoRouteError", "TrafficConfig", "choose_ego_route", "random_trips", "write_trips"]
+
+
+class NoRouteError(ValueError):
+    """The network has no route a passenger car can drive."""
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """density: cars per hour per km of lane; pedestrians/bicycles: their density as a fraction
+    of the car density (pedestrians only where the network has sidewalks)."""
+
+    density: float = 400.0
+    pedestrians: bool = False
+    pedestrian_fraction: float = 0.5
+    bicycle_fraction: float = 0.05
+    fringe_factor: float = 5.0
+
+
+def _random_trips_module():
+    import sumo
+
+    tools = os.path.join(sumo.SUMO_HOME, "tools")
+    if tools not in sys.path:
+        sys.path.append(tools)
+    import randomTrips  # noqa: PLC0415  (SUMO's own tool, importable once tools is on the path)
+
+    return randomTrips
+
+
+def random_trips(net_file: str | Path, out_file: str | Path, seed: int, end: float,
+                 density: float, extra: list[str]) -> None:
+    """Run `randomTrips.py` in this process (its console output is swallowed)."""
+    module = _random_trips_module()
+    args = ["-n", str(net_file), "-o", str(out_file), "-b", "0", "-e", f"{end:.1f}",
+            "--insertion-density", f"{density:.3f}", "--seed", str(seed)] + extra
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        module.main(module.get_options(args))
+
+
+def write_trips(net_file: str | Path, work_dir: str | Path, seed: int, end: float,
+                config: TrafficConfig, has_sidewalks: bool) -> list[Path]:
+    """Trip files for one scene (cars, bicycles, pedestrians), deterministic in `seed`."""
+    work_dir = Path(work_dir)
+    cars = work_dir / "cars.trips.xml"
+    common = ["--fringe-factor", f"{config.fringe_factor}", "--min-distance", "150",
+              "--trip-attributes", 'departLane="best" departSpeed="max"']
+    random_trips(net_file, cars, seed, end, config.density,
+                 common + ["--prefix", "veh", "--vehicle-class", "passenger"])
+    files = [cars]
+    if config.bicycle_fraction > 0:
+        bikes = work_dir / "bikes.trips.xml"
+        random_trips(net_file, bikes, seed + 1, end, config.density * config.bicycle_fraction,
+                     ["--fringe-factor", "2", "--min-distance", "100", "--prefix", "bike",
+                      "--vehicle-class", "bicycle", "--trip-attributes", 'departLane="best"'])
+        files.append(bikes)
+    if config.pedestrians and has_sidewalks:
+        peds = work_dir / "peds.trips.xml"
+        random_trips(net_file, peds, seed + 2, end, config.density * config.pedestrian_fraction,
+                     ["--pedestrians", "--max-distance", "600", "--prefix", "ped"])
+        files.append(peds)
+    return [f for f in files if f.is_file()]
+
+
+def choose_ego_route(sumo_map: SumoMap, rng: np.random.Generator, min_length: float,
+                     tries: int = 40) -> list[str]:
+    """Edges of a random car route at least `min_length` metres long (else the longest found).
+
+    Raises `NoRouteError` when no car route of two or more edges exists at all.
+    """
+    net, edges = sumo_map.net, sumo_map.edges
+    if not edges:
+        raise NoRouteError("no lane a passenger car may use")
+    best: list[str] = []
+    best_length = 0.0
+    for _ in range(tries):
+        start, goal = rng.choice(len(edges), 2, replace=len(edges) < 2)
+        if start == goal:
+            continue
+        path, _cost = net.getShortestPath(net.getEdge(edges[start]), net.getEdge(edges[goal]),
+                                          vClass="passenger")
+        if not path:
+            continue
+        length = float(sum(e.getLength() for e in path))
+        if length > best_length:
+            best, best_length = [e.getID() for e in path], length
+        if best_length >= min_length:
+            break
+    if len(best) < 2:
+        raise NoRouteError("no route of two or more edges a passenger car can drive")
+    return best
