@@ -3,7 +3,8 @@
 Every lane and connector centreline is densified once (no segment longer than `spacing`, the
 original vertices kept) and stored flat with per-point arc length. Per frame, the polylines
 whose centreline comes within the map radius are kept nearest first, clipped to the part
-inside the radius (from the first to the last densified point inside) and resampled to P
+inside the radius (from where it first enters the circle to where it last leaves it) and
+resampled to P
 points by arc length. All of it is vectorised over the K frames of a sample.
 
 Glossary: K frames, L polylines, P points per polyline, N densified points of the whole map.
@@ -123,8 +124,24 @@ def build_map_arrays(scene: Scene, spacing: float = 1.0) -> MapArrays:
                      [x.id for x in lines])
 
 
+def _circle_crossing(arc: np.ndarray, delta: np.ndarray, inner: np.ndarray, outer: np.ndarray,
+                     radius: float) -> np.ndarray:
+    """Arc length where the segment from an inside point to its outside neighbour crosses the
+    circle. arc (1, n); delta (K, n, 2) points relative to the pose; inner, outer (K, C)
+    indices into n -> (K, C)."""
+    rows = np.arange(delta.shape[0])[:, None]
+    p, q = delta[rows, inner], delta[rows, outer]  # (K, C, 2)
+    d = q - p
+    a = np.maximum((d * d).sum(-1), 1e-12)
+    b = 2.0 * (p * d).sum(-1)
+    c = (p * p).sum(-1) - radius**2  # <= 0: p is inside
+    u = np.clip((-b + np.sqrt(np.maximum(b * b - 4 * a * c, 0.0))) / (2 * a), 0.0, 1.0)
+    return arc[0, inner] + u * (arc[0, outer] - arc[0, inner])
+
+
 def _inside_spans(arrays: MapArrays, poses: np.ndarray, radius: float):
-    """Candidate polylines and, per frame, their nearest distance and inside arc span.
+    """Candidate polylines and, per frame, their nearest distance and the arc span of the part
+    inside the circle (from where it first enters to where it last leaves).
 
     -> cand (C,), nearest (K, C) (inf: nowhere inside), s_first (K, C), s_last (K, C).
     """
@@ -135,14 +152,21 @@ def _inside_spans(arrays: MapArrays, poses: np.ndarray, radius: float):
         return cand, np.zeros((k, 0)), np.zeros((k, 0)), np.zeros((k, 0))
     counts = arrays.offsets[cand + 1] - arrays.offsets[cand]
     starts = np.cumsum(counts) - counts  # (C,) start of each candidate in the gathered run
-    flat = np.repeat(arrays.offsets[cand] - starts, counts) + np.arange(counts.sum())
+    ends = starts + counts - 1
+    n = int(counts.sum())
+    flat = np.repeat(arrays.offsets[cand] - starts, counts) + np.arange(n)
     delta = arrays.points[flat][None] - poses[:, None, :2]  # (K, n, 2)
     dist = np.hypot(delta[..., 0], delta[..., 1])
     inside = dist <= radius
     arc = arrays.arc[flat][None]
     nearest = np.minimum.reduceat(np.where(inside, dist, np.inf), starts, axis=1)  # (K, C)
-    s_first = np.minimum.reduceat(np.where(inside, arc, np.inf), starts, axis=1)
-    s_last = np.maximum.reduceat(np.where(inside, arc, -np.inf), starts, axis=1)
+    position = np.arange(n)[None]
+    first = np.minimum.reduceat(np.where(inside, position, n), starts, axis=1)
+    last = np.maximum.reduceat(np.where(inside, position, -1), starts, axis=1)
+    found = first < n
+    first, last = np.where(found, first, starts), np.where(found, last, starts)
+    s_first = _circle_crossing(arc, delta, first, np.maximum(first - 1, starts), radius)
+    s_last = _circle_crossing(arc, delta, last, np.minimum(last + 1, ends), radius)
     return cand, nearest, s_first, s_last
 
 
