@@ -1,0 +1,90 @@
+"""`momworld vocab DATA --size N --out vocab.npy`: k-means trajectory vocabulary."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import typer
+from rich.console import Console
+
+from momworld.data.config import DataConfig
+
+__all__ = ["data_config_for", "register"]
+
+
+def UsageError(message: str) -> Exception:  # noqa: N802 - builds `momworld.cli.main.UsageError`
+    """The CLI's usage error, imported late: `momworld.cli.main` imports this module."""
+    from momworld.cli.main import UsageError as error
+
+    return error(message)
+
+
+def data_config_for(preset: str | None) -> DataConfig:
+    """The `DataConfig` of a model preset (`momworld.config.PRESETS`, e.g. nuscenes-6s, navsim)
+    or a horizon preset (`momworld.data.presets`, e.g. 6s-2hz); defaults without one."""
+    if preset is None:
+        return DataConfig()
+    from momworld.config import PRESETS, preset_config
+    from momworld.data.presets import HORIZON_PRESETS, data_config
+
+    if preset in PRESETS:
+        return preset_config(preset).data
+    if preset in HORIZON_PRESETS:
+        return data_config(preset)
+    raise UsageError(f"--preset {preset!r}: unknown; choose one of "
+                     f"{', '.join([*PRESETS, *HORIZON_PRESETS])}")
+
+
+def open_dataset(data: Path, preset: str | None, split: str = "train"):
+    """The dataset of a data folder, with a user's mistakes turned into `UsageError`."""
+    from momworld.data.dataset import MomWorldDataset
+    from momworld.data.manifest import ManifestError
+    from momworld.data.sampling import DatasetError
+
+    config = data_config_for(preset)
+    try:
+        return MomWorldDataset(data, config, split)
+    except (ManifestError, DatasetError) as exc:
+        raise UsageError(str(exc)) from exc
+
+
+def vocab_command(
+    data: Path = typer.Argument(..., help="data folder made by `momworld generate`"),
+    size: int = typer.Option(..., "--size", help="vocabulary entries N (8192 or 16384 in the paper)"),
+    out: Path = typer.Option(..., "--out", help="output .npy file, (N, T, 3) float32"),
+    preset: str = typer.Option(None, "--preset", help="config preset for the waypoints"),
+    seed: int = typer.Option(0, "--seed", help="k-means seed"),
+    n_init: int = typer.Option(3, "--n-init", help="k-means++ restarts"),
+) -> None:
+    """Cluster the training split's ego futures into a trajectory vocabulary."""
+    from momworld.data.vocab import VocabError, ego_futures, fit_vocabulary, save_vocabulary
+
+    console = Console(stderr=True)
+    start = time.perf_counter()
+    dataset = open_dataset(data, preset, "train")
+    futures = ego_futures(dataset)
+    try:
+        vocab = fit_vocabulary(futures, size, seed=seed, n_init=n_init)
+    except VocabError as exc:
+        raise UsageError(f"{data}: {exc}") from exc
+    save_vocabulary(out, vocab)
+    nearest = _coverage(futures, vocab)
+    console.print(f"vocab: {size} entries x {vocab.shape[1]} waypoints from {len(futures)} "
+                  f"training samples; mean ADE to the nearest entry {nearest:.3f} m; "
+                  f"{time.perf_counter() - start:.1f} s -> {out}")
+
+
+def _coverage(futures: np.ndarray, vocab: np.ndarray) -> float:
+    """Mean over samples of the smallest average displacement to any entry (m)."""
+    chunk = max(1, 4_000_000 // (vocab.shape[0] * vocab.shape[1]))  # ~64 MB per pass
+    best = []
+    for s in range(0, len(futures), chunk):
+        d = np.linalg.norm(futures[s:s + chunk, None, :, :2] - vocab[None, :, :, :2], axis=-1)
+        best.append(d.mean(-1).min(-1))  # (chunk,)
+    return float(np.concatenate(best).mean())
+
+
+def register(app: typer.Typer) -> None:
+    app.command("vocab")(vocab_command)
