@@ -4,7 +4,8 @@ Each checkpoint `NAME` (`last`, `best`) in a run's `checkpoints/` folder is thre
 - `NAME.ckpt`: Lightning's full state (weights, Adam moments, loop progress: step, epoch and
   batch within the epoch, the data loader's position) plus the RNG states (`RngState`);
   `momworld train --resume` continues from `last.ckpt`.
-- `NAME.safetensors`: the planner's weights as `MomWorld.save` writes them (what `eval` loads).
+- `NAME.safetensors` + `NAME.json`: the planner's weights and config as `MomWorld.save` writes
+  them (what `MomWorld.load` and `eval` read).
 - `NAME.meta.json`: preset, full config, vocabulary reference (path and sha256), step, epoch,
   validation loss.
 Every file is written to a temporary name and renamed, so a kill leaves the previous complete
@@ -15,7 +16,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import random
 from pathlib import Path
 from typing import Any
@@ -26,15 +26,12 @@ import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 
 from momworld.data.scene_io import atomic_write_bytes
+from momworld.model.io import CheckpointError
 
 __all__ = ["AtomicCheckpointIO", "CheckpointError", "RngState", "RunCheckpoints",
            "read_meta"]
 
 META_SUFFIX = ".meta.json"
-
-
-class CheckpointError(ValueError):
-    """A checkpoint is missing, unreadable, or belongs to another config / vocabulary."""
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -121,9 +118,7 @@ class RunCheckpoints(L.Callback):
     def _export(self, trainer: L.Trainer, name: str) -> None:
         model = trainer.lightning_module.model
         weights = self.folder / f"{name}.safetensors"
-        tmp = weights.with_name(f".{weights.stem}.tmp{weights.suffix}")
-        model.save(tmp)
-        os.replace(tmp, weights)
+        model.save(weights)  # weights and NAME.json (config), each written atomically
         meta = {**self.meta, "global_step": int(trainer.global_step),
                 "epoch": int(trainer.current_epoch), "best_val_loss": self.best_score,
                 "weights": weights.name}

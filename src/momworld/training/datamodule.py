@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
@@ -94,38 +95,53 @@ class MomWorldDataModule(L.LightningDataModule):
     """Train / val `MomWorldDataset`s of one data folder, batched with `collate`.
 
     folder: a generated data folder; config: the run's MomWorldConfig; vocab: (N, T, 3) the
-    trajectory vocabulary; candidate_scores: the target cache for that vocabulary, or None.
+    trajectory vocabulary. The training samples get their candidate sub-score targets from the
+    folder's target cache for this vocabulary (`momworld targets`, built for the training
+    split) when there is one; without it they train without the sub-score terms
+    (`has_targets` False). Validation samples carry no sub-score targets.
     """
 
-    def __init__(self, folder: str | Path, config: Any, vocab: torch.Tensor,
-                 candidate_scores: Any = None) -> None:
+    def __init__(self, folder: str | Path, config: Any, vocab: np.ndarray) -> None:
         super().__init__()
-        self.folder, self.config = Path(folder), config
-        self.vocab, self.candidate_scores = vocab, candidate_scores
+        self.folder, self.config, self.vocab = Path(folder), config, vocab
         self.train_set: Dataset | None = None
-        self.val_set: Dataset | None = None
+        self.val_set: Dataset | list | None = None
+        self.has_targets = False
 
-    def _dataset(self, split: str) -> Dataset:
+    def _dataset(self, split: str, candidate_scores: Any = None) -> Dataset:
         from momworld.data.dataset import MomWorldDataset
 
         return MomWorldDataset(self.folder, self.config.data, split=split, vocab=self.vocab,
-                               candidate_scores=self.candidate_scores)
+                               candidate_scores=candidate_scores)
 
     def setup(self, stage: str | None = None) -> None:
-        if self.train_set is None:
-            self.train_set = self._dataset("train")
-            self.val_set = self._dataset("val")
+        """Build the splits; raises ValueError (DatasetError, TargetCacheError) on bad data."""
+        if self.train_set is not None:
+            return
+        from momworld.data.target_cache import SPEC_NAME, TargetCache, cache_folder
+
+        train = self._dataset("train")
+        if (cache_folder(self.folder, self.vocab) / SPEC_NAME).is_file():
+            cache = TargetCache(self.folder, self.vocab, dataset=train)  # checks the samples
+            train, self.has_targets = self._dataset("train", cache), True
+        self.train_set = train
+        no_val = self.config.data.val_fraction == 0  # data.val_fraction=0: no validation
+        self.val_set = [] if no_val else self._dataset("val")
 
     def _loader_kwargs(self) -> dict[str, Any]:
-        from momworld.data.dataset import collate
+        from momworld.data.collate import collate
 
         workers = self.config.train.num_workers
         return dict(collate_fn=collate, num_workers=workers, persistent_workers=workers > 0)
 
+    def _replica(self) -> tuple[int, int]:
+        if self.trainer is None:
+            return 1, 0
+        return self.trainer.world_size, self.trainer.global_rank
+
     def train_dataloader(self) -> ResumableLoader:
         assert self.train_set is not None, "call setup() first"
-        world = self.trainer.world_size if self.trainer is not None else 1
-        rank = self.trainer.global_rank if self.trainer is not None else 0
+        world, rank = self._replica()
         sampler = ShardedEpochSampler(len(self.train_set), shuffle=True,
                                       seed=self.config.train.seed, num_replicas=world, rank=rank)
         # the loader's own generator keeps data loading off the global RNG
@@ -143,8 +159,7 @@ class MomWorldDataModule(L.LightningDataModule):
         assert self.val_set is not None, "call setup() first"
         if len(self.val_set) == 0:
             return []
-        world = self.trainer.world_size if self.trainer is not None else 1
-        rank = self.trainer.global_rank if self.trainer is not None else 0
+        world, rank = self._replica()
         sampler = ShardedEpochSampler(len(self.val_set), shuffle=False, seed=0,
                                       num_replicas=world, rank=rank)
         return DataLoader(self.val_set, batch_size=self.config.train.batch_size,
