@@ -1,8 +1,8 @@
 """Ego vehicle model and oriented-box overlap tests (separating axis theorem) in numpy.
 
-Boxes are given by their corners (..., 4, 2) in the order of `momworld.data.geometry.box_corners`:
-front-left, front-right, rear-right, rear-left. Touching counts as overlapping (closed sets), as
-for shapely's `intersects`.
+Corners (..., 4, 2) follow `momworld.data.geometry.box_corners` (front-left, front-right,
+rear-right, rear-left). Touching counts as overlapping (closed sets), as for shapely's
+`intersects`.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ import numpy as np
 
 from momworld.data.geometry import box_corners
 
-__all__ = ["PACIFICA", "EgoVehicle", "convex_overlap", "ego_corners", "ego_centre",
-           "segment_box_overlap", "box_overlap"]
+__all__ = ["PACIFICA", "EgoVehicle", "box_overlap", "ego_centre", "ego_corners",
+           "ego_half_extents", "front_edge"]
 
 
 @dataclass(frozen=True)
@@ -52,30 +52,37 @@ def ego_corners(poses: np.ndarray, vehicle: EgoVehicle = PACIFICA) -> np.ndarray
     return box_corners(c[..., 0], c[..., 1], poses[..., 2], vehicle.length, vehicle.width)
 
 
-def convex_overlap(poly_a: np.ndarray, poly_b: np.ndarray, axes: np.ndarray) -> np.ndarray:
-    """True where the convex point sets (..., Ka, 2) and (..., Kb, 2) overlap along all
-    candidate separating axes (..., K, 2) (closed intervals: touching overlaps)."""
-    proj_a = np.einsum("...kd,...jd->...kj", axes, poly_a)  # (..., K, Ka)
-    proj_b = np.einsum("...kd,...jd->...kj", axes, poly_b)  # (..., K, Kb)
-    separated = (proj_a.max(-1) < proj_b.min(-1)) | (proj_b.max(-1) < proj_a.min(-1))
-    return ~separated.any(-1)
+def box_overlap(centre_a: np.ndarray, heading_a: np.ndarray, half_a: np.ndarray,
+                centre_b: np.ndarray, heading_b: np.ndarray, half_b: np.ndarray) -> np.ndarray:
+    """Separating-axis test of oriented rectangles, (M,) bool (touching counts as overlap).
+
+    centre (M, 2), heading (M,), half (M, 2) = half length, half width (broadcastable). A zero
+    half extent makes a segment (the test stays exact: the rectangle axes plus the segment's
+    normal are among the four axes). On axis u, the boxes are separated when
+    |d . u| > sum over both boxes of |half_l (e_l . u)| + |half_w (e_w . u)|.
+    """
+    d = centre_b - centre_a
+    ca, sa, cb, sb = np.cos(heading_a), np.sin(heading_a), np.cos(heading_b), np.sin(heading_b)
+    half_a, half_b = np.asarray(half_a, float), np.asarray(half_b, float)
+    la, wa, lb, wb = half_a[..., 0], half_a[..., 1], half_b[..., 0], half_b[..., 1]
+    cos_ab = ca * cb + sa * sb  # e_la . e_lb = e_wa . e_wb
+    sin_ab = ca * sb - sa * cb  # e_la . e_wb' etc. (up to sign, absolute values only)
+    ac, as_ = np.abs(cos_ab), np.abs(sin_ab)
+    overlap = np.abs(d[..., 0] * ca + d[..., 1] * sa) <= la + lb * ac + wb * as_
+    overlap &= np.abs(-d[..., 0] * sa + d[..., 1] * ca) <= wa + lb * as_ + wb * ac
+    overlap &= np.abs(d[..., 0] * cb + d[..., 1] * sb) <= lb + la * ac + wa * as_
+    overlap &= np.abs(-d[..., 0] * sb + d[..., 1] * cb) <= wb + la * as_ + wa * ac
+    return overlap
 
 
-def _box_axes(corners: np.ndarray) -> np.ndarray:
-    """The two edge directions (..., 2, 2) of rectangles (their normals are the same pair)."""
-    return np.stack([corners[..., 1, :] - corners[..., 0, :],
-                     corners[..., 2, :] - corners[..., 1, :]], -2)
+def ego_half_extents(vehicle: EgoVehicle = PACIFICA) -> np.ndarray:
+    """(2,) half length and half width of the ego box."""
+    return np.array([vehicle.length / 2.0, vehicle.width / 2.0])
 
 
-def box_overlap(corners_a: np.ndarray, corners_b: np.ndarray) -> np.ndarray:
-    """Rectangles (..., 4, 2) against rectangles (..., 4, 2) -> (...) bool."""
-    axes = np.concatenate([_box_axes(corners_a), _box_axes(corners_b)], -2)  # (..., 4, 2)
-    return convex_overlap(corners_a, corners_b, axes)
-
-
-def segment_box_overlap(seg: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """Segments (..., 2, 2) against rectangles (..., 4, 2) -> (...) bool."""
-    d = seg[..., 1, :] - seg[..., 0, :]
-    normal = np.stack([-d[..., 1], d[..., 0]], -1)[..., None, :]  # (..., 1, 2)
-    axes = np.concatenate([normal, _box_axes(corners)], -2)  # (..., 3, 2)
-    return convex_overlap(seg, corners, axes)
+def front_edge(poses: np.ndarray, vehicle: EgoVehicle = PACIFICA
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The ego's front edge as a degenerate box: centre (..., 2) and half extents (2,)."""
+    c = poses[..., :2] + vehicle.front * np.stack([np.cos(poses[..., 2]),
+                                                   np.sin(poses[..., 2])], -1)
+    return c, np.array([0.0, vehicle.width / 2.0])

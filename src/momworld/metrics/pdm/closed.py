@@ -1,0 +1,130 @@
+"""PDM-Closed: 15 IDM proposals along the route centreline, the best by PDMS.
+
+PROTOCOLS.md section 2: target speeds 0.2, 0.4, 0.6, 0.8, 1.0 x the speed limit, lateral offsets
+-1, 0, +1 m; IDM with maximum acceleration 1.5 m/s^2, comfortable deceleration 3.0 m/s^2 (also the
+braking limit), time headway 1.5 s and minimum gap 1 m. Leaders: replayed agents whose centre is
+within half a lane of the proposal's path, and the entry of an on-route connector while its light
+is red. Used as a planner and as the EP normaliser of `score_plans`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+from momworld.metrics.pdm.boxes import PACIFICA
+from momworld.metrics.pdm.scene import SIM_DT, PDMScene
+
+__all__ = ["IDMConfig", "closed_reference", "idm_proposals", "pdm_closed_plan"]
+
+
+@dataclass(frozen=True)
+class IDMConfig:
+    speed_fractions: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)
+    lateral_offsets: tuple[float, ...] = (-1.0, 0.0, 1.0)
+    max_accel: float = 1.5
+    decel: float = 3.0
+    headway: float = 1.5
+    min_gap: float = 1.0
+    path_spacing: float = 0.5
+
+
+def _offset_path(scene: PDMScene, offset: float, spacing: float) -> tuple[np.ndarray, ...]:
+    """Path ahead of the ego's projection on the route: xy (P, 2), heading (P,), arc (P,)."""
+    line = scene.route_line
+    s0 = line.project(shapely.Point(0.0, 0.0))
+    s = np.arange(s0, line.length + spacing, spacing).clip(max=line.length)
+    if s.size < 2:
+        s = np.array([max(line.length - spacing, 0.0), line.length])
+    xy = shapely.get_coordinates(shapely.line_interpolate_point(line, s))
+    d = np.gradient(xy, axis=0)
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    xy = xy + offset * np.stack([-np.sin(heading), np.cos(heading)], -1)
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
+    return xy, np.unwrap(heading), arc
+
+
+def _obstacles(scene: PDMScene, xy: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per step: arc position (S, A+C) of the rear of each obstacle on the path and its speed."""
+    path = shapely.LineString(xy)
+    boxes = scene.agent_boxes  # (S, A, 5)
+    pts = shapely.points(boxes[..., :2].reshape(-1, 2))
+    s_pos = shapely.line_locate_point(path, pts).reshape(boxes.shape[:2])
+    lateral = shapely.distance(path, pts).reshape(boxes.shape[:2])
+    on_path = scene.agent_valid & (lateral < PACIFICA.width / 2 + boxes[..., 4] / 2)
+    rear = np.where(on_path, s_pos - boxes[..., 3] / 2, np.inf)
+    speed = scene.agent_speed
+    stops = []
+    for poly in scene.route_connectors:
+        inter = path.intersection(poly)
+        stops.append(path.project(shapely.Point(shapely.get_coordinates(inter)[0]))
+                     if not inter.is_empty else np.inf)
+    red = scene.route_connector_red  # (S, C)
+    stop_rear = np.where(red, np.asarray(stops)[None, :], np.inf)
+    return (np.concatenate([rear, stop_rear], 1),
+            np.concatenate([speed, np.zeros_like(stop_rear)], 1))
+
+
+def _idm_rollout(scene: PDMScene, target: float, rear: np.ndarray, lead_speed: np.ndarray,
+                 cfg: IDMConfig) -> np.ndarray:
+    """Arc positions (S,) of the rear axle under IDM towards `target` m/s."""
+    steps = scene.horizon_steps
+    s, v = 0.0, scene.start.speed
+    out = np.zeros(steps + 1)
+    for k in range(steps):
+        front = s + PACIFICA.front
+        ahead = rear[k] > front - 0.5  # obstacles not yet passed
+        accel = cfg.max_accel * (1.0 - (v / max(target, 0.1)) ** 4)
+        if ahead.any():
+            i = np.argmin(np.where(ahead, rear[k], np.inf))
+            gap = max(rear[k, i] - front, 0.01)
+            dv = v - lead_speed[k, i]
+            desired = cfg.min_gap + v * cfg.headway + v * dv / (2 * np.sqrt(cfg.max_accel
+                                                                             * cfg.decel))
+            accel -= cfg.max_accel * (max(desired, 0.0) / gap) ** 2
+        accel = float(np.clip(accel, -cfg.decel, cfg.max_accel))
+        v = max(v + accel * SIM_DT, 0.0)
+        s += v * SIM_DT
+        out[k + 1] = s
+    return out
+
+
+def idm_proposals(scene: PDMScene, cfg: IDMConfig = IDMConfig()) -> np.ndarray:
+    """(15, H, 3) proposals at 10 Hz (the current pose excluded): offsets x speed fractions."""
+    out = []
+    for offset in cfg.lateral_offsets:
+        xy, heading, arc = _offset_path(scene, offset, cfg.path_spacing)
+        rear, lead_speed = _obstacles(scene, xy, arc)
+        for frac in cfg.speed_fractions:
+            s = _idm_rollout(scene, frac * scene.speed_limit, rear, lead_speed, cfg)[1:]
+            s = np.minimum(s, arc[-1])
+            pose = np.stack([np.interp(s, arc, xy[:, 0]), np.interp(s, arc, xy[:, 1]),
+                             np.interp(s, arc, heading)], -1)
+            out.append(pose)
+    return np.stack(out)  # (15, H, 3)
+
+
+def _select(scene: PDMScene) -> tuple[np.ndarray, float, float]:
+    from momworld.metrics.pdm.scorer import compose, multiplicative, score_raw
+
+    proposals = idm_proposals(scene)
+    raw = score_raw(scene, proposals, SIM_DT)
+    best = int(np.argmax(compose(raw).pdms))
+    v1, v2 = multiplicative(raw)
+    return proposals[best], float(raw.progress[best] * v1[best]), float(raw.progress[best] *
+                                                                         v2[best])
+
+
+def closed_reference(scene: PDMScene) -> tuple[float, float]:
+    """PDM-Closed's progress x multiplicative metrics (v1, v2), cached on the scene."""
+    if "closed" not in scene.cache:
+        scene.cache["closed"] = _select(scene)
+    return scene.cache["closed"][1:]
+
+
+def pdm_closed_plan(pdm_scene: PDMScene) -> np.ndarray:
+    """The PDM-Closed plan (H, 3) at 10 Hz in the ego frame (the current pose excluded)."""
+    closed_reference(pdm_scene)
+    return pdm_scene.cache["closed"][0].copy()

@@ -1,0 +1,136 @@
+"""No at-fault collision (NC) and time to collision (TTC), vectorised over (N candidates,
+S steps, A agents) with a centre-distance prefilter and separating-axis box tests.
+
+At-fault rules (PROTOCOLS.md section 2), checked at the first step the ego touches an agent
+(an agent already hit is ignored afterwards), in this order: ego stopped -> not at fault; the
+agent lies behind (bearing from the ego heading > 150 deg) -> not at fault; the agent is stopped
+or a static object -> at fault; the ego's front edge touches it -> at fault; otherwise a lateral
+hit, at fault only while the ego straddles lanes or is off the drivable area.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from momworld.data.geometry import box_corners, wrap_angle
+from momworld.data.schema import AgentType
+from momworld.metrics.pdm.boxes import PACIFICA, box_overlap, ego_half_extents, front_edge
+from momworld.metrics.pdm.context import MetricValue, ScoringContext
+from momworld.metrics.pdm.scene import SIM_DT, PDMScene
+
+__all__ = ["STOPPED_SPEED", "TTC_TIMES", "agent_corners", "bearing", "collision_pairs",
+           "no_collision", "time_to_collision"]
+
+STOPPED_SPEED = 0.05
+BEHIND_ANGLE = np.deg2rad(150.0)
+AHEAD_ANGLE = np.deg2rad(30.0)
+TTC_TIMES = (0.3, 0.6, 0.9)
+TTC_MIN_SPEED = 5e-3
+_CHUNK = 2048
+
+
+def agent_corners(scene: PDMScene) -> np.ndarray:
+    """(S, A, 4, 2) agent box corners."""
+    b = scene.agent_boxes
+    return box_corners(b[..., 0], b[..., 1], b[..., 2], b[..., 3], b[..., 4])
+
+
+def collision_pairs(centre: np.ndarray, heading: np.ndarray, scene: PDMScene, shift: int,
+                    active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Indices (n, k, a) where the ego box (centre (N, K, 2), heading (N, K)) of candidate n at
+    step k overlaps agent a at step k + shift; only where `active` (N, K)."""
+    k_len = centre.shape[1]
+    boxes = scene.agent_boxes[shift:shift + k_len]  # (K, A, 5)
+    valid = scene.agent_valid[shift:shift + k_len]
+    reach = PACIFICA.half_diagonal + 0.5 * np.hypot(boxes[..., 3], boxes[..., 4])  # (K, A)
+    reach2 = np.where(valid, reach ** 2, -1.0).astype(np.float32)
+    ax, ay = boxes[..., 0].astype(np.float32), boxes[..., 1].astype(np.float32)
+    found = []
+    for lo in range(0, centre.shape[0], _CHUNK):
+        c = centre[lo:lo + _CHUNK].astype(np.float32)
+        d2 = (c[:, :, None, 0] - ax) ** 2 + (c[:, :, None, 1] - ay) ** 2  # (n, K, A)
+        close = (d2 <= reach2) & active[lo:lo + _CHUNK, :, None]
+        n, k, a = np.nonzero(close)
+        found.append((n + lo, k, a))
+    n, k, a = (np.concatenate(x) for x in zip(*found))
+    if n.size == 0:
+        return n, k, a
+    b = boxes[k, a]  # (M, 5)
+    hit = box_overlap(centre[n, k], heading[n, k], ego_half_extents(), b[:, :2], b[:, 2],
+                      b[:, 3:5] / 2.0)
+    return n[hit], k[hit], a[hit]
+
+
+def bearing(from_xy: np.ndarray, heading: np.ndarray, to_xy: np.ndarray) -> np.ndarray:
+    """|angle| between `heading` and the direction from `from_xy` to `to_xy` (M,)."""
+    d = to_xy - from_xy
+    return np.abs(wrap_angle(np.arctan2(d[..., 1], d[..., 0]) - heading))
+
+
+def no_collision(ctx: ScoringContext) -> tuple[MetricValue, np.ndarray]:
+    """NC in {0, 0.5, 1} (N,) and the first step each agent is hit (N, A) (S where never)."""
+    scene, r = ctx.scene, ctx.rollout
+    n_cand, s_len = ctx.centre.shape[:2]
+    n, k, a = collision_pairs(ctx.centre, r.poses[..., 2], scene, 0,
+                              np.ones((n_cand, s_len), bool))
+    first_hit = np.full((n_cand, scene.num_agents), s_len, np.int64)
+    np.minimum.at(first_hit, (n, a), k)
+    first = first_hit[n, a] == k
+    n, k, a = n[first], k[first], a[first]
+    values = np.ones(n_cand)
+    if n.size:
+        values_at = _at_fault_penalty(ctx, n, k, a)
+        np.minimum.at(values, n, values_at)
+    return MetricValue(values, np.ones(n_cand, bool)), first_hit
+
+
+def _at_fault_penalty(ctx: ScoringContext, n: np.ndarray, k: np.ndarray, a: np.ndarray
+                      ) -> np.ndarray:
+    """Penalty (M,) of the first contact (n, k, a): 1 not at fault, 0.5 static object, else 0."""
+    scene = ctx.scene
+    heading = ctx.rollout.poses[n, k, 2]
+    ego_stopped = ctx.rollout.speed[n, k] <= STOPPED_SPEED
+    behind = bearing(ctx.centre[n, k], heading, scene.agent_boxes[k, a, :2]) > BEHIND_ANGLE
+    static = scene.agent_types[a] == int(AgentType.STATIC)
+    agent_stopped = static | (scene.agent_speed[k, a] <= STOPPED_SPEED)
+    edge_centre, edge_half = front_edge(ctx.rollout.poses[n, k])
+    b = scene.agent_boxes[k, a]
+    front = box_overlap(edge_centre, heading, edge_half, b[:, :2], b[:, 2], b[:, 3:5] / 2.0)
+    fault = ~ego_stopped & ~behind & (agent_stopped | front)
+    lateral = ~ego_stopped & ~behind & ~agent_stopped & ~front
+    if lateral.any():
+        li = np.nonzero(lateral)[0]
+        fault[li] = ctx.straddling(n[li], k[li]) | ~ctx.on_drivable[n[li], k[li]]
+    return np.where(fault, np.where(static, 0.5, 0.0), 1.0)
+
+
+def time_to_collision(ctx: ScoringContext, first_hit: np.ndarray) -> MetricValue:
+    """TTC in {0, 1} (N,): the ego box pushed ahead at its speed by 0.3, 0.6, 0.9 s against the
+    agents at that time; agents already hit are ignored; skipped below 5e-3 m/s."""
+    scene, r = ctx.scene, ctx.rollout
+    n_cand, s_len = ctx.centre.shape[:2]
+    ttc = np.ones(n_cand)
+    heading = r.poses[..., 2]
+    direction = np.stack([np.cos(heading), np.sin(heading)], -1)  # (N, S, 2)
+    for lookahead in TTC_TIMES:
+        m = int(round(lookahead / SIM_DT))
+        k_len = s_len - m
+        if k_len <= 0:
+            continue
+        offset = (r.speed[:, :k_len] * lookahead)[..., None] * direction[:, :k_len]
+        centre = ctx.centre[:, :k_len] + offset
+        active = (r.speed[:, :k_len] >= TTC_MIN_SPEED) & (ttc[:, None] > 0)
+        n, k, a = collision_pairs(centre, heading[:, :k_len], scene, m, active)
+        keep = first_hit[n, a] > k
+        n, k, a = n[keep], k[keep], a[keep]
+        if n.size == 0:
+            continue
+        ang = bearing(centre[n, k], heading[n, k], scene.agent_boxes[k + m, a, :2])
+        bad = ang < AHEAD_ANGLE
+        side = ~bad & (ang <= BEHIND_ANGLE)
+        if side.any():
+            si = np.nonzero(side)[0]
+            bad[si] = (ctx.straddling(n[si], k[si]) | ~ctx.on_drivable[n[si], k[si]]
+                       | ctx.in_junction[n[si], k[si]])
+        ttc[n[bad]] = 0.0
+    return MetricValue(ttc, np.ones(n_cand, bool))

@@ -1,0 +1,90 @@
+"""Vectorised map queries of a `PDMScene`: shapely 2 predicates on prepared geometries over all
+query points at once, with numpy bounding-box prefilters. The results are exactly those of the
+same shapely predicates asked one point or one polygon at a time (see `reference.py`).
+Points on a polygon's boundary count as inside (`intersects`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from momworld.metrics.pdm.scene import PDMScene
+
+__all__ = ["corners_on_drivable", "in_area", "near_centreline", "route_progress",
+           "straddles_lanes", "touches_red_connector"]
+
+
+def in_area(geom, xy: np.ndarray) -> np.ndarray:
+    """(...) bool: points (..., 2) in (or on) the geometry."""
+    if geom.is_empty:
+        return np.zeros(xy.shape[:-1], bool)
+    return shapely.intersects_xy(geom, xy[..., 0], xy[..., 1])
+
+
+def corners_on_drivable(scene: PDMScene, corners: np.ndarray) -> np.ndarray:
+    """(...) bool: all 4 corners (..., 4, 2) on the drivable area."""
+    return in_area(scene.drivable, corners).all(-1)
+
+
+def _box_in_bounds(corners: np.ndarray, bounds: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    lo, hi = corners.min(-2), corners.max(-2)  # (M, 2)
+    return ((hi[:, 0] >= bounds[0] - margin) & (lo[:, 0] <= bounds[2] + margin)
+            & (hi[:, 1] >= bounds[1] - margin) & (lo[:, 1] <= bounds[3] + margin))
+
+
+def straddles_lanes(scene: PDMScene, corners: np.ndarray) -> np.ndarray:
+    """(M,) bool: the corners (M, 4, 2) of a box lie in more than one (non-connector) lane."""
+    count = np.zeros(corners.shape[0], np.int64)
+    for poly, bounds in zip(scene.lane_polygons, scene.lane_bounds):
+        idx = np.nonzero(_box_in_bounds(corners, bounds))[0]
+        if idx.size:
+            count[idx] += in_area(poly, corners[idx]).any(-1)
+    return count > 1
+
+
+def _segment_distance(xy: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """(M,) distance from points (M, 2) to the polyline (P, 2)."""
+    a, b = line[:-1], line[1:]  # (P-1, 2)
+    ab = b - a
+    ap = xy[:, None, :] - a[None]  # (M, P-1, 2)
+    t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    d = ap - t[..., None] * ab
+    return np.sqrt((d * d).sum(-1)).min(-1)
+
+
+def near_centreline(scene: PDMScene, xy: np.ndarray, tol: float = 0.5) -> np.ndarray:
+    """(M,) bool: points (M, 2) within `tol` m of some lane centreline."""
+    near = np.zeros(xy.shape[0], bool)
+    for line in scene.lane_centerlines:
+        lo, hi = line.min(0) - tol, line.max(0) + tol
+        idx = np.nonzero(~near & (xy >= lo).all(-1) & (xy <= hi).all(-1))[0]
+        if idx.size:
+            near[idx] = _segment_distance(xy[idx], line) <= tol
+    return near
+
+
+def touches_red_connector(scene: PDMScene, corners: np.ndarray) -> np.ndarray:
+    """(N,) bool: at some step the ego box (N, S, 4, 2) touches an on-route connector whose light
+    is red at that step."""
+    n, s = corners.shape[:2]
+    hit = np.zeros(n, bool)
+    flat = corners.reshape(n * s, 4, 2)  # (N*S, 4, 2)
+    for c, poly in enumerate(scene.route_connectors):
+        red = np.repeat(scene.route_connector_red[:s, c][None], n, 0).reshape(-1)  # (N*S,)
+        if not red.any():
+            continue
+        idx = np.nonzero(red & _box_in_bounds(flat, np.asarray(poly.bounds)))[0]
+        if idx.size:
+            boxes = shapely.polygons(flat[idx])
+            touched = shapely.intersects(poly, boxes)
+            hit[idx[touched] // s] = True
+    return hit
+
+
+def route_progress(scene: PDMScene, start_xy: np.ndarray, end_xy: np.ndarray) -> np.ndarray:
+    """(N,) progress along the route centreline from start (N, 2) to end (N, 2), floored at 0."""
+    line = scene.route_line
+    s0 = shapely.line_locate_point(line, shapely.points(start_xy))
+    s1 = shapely.line_locate_point(line, shapely.points(end_xy))
+    return np.maximum(s1 - s0, 0.0)

@@ -1,0 +1,241 @@
+"""PDMScene: one log step of a `Scene` prepared for the PDM-style scorer.
+
+Everything is in the ego frame at step t (x forward, y left, origin at the logged ego pose, which
+is taken as the rear-axle reference of the ego model). Other agents are replayed from the log
+(non-reactive), interpolated to 10 Hz over the scoring horizon. Map geometry is kept as shapely
+polygons (prepared for vectorised point queries) plus numpy bounds for cheap prefilters.
+
+On-route lanes: the route's lanes and connectors plus every lane sharing an `edge_id` with a route
+lane (the lanes of the same road, the "roadblock"), so a lane change is still on route.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import shapely
+
+from momworld.data.geometry import pose_to_local, to_local, vector_to_local, wrap_angle
+from momworld.data.schema import AgentIndex, EgoIndex, LightState, Scene
+
+__all__ = ["EgoStart", "PDMScene", "build_pdm_scene", "sample_ego", "SIM_DT"]
+
+SIM_DT = 0.1  # the scorer's simulation step (10 Hz)
+PAST_SECONDS = 1.5  # history used by history comfort (HC)
+PREVIOUS_PLAN_SECONDS = 0.5  # extended comfort (EC) compares with the plan made this long ago
+
+
+@dataclass(frozen=True)
+class EgoStart:
+    """Ego's dynamic state at the start of a simulation (speed m/s, accel m/s^2, yaw rate rad/s)."""
+
+    speed: float
+    accel: float
+    yaw_rate: float
+
+
+@dataclass
+class PDMScene:
+    """A scene at one step, ready for scoring. Shapes: H = horizon steps (40), A agents, L lanes,
+    C on-route connectors.
+
+    agent_boxes: (H+1, A, 5) x, y, heading, length, width; agent_velocity (H+1, A, 2);
+    agent_valid (H+1, A); agent_types (A,) `AgentType`.
+    lane_polygons / lane_centerlines: L non-connector lanes (all directions); lane_bounds (L, 4).
+    drivable, route_area, junction_area: prepared shapely geometries (junction may be empty).
+    route_connectors: C polygons; route_connector_red: (H+1, C) bool.
+    route_line: shapely LineString of the route centreline (for progress).
+    past_states: (P, 4) x, y, heading, speed of the logged past at 10 Hz ending at t (P <= 16).
+    human_plan: (H, 3) logged future rear-axle poses, or None if the log ends before the horizon.
+    previous_start: ego state and pose (3,) in the current frame at t - 0.5 s, or None.
+    """
+
+    horizon_steps: int
+    start: EgoStart
+    agent_boxes: np.ndarray
+    agent_velocity: np.ndarray
+    agent_valid: np.ndarray
+    agent_types: np.ndarray
+    lane_polygons: list
+    lane_centerlines: list[np.ndarray]
+    lane_bounds: np.ndarray
+    drivable: object
+    route_area: object
+    junction_area: object
+    route_connectors: list
+    route_connector_red: np.ndarray
+    route_line: object
+    speed_limit: float
+    past_states: np.ndarray
+    human_plan: np.ndarray | None
+    previous_start: EgoStart | None
+    scene_id: str = ""
+    cache: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def num_agents(self) -> int:
+        return self.agent_boxes.shape[1]
+
+    @property
+    def agent_speed(self) -> np.ndarray:  # (H+1, A)
+        return np.hypot(self.agent_velocity[..., 0], self.agent_velocity[..., 1])
+
+
+def _interp_index(scene: Scene, times: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Log indices i0, i1 (M,), weights w (M,) for times (seconds from log start), inside (M,)."""
+    f = times / scene.dt
+    i0 = np.floor(f + 1e-9).astype(int)
+    w = np.clip(f - i0, 0.0, 1.0)
+    w[w < 1e-9] = 0.0
+    i1 = np.where(w > 0, i0 + 1, i0)
+    inside = (i0 >= 0) & (i1 < scene.num_steps)
+    return np.clip(i0, 0, scene.num_steps - 1), np.clip(i1, 0, scene.num_steps - 1), w, inside
+
+
+def _lerp_states(a: np.ndarray, b: np.ndarray, w: np.ndarray, heading: int) -> np.ndarray:
+    w = w.reshape(w.shape + (1,) * (a.ndim - w.ndim))
+    out = a + w * (b - a)
+    dh = wrap_angle(b[..., heading] - a[..., heading])
+    out[..., heading] = wrap_angle(a[..., heading] + w[..., 0] * dh)
+    return out
+
+
+def sample_ego(scene: Scene, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ego states (M, 8) at `times` (seconds from log start), linear interpolation; inside (M,)."""
+    i0, i1, w, inside = _interp_index(scene, times)
+    s = scene.ego.states
+    return _lerp_states(s[i0], s[i1], w, EgoIndex.HEADING), inside
+
+
+def _ego_start(state: np.ndarray) -> EgoStart:
+    h = state[EgoIndex.HEADING]
+    speed = float(np.hypot(state[EgoIndex.VX], state[EgoIndex.VY]))
+    accel = float(np.cos(h) * state[EgoIndex.AX] + np.sin(h) * state[EgoIndex.AY])
+    return EgoStart(speed, accel, float(state[EgoIndex.YAW_RATE]))
+
+
+def _polygon(lane) -> shapely.Polygon:
+    ring = np.concatenate([lane.left_boundary, lane.right_boundary[::-1]], 0)
+    poly = shapely.Polygon(ring)
+    return poly if poly.is_valid else shapely.make_valid(poly).buffer(0)
+
+
+def _agents(scene: Scene, t: int, times: np.ndarray, origin: np.ndarray):
+    alive = scene.agents.valid[t]
+    i0, i1, w, inside = _interp_index(scene, times)
+    st = scene.agents.states[:, alive]  # (T, A, 7)
+    va = scene.agents.valid[:, alive]
+    states = _lerp_states(st[i0], st[i1], w, AgentIndex.HEADING)  # (H+1, A, 7)
+    valid = va[i0] & va[i1] & inside[:, None]
+    poses = pose_to_local(states[..., :3], origin)
+    vel = vector_to_local(states[..., AgentIndex.VX:AgentIndex.VY + 1], origin)
+    boxes = np.concatenate([poses, states[..., AgentIndex.LENGTH:AgentIndex.WIDTH + 1]], -1)
+    boxes[~valid] = 0.0
+    vel[~valid] = 0.0
+    return boxes, vel, valid, scene.agents.types[alive].astype(np.int64)
+
+
+def _route_geometry(scene: Scene, origin: np.ndarray):
+    m = scene.map
+    lanes, conns = m.lane_index, m.connector_index
+    route_edges = {m.lanes[lanes[r]].edge_id for r in scene.route if r in lanes} - {""}
+    on_route = [ln for ln in m.lanes if ln.id in scene.route or ln.edge_id in route_edges]
+    route_conn_idx = [conns[r] for r in scene.route if r in conns]
+    line = np.concatenate([(m.lanes[lanes[r]] if r in lanes else m.connectors[conns[r]])
+                           .centerline for r in scene.route], 0)
+    keep = np.r_[True, np.linalg.norm(np.diff(line, axis=0), axis=1) > 1e-6]
+    route_line = shapely.LineString(to_local(line[keep], origin))
+    return on_route, route_conn_idx, route_line
+
+
+def _local_lane(lane, origin):
+    return replace(lane, centerline=to_local(lane.centerline, origin),
+                   left_boundary=to_local(lane.left_boundary, origin),
+                   right_boundary=to_local(lane.right_boundary, origin))
+
+
+def _prepared_union(polys: list) -> object:
+    geom = shapely.union_all(polys) if polys else shapely.Polygon()
+    shapely.prepare(geom)
+    return geom
+
+
+def build_pdm_scene(scene: Scene, t: int, horizon: float = 4.0) -> PDMScene:
+    """Prepare `scene` at log step `t` for scoring plans over `horizon` seconds (at 10 Hz).
+
+    Raises ValueError if t is outside the log, or the map has no lanes or the route is empty
+    (the scorer needs a drivable area and a route centreline for progress).
+    """
+    if not 0 <= t < scene.num_steps:
+        raise ValueError(f"t={t}: outside the scene log of {scene.num_steps} steps")
+    if not scene.map.lanes and not scene.map.connectors:
+        raise ValueError(f"scene {scene.metadata.scene_id}: map has no lanes; the PDM scorer "
+                         "needs a drivable area")
+    if not scene.route:
+        raise ValueError(f"scene {scene.metadata.scene_id}: empty route; the PDM scorer needs a "
+                         "route centreline for ego progress")
+    steps = int(round(horizon / SIM_DT))
+    origin = scene.ego.states[t, :3].copy()
+    t0 = t * scene.dt
+    times = t0 + SIM_DT * np.arange(steps + 1)
+    boxes, vel, valid, types = _agents(scene, t, times, origin)
+
+    m = scene.map
+    local_lanes = [_local_lane(ln, origin) for ln in m.lanes]
+    local_conns = [_local_lane(c, origin) for c in m.connectors]
+    lane_polys = [_polygon(ln) for ln in local_lanes]
+    conn_polys = [_polygon(c) for c in local_conns]
+    junction_polys = [shapely.Polygon(to_local(j.polygon, origin)) for j in m.junctions]
+    on_route, route_conn_idx, route_line = _route_geometry(scene, origin)
+    route_ids = {ln.id for ln in on_route}
+    route_polys = [p for ln, p in zip(m.lanes, lane_polys) if ln.id in route_ids]
+    route_polys += [conn_polys[i] for i in route_conn_idx]
+    for p in lane_polys + conn_polys:
+        shapely.prepare(p)
+
+    i0, i1, w, inside = _interp_index(scene, times)
+    red = (scene.light_states[:, route_conn_idx] == int(LightState.RED))
+    red_steps = (red[i0] | red[i1]) & inside[:, None]  # (H+1, C)
+
+    ego_now = scene.ego.states[t]
+    lane_here = shapely.STRtree(lane_polys).query(shapely.Point(0.0, 0.0), "intersects")
+    limit = (min(m.lanes[i].speed_limit for i in lane_here) if len(lane_here)
+             else min(ln.speed_limit for ln in (m.lanes or m.connectors)))
+    return PDMScene(
+        horizon_steps=steps, start=_ego_start(ego_now),
+        agent_boxes=boxes, agent_velocity=vel, agent_valid=valid, agent_types=types,
+        lane_polygons=lane_polys, lane_centerlines=[ln.centerline for ln in local_lanes],
+        lane_bounds=np.array([p.bounds for p in lane_polys]).reshape(-1, 4),
+        drivable=_prepared_union(lane_polys + conn_polys + junction_polys),
+        route_area=_prepared_union(route_polys), junction_area=_prepared_union(junction_polys),
+        route_connectors=[conn_polys[i] for i in route_conn_idx], route_connector_red=red_steps,
+        route_line=route_line, speed_limit=float(limit),
+        past_states=_past(scene, t, origin), human_plan=_human(scene, t, times, origin),
+        previous_start=_previous(scene, t), scene_id=scene.metadata.scene_id,
+    )
+
+
+def _past(scene: Scene, t: int, origin: np.ndarray) -> np.ndarray:
+    t0 = t * scene.dt
+    n = int(round(min(PAST_SECONDS, t0) / SIM_DT + 1e-9))
+    times = t0 - SIM_DT * np.arange(n, -1, -1)
+    st, _ = sample_ego(scene, np.maximum(times, 0.0))
+    poses = pose_to_local(st[:, :3], origin)
+    speed = np.hypot(st[:, EgoIndex.VX], st[:, EgoIndex.VY])
+    return np.concatenate([poses, speed[:, None]], -1)
+
+
+def _human(scene: Scene, t: int, times: np.ndarray, origin: np.ndarray) -> np.ndarray | None:
+    st, inside = sample_ego(scene, times[1:])
+    if not inside.all():
+        return None
+    return pose_to_local(st[:, :3], origin)
+
+
+def _previous(scene: Scene, t: int) -> EgoStart | None:
+    tp = t * scene.dt - PREVIOUS_PLAN_SECONDS
+    if tp < -1e-9:
+        return None
+    st, _ = sample_ego(scene, np.array([max(tp, 0.0)]))
+    return _ego_start(st[0])

@@ -1,0 +1,162 @@
+"""`score_plans`: simulate candidate plans in a `PDMScene` and compute every sub-metric, PDMS and
+EPDMS, vectorised over candidates. PROTOCOLS.md sections 2-3."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from momworld.data.batch import SubScore
+from momworld.metrics.pdm import submetrics as sm
+from momworld.metrics.pdm.context import MetricValue, make_context
+from momworld.metrics.pdm.pdms import apply_human_filter, epdms, pdms
+from momworld.metrics.pdm.scene import SIM_DT, PDMScene
+from momworld.metrics.pdm.tracker import Rollout, track_plans
+
+__all__ = ["PDMResult", "RawScores", "check_plans", "compose", "score_plans", "score_raw"]
+
+METRICS = ("nc", "dac", "ttc", "c", "ddc", "tlc", "lk", "hc", "ec")
+
+
+@dataclass
+class PDMResult:
+    """Scores of N candidates. Sub-metrics (N,): nc, dac, ttc, c, ep (v2 normaliser: progress x
+    NC x DAC x DDC x TLC), ep_v1 (v1 normaliser: progress x NC x DAC), ddc, tlc, lk, hc, ec;
+    progress (N,) raw metres; pdms (with ep_v1), epdms (with ep) (N,); valid: name -> (N,) bool
+    (False: not computable, value 1); trajectory (N, H+1, 3) simulated rear-axle poses."""
+
+    nc: np.ndarray
+    dac: np.ndarray
+    ttc: np.ndarray
+    c: np.ndarray
+    ep: np.ndarray
+    ep_v1: np.ndarray
+    ddc: np.ndarray
+    tlc: np.ndarray
+    lk: np.ndarray
+    hc: np.ndarray
+    ec: np.ndarray
+    progress: np.ndarray
+    pdms: np.ndarray
+    epdms: np.ndarray
+    valid: dict[str, np.ndarray]
+    trajectory: np.ndarray
+
+    def subscores(self) -> np.ndarray:
+        """(N, 7) float32 in `SubScore` order (NC, DAC, TTC, EP, DDC, LK, TLC)."""
+        cols = {SubScore.NC: self.nc, SubScore.DAC: self.dac, SubScore.TTC: self.ttc,
+                SubScore.EP: self.ep, SubScore.DDC: self.ddc, SubScore.LK: self.lk,
+                SubScore.TLC: self.tlc}
+        return np.stack([cols[s] for s in SubScore], -1).astype(np.float32)
+
+
+@dataclass
+class RawScores:
+    """Sub-metrics before EP normalisation: metrics name -> MetricValue, progress (N,)."""
+
+    metrics: dict[str, MetricValue]
+    progress: np.ndarray
+    rollout: Rollout
+
+
+def check_plans(plans: np.ndarray, interval: float, steps: int, name: str = "plans"
+                ) -> np.ndarray:
+    """Validate (N, T, 3) plans covering `steps` x 0.1 s; returns float64. ValueError if not."""
+    plans = np.asarray(plans)
+    if plans.ndim == 2:
+        plans = plans[None]
+    if plans.ndim != 3 or plans.shape[-1] != 3 or plans.shape[0] == 0:
+        raise ValueError(f"{name}: expected shape (N, T, 3) = (x, y, heading), got {plans.shape}")
+    if not interval > 0:
+        raise ValueError(f"{name}: interval must be positive, got {interval}")
+    if not np.isfinite(plans).all():
+        bad = np.unique(np.nonzero(~np.isfinite(plans))[0])
+        raise ValueError(f"{name}: NaN or inf in {bad.size} plan(s), first index {bad[0]}")
+    need = int(np.ceil(steps * SIM_DT / interval - 1e-9))
+    if plans.shape[1] < need:
+        raise ValueError(f"{name}: {plans.shape[1]} waypoints at {interval} s cover "
+                         f"{plans.shape[1] * interval:.2f} s; the scorer needs {need} "
+                         f"({steps * SIM_DT:.1f} s)")
+    return plans.astype(np.float64)
+
+
+def score_raw(scene: PDMScene, plans: np.ndarray, interval: float,
+              previous: Rollout | None = None) -> RawScores:
+    """Simulate checked plans (N, T, 3) and compute every sub-metric except EP."""
+    rollout = track_plans(plans, interval, scene.horizon_steps, scene.start)
+    ctx = make_context(scene, rollout)
+    nc, first_hit = sm.no_collision(ctx)
+    metrics = {
+        "nc": nc, "dac": sm.drivable_area_compliance(ctx),
+        "ttc": sm.time_to_collision(ctx, first_hit), "c": sm.comfort(ctx),
+        "ddc": sm.driving_direction_compliance(ctx), "tlc": sm.traffic_light_compliance(ctx),
+        "lk": sm.lane_keeping(ctx), "hc": sm.history_comfort(ctx),
+        "ec": sm.extended_comfort(ctx, previous),
+    }
+    return RawScores(metrics, sm.ego_progress(ctx), rollout)
+
+
+def multiplicative(raw: RawScores) -> tuple[np.ndarray, np.ndarray]:
+    """(v1, v2) products (N,): NC x DAC and NC x DAC x DDC x TLC."""
+    m = {k: v.values for k, v in raw.metrics.items()}
+    v1 = m["nc"] * m["dac"]
+    return v1, v1 * m["ddc"] * m["tlc"]
+
+
+def compose(raw: RawScores, reference: tuple[float, float] = (0.0, 0.0),
+            human: dict[str, float] | None = None) -> PDMResult:
+    """EP with the normaliser (reference = PDM-Closed's weighted progress, v1 and v2), the human
+    filter (if `human` metrics are given) and PDMS / EPDMS."""
+    mult_v1, mult_v2 = multiplicative(raw)
+    ep_v1 = sm.ego_progress_score(raw.progress, mult_v1, reference[0], v1=True)
+    ep = sm.ego_progress_score(raw.progress, mult_v2, reference[1])
+    values = {k: v.values for k, v in raw.metrics.items()} | {"ep": ep.values,
+                                                              "ep_v1": ep_v1.values}
+    if human is not None:
+        values = apply_human_filter(values, human)
+        values["ep_v1"] = values["ep"] if human.get("ep") == 0.0 else values["ep_v1"]
+    valid = {k: v.valid for k, v in raw.metrics.items()} | {"ep": ep.valid, "ep_v1": ep.valid}
+    v = values
+    return PDMResult(
+        **{k: v[k] for k in METRICS}, ep=v["ep"], ep_v1=v["ep_v1"], progress=raw.progress,
+        pdms=pdms(v["nc"], v["dac"], v["ep_v1"], v["ttc"], v["c"]),
+        epdms=epdms(v["nc"], v["dac"], v["ddc"], v["tlc"], v["ep"], v["ttc"], v["lk"], v["hc"],
+                    v["ec"]),
+        valid=valid, trajectory=raw.rollout.poses)
+
+
+def _previous_rollout(scene: PDMScene, previous_plan, interval: float) -> Rollout | None:
+    if previous_plan is None:
+        return None
+    if scene.previous_start is None:
+        raise ValueError("previous_plan: the log has no state 0.5 s before this step, so "
+                         "extended comfort cannot be computed; pass previous_plan=None")
+    prev = check_plans(previous_plan, interval, scene.horizon_steps, "previous_plan")
+    return track_plans(prev, interval, scene.horizon_steps, scene.previous_start)
+
+
+def score_plans(pdm_scene: PDMScene, plans: np.ndarray, interval: float, *,
+                previous_plan: np.ndarray | None = None, human_filter: bool = False
+                ) -> PDMResult:
+    """Score candidate plans (N, T, 3) in the ego frame at t, sampled every `interval` s starting
+    at `interval` (the current pose (0, 0, 0) is implicit); only the first 4 s are used.
+
+    previous_plan: (T, 3) or (N, T, 3), the plan(s) made 0.5 s earlier, in the ego frame of that
+    time, same interval, for EC. human_filter: apply the human filter (needs the logged future).
+    EP is normalised by the best weighted progress among these plans and PDM-Closed.
+    """
+    from momworld.metrics.pdm.closed import closed_reference
+
+    plans = check_plans(plans, interval, pdm_scene.horizon_steps)
+    raw = score_raw(pdm_scene, plans, interval,
+                    _previous_rollout(pdm_scene, previous_plan, interval))
+    reference = closed_reference(pdm_scene)
+    human = None
+    if human_filter:
+        if pdm_scene.human_plan is None:
+            raise ValueError("human_filter: the log ends before the scoring horizon, so the "
+                             "human future cannot be scored; use human_filter=False")
+        h = compose(score_raw(pdm_scene, pdm_scene.human_plan[None], SIM_DT), reference)
+        human = {k: float(getattr(h, k)[0]) for k in METRICS + ("ep",)}
+    return compose(raw, reference, human)

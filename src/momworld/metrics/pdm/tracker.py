@@ -1,0 +1,201 @@
+"""Plan interpolation and an LQR tracker on the kinematic bicycle model, batched over candidates.
+
+PROTOCOLS.md section 2: the plan is interpolated to 10 Hz, reference velocity and curvature
+profiles are fitted by regularised least squares, and an LQR controller (longitudinal on speed,
+lateral on lateral error / heading error / steering angle) drives a kinematic bicycle (rear-axle
+reference, explicit Euler at 0.1 s, no lateral slip) with first-order command lags.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from momworld.data.geometry import wrap_angle
+from momworld.metrics.pdm.boxes import PACIFICA
+from momworld.metrics.pdm.scene import SIM_DT, EgoStart
+
+__all__ = ["Rollout", "TrackerConfig", "fit_profiles", "interpolate_plans", "simulate",
+           "track_plans"]
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    dt: float = SIM_DT
+    tracking_horizon: int = 10
+    q_longitudinal: float = 10.0
+    r_longitudinal: float = 1.0
+    q_lateral: tuple[float, float, float] = (1.0, 10.0, 0.0)
+    r_lateral: float = 1.0
+    jerk_penalty: float = 1e-4
+    curvature_rate_penalty: float = 1e-2
+    stopping_speed: float = 0.2
+    stopping_gain: float = 0.5
+    max_steering: float = np.pi / 3
+    accel_time_constant: float = 0.2
+    steering_time_constant: float = 0.05
+    wheelbase: float = PACIFICA.wheelbase
+
+
+@dataclass
+class Rollout:
+    """Simulated ego states, S = H + 1 states including the current one.
+
+    poses: (N, S, 3) rear axle x, y, heading; speed, accel, steering, yaw_rate: (N, S).
+    """
+
+    poses: np.ndarray
+    speed: np.ndarray
+    accel: np.ndarray
+    steering: np.ndarray
+    yaw_rate: np.ndarray
+
+
+def interpolate_plans(plans: np.ndarray, interval: float, steps: int, dt: float = SIM_DT
+                      ) -> np.ndarray:
+    """Plans (N, T, 3) sampled at `interval` s starting at `interval` -> (N, steps+1, 3) at `dt`,
+    with the current pose (0, 0, 0) prepended; linear in x, y and unwrapped heading."""
+    n, t_len, _ = plans.shape
+    full = np.concatenate([np.zeros((n, 1, 3)), plans.astype(np.float64)], 1)  # (N, T+1, 3)
+    full[..., 2] = np.unwrap(full[..., 2], axis=1)
+    f = np.arange(steps + 1) * dt / interval
+    i0 = np.minimum(np.floor(f + 1e-9).astype(int), t_len - 1)
+    w = (f - i0)[None, :, None]
+    out = full[:, i0] * (1.0 - w) + full[:, i0 + 1] * w  # (N, steps+1, 3)
+    return out
+
+
+def _integration_matrix(n: int, dt: float) -> np.ndarray:
+    """(n, n): row k maps [x0, rate_0..rate_{n-2}] to x0 + dt * sum_{j<k} rate_j."""
+    a = np.zeros((n, n))
+    a[:, 0] = 1.0
+    a[:, 1:] = dt * np.tril(np.ones((n, n - 1)), -1)
+    return a
+
+
+def fit_profiles(ref: np.ndarray, cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Reference speed and curvature (N, S) from reference poses (N, S, 3).
+
+    Speed: v = A z, z = [v0, a_0..a_{S-3}], minimising |A z - v_fd|^2 + lambda_j |D a / dt|^2.
+    Curvature: dtheta_k = v_k dt kappa_k, kappa = A y, minimising the residual plus
+    lambda_k |kappa_dot|^2 (regularised least squares, penalties from `cfg`).
+    """
+    dt, n = cfg.dt, ref.shape[1] - 1
+    d = np.diff(ref[..., :2], axis=1)  # (N, n, 2)
+    h = ref[:, :-1, 2]
+    v_fd = (d[..., 0] * np.cos(h) + d[..., 1] * np.sin(h)) / dt  # (N, n)
+    a = _integration_matrix(n, dt)
+    diff = np.diff(np.eye(n - 1), axis=0) / dt  # (n-2, n-1) jerk from accelerations
+    pen = np.zeros((n, n))
+    pen[1:, 1:] = cfg.jerk_penalty * diff.T @ diff
+    solve_v = np.linalg.solve(a.T @ a + pen, a.T)  # (n, n)
+    z = v_fd @ solve_v.T  # (N, n)
+    speed = z @ a.T  # (N, n) speeds at states 0..n-1
+    speed = np.concatenate([speed, speed[:, -1:] + dt * z[:, -1:]], 1)  # (N, n+1)
+
+    dtheta = wrap_angle(np.diff(ref[..., 2], axis=1))  # (N, n)
+    weights = (speed[:, :-1] * dt) ** 2  # (N, n)
+    outer = np.einsum("ki,kj->kij", a, a).reshape(n, n * n)
+    lhs = (weights @ outer).reshape(-1, n, n)  # (N, n, n)
+    reg = np.full(n, cfg.curvature_rate_penalty)
+    reg[0] = 1e-6
+    lhs += np.diag(reg)
+    rhs = (dtheta * speed[:, :-1] * dt) @ a  # (N, n)
+    y = np.linalg.solve(lhs, rhs[..., None])[..., 0]
+    kappa = y @ a.T  # (N, n)
+    return speed, np.concatenate([kappa, kappa[:, -1:]], 1)
+
+
+def lateral_gains(v_ref: np.ndarray, k_ref: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
+    """Horizon response coefficients (7, N, S-1) of the lateral error dynamics for every start
+    step k: e' = [v e_h, v (delta / L - kappa), u] propagated `tracking_horizon` steps with a
+    constant steering rate u (explicit Euler, reference speed and curvature of steps k..k+H-1).
+
+    With vd_j = v_j dt, C1_j = sum_{i<j} vd_i, C2_j = sum_{i<j} i vd_i, C3_j = sum_{i<j} vd_i k_i:
+    e_lat_H = e_lat + S0 e_h + A1 delta + A2 u - A3, e_h_H = e_h + B1 delta + B2 u - B3,
+    delta_H = delta + H dt u.
+    """
+    dt, wb, h = cfg.dt, cfg.wheelbase, cfg.tracking_horizon
+    starts = v_ref.shape[1] - 1
+    pad = np.r_[np.arange(starts + 1), np.full(h, starts)]  # clamp the horizon at the end
+    vd = v_ref[:, pad] * dt  # (N, M)
+    vk = vd * k_ref[:, pad]
+    j = np.arange(vd.shape[1], dtype=np.float64)
+
+    def prefix(x: np.ndarray) -> np.ndarray:  # (N, M+1), prefix[:, i] = sum_{j<i} x_j
+        return np.concatenate([np.zeros((x.shape[0], 1)), np.cumsum(x, 1)], 1)
+
+    def window(x: np.ndarray) -> np.ndarray:  # (N, S-1) sums over j = k..k+H-1
+        q = prefix(x)
+        return q[:, h:h + starts] - q[:, :starts]
+
+    p0, p1, p3 = prefix(vd)[:, :-1], prefix(vd * j)[:, :-1], prefix(vk)[:, :-1]  # C at j
+    k = np.arange(starts, dtype=np.float64)
+    s0 = window(vd)
+    p0k, p1k, p3k = p0[:, :starts], p1[:, :starts], p3[:, :starts]
+    w_vp0, w_vp1, w_vp3 = window(vd * p0), window(vd * p1), window(vd * p3)
+    a1 = (w_vp0 - p0k * s0) / wb
+    a2 = dt * ((w_vp1 - p1k * s0) - k * (w_vp0 - p0k * s0)) / wb
+    a3 = w_vp3 - p3k * s0
+    b2 = dt * (window(vd * j) - k * s0) / wb
+    return np.stack([s0, a1, a2, a3, s0 / wb, b2, window(vk)])
+
+
+def _lateral_command(e_lat: np.ndarray, e_head: np.ndarray, steer: np.ndarray,
+                     gains: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
+    """One-shot LQR over the tracking horizon: the steering rate (N,) minimising
+    e_H^T Q e_H + R u^2 with e_H = f + g u: u = -(g^T Q f) / (g^T Q g + R)."""
+    s0, a1, a2, a3, b1, b2, b3 = gains
+    q = cfg.q_lateral
+    f = (e_lat + s0 * e_head + a1 * steer - a3, e_head + b1 * steer - b3, steer)
+    g = (a2, b2, np.full_like(a2, cfg.tracking_horizon * cfg.dt))
+    num = sum(qi * gi * fi for qi, gi, fi in zip(q, g, f))
+    den = sum(qi * gi * gi for qi, gi in zip(q, g)) + cfg.r_lateral
+    return -num / den
+
+
+def simulate(ref: np.ndarray, start: EgoStart, cfg: TrackerConfig = TrackerConfig()) -> Rollout:
+    """Track reference poses (N, S, 3) at `cfg.dt` from the ego state `start` at (0, 0, 0)."""
+    n_cand, s_len, _ = ref.shape
+    v_ref, k_ref = fit_profiles(ref, cfg)
+    horizon = cfg.tracking_horizon
+    gains = lateral_gains(v_ref, k_ref, cfg)  # (7, N, S-1)
+    pose = np.zeros((n_cand, 3))
+    v = np.full(n_cand, start.speed)
+    acc = np.full(n_cand, start.accel)
+    steer0 = np.arctan(cfg.wheelbase * start.yaw_rate / start.speed) if start.speed > 0.2 else 0.0
+    steer = np.full(n_cand, np.clip(steer0, -cfg.max_steering, cfg.max_steering))
+    poses = np.zeros((n_cand, s_len, 3))
+    speeds, accels, steers = (np.zeros((n_cand, s_len)) for _ in range(3))
+    speeds[:, 0], accels[:, 0], steers[:, 0] = v, acc, steer
+    alpha_a = cfg.dt / (cfg.dt + cfg.accel_time_constant)  # backward-Euler first-order lag
+    alpha_s = cfg.dt / (cfg.dt + cfg.steering_time_constant)
+    last = s_len - 1
+    for k in range(last):
+        target = v_ref[:, min(k + horizon, last)]
+        span = horizon * cfg.dt
+        accel_cmd = (cfg.q_longitudinal * span * (target - v)
+                     / (cfg.q_longitudinal * span ** 2 + cfg.r_longitudinal))
+        stopping = (target <= cfg.stopping_speed) & (v <= cfg.stopping_speed)
+        accel_cmd = np.where(stopping, cfg.stopping_gain * (target - v), accel_cmd)
+        dx, dy = pose[:, 0] - ref[:, k, 0], pose[:, 1] - ref[:, k, 1]
+        c, s = np.cos(ref[:, k, 2]), np.sin(ref[:, k, 2])
+        e_lat, e_head = -s * dx + c * dy, wrap_angle(pose[:, 2] - ref[:, k, 2])
+        rate = _lateral_command(e_lat, e_head, steer, gains[:, :, k], cfg)
+        steer_cmd = np.clip(steer + cfg.dt * rate, -cfg.max_steering, cfg.max_steering)
+        acc = acc + alpha_a * (accel_cmd - acc)
+        steer = np.clip(steer + alpha_s * (steer_cmd - steer), -cfg.max_steering,
+                        cfg.max_steering)
+        pose = pose + cfg.dt * np.stack([v * np.cos(pose[:, 2]), v * np.sin(pose[:, 2]),
+                                         v * np.tan(steer) / cfg.wheelbase], 1)
+        v = np.maximum(v + cfg.dt * acc, 0.0)
+        poses[:, k + 1], speeds[:, k + 1], accels[:, k + 1], steers[:, k + 1] = pose, v, acc, steer
+    yaw = speeds * np.tan(steers) / cfg.wheelbase
+    return Rollout(poses, speeds, accels, steers, yaw)
+
+
+def track_plans(plans: np.ndarray, interval: float, steps: int, start: EgoStart,
+                cfg: TrackerConfig = TrackerConfig()) -> Rollout:
+    """Interpolate plans (N, T, 3) to 10 Hz over `steps` and simulate them."""
+    return simulate(interpolate_plans(plans, interval, steps, cfg.dt), start, cfg)
