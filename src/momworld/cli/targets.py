@@ -1,0 +1,66 @@
+"""`momworld targets DATA --vocab vocab.npy`: the per-candidate training-target cache."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from momworld.cli.vocab import UsageError, open_dataset
+
+__all__ = ["parse_shard", "register"]
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """"i/n" -> (i, n) with 0 <= i < n."""
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise UsageError(f"--shard {text!r}: expected i/n, e.g. 0/4") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise UsageError(f"--shard {text!r}: expected i/n with 0 <= i < n")
+    return i, n
+
+
+def targets_command(
+    data: Path = typer.Argument(..., help="data folder made by `momworld generate`"),
+    vocab: Path = typer.Option(..., "--vocab", help="vocabulary .npy made by `momworld vocab`"),
+    preset: str = typer.Option(None, "--preset", help="config preset (the vocabulary's)"),
+    workers: int = typer.Option(1, "--workers", help="parallel worker processes"),
+    shard: str = typer.Option("0/1", "--shard", help="this machine's part i/n of the shards"),
+    shard_size: int = typer.Option(32, "--shard-size", help="samples per cache shard"),
+) -> None:
+    """Score every vocabulary entry in every training sample (PDM sub-scores + imitation)."""
+    from momworld.data.target_build import build_target_cache
+    from momworld.data.target_cache import TargetCacheError
+    from momworld.data.vocab import VocabError, load_vocabulary
+
+    part = parse_shard(shard)
+    if workers < 1 or shard_size < 1:
+        raise UsageError("--workers and --shard-size must be >= 1")
+    dataset = open_dataset(data, preset, "train")
+    try:
+        table = load_vocabulary(vocab, dataset.config.num_waypoints)
+    except VocabError as exc:
+        raise UsageError(str(exc)) from exc
+    console = Console(stderr=True)
+    columns = (TextColumn("targets"), BarColumn(), MofNCompleteColumn(), TextColumn("samples"),
+               TimeRemainingColumn())
+    with Progress(*columns, console=console, transient=False) as bar:
+        task = bar.add_task("targets", total=None)
+
+        def progress(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        try:
+            report = build_target_cache(dataset, table, workers=workers, shard=part,
+                                        shard_size=shard_size, progress=progress)
+        except TargetCacheError as exc:
+            raise UsageError(str(exc)) from exc
+    console.print(report.summary())
+
+
+def register(app: typer.Typer) -> None:
+    app.command("targets")(targets_command)

@@ -1,0 +1,180 @@
+"""Computing the target cache: every training sample x every vocabulary entry.
+
+Per sample: the PDM sub-scores (NC, DAC, TTC, EP, DDC, LK, TLC) of each vocabulary entry
+simulated in the sample's scene (`momworld.metrics.pdm`), and the imitation distance
+sum_k ||vocab_i[k] - gt[k]||^2 over the waypoints at 0.5 s spacing (PROTOCOLS.md section 4;
+the softmax with sigma = 0.5 is applied by the model's loss). Shards are independent: they run
+in parallel worker processes, a machine takes every n-th shard (`shard=(i, n)`), and finished
+shards are skipped, so an interrupted run resumes.
+
+Glossary: S samples, N vocabulary entries, T waypoints.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from momworld.data.config import DataConfig
+from momworld.data.scene_io import atomic_write_bytes
+from momworld.data.schema import Scene
+from momworld.data.target_cache import (
+    SCORE_SCALE,
+    SPEC_NAME,
+    CacheSpec,
+    TargetCacheError,
+    cache_folder,
+    finished_shards,
+    shard_paths,
+    write_array,
+)
+from momworld.data.targets import trajectory
+from momworld.data.vocab import validate_vocabulary
+
+__all__ = ["BuildReport", "build_target_cache", "imitation_distance", "pdm_subscores"]
+
+Scorer = Callable[[Scene, int, np.ndarray, float], np.ndarray]
+PDM_HORIZON = 4.0  # seconds of plan the PDM scorer simulates
+IMITATION_STEP = 0.5  # seconds between the waypoints the imitation distance uses
+
+
+def pdm_subscores(scene: Scene, t: int, vocab: np.ndarray, interval: float) -> np.ndarray:
+    """(N, 7) PDM sub-scores in `SubScore` order of the (N, T, 3) ego-frame vocabulary
+    simulated at log step t of `scene` (waypoints `interval` s apart)."""
+    from momworld.metrics.pdm.scene import build_pdm_scene
+    from momworld.metrics.pdm.scorer import score_plans
+
+    return np.asarray(score_plans(build_pdm_scene(scene, t), vocab, interval).subscores())
+
+
+def imitation_distance(vocab: np.ndarray, gt: np.ndarray, interval: float) -> np.ndarray:
+    """(N,) sum over the 0.5 s waypoints of the squared distance between each entry's (x, y)
+    and the expert's. vocab (N, T, 3), gt (T, 3), waypoints `interval` s apart."""
+    stride = max(1, int(round(IMITATION_STEP / interval)))
+    idx = np.arange(stride - 1, gt.shape[0], stride)  # (T',) waypoints at 0.5 s, 1.0 s, ...
+    diff = vocab[:, idx, :2].astype(np.float64) - gt[None, idx, :2]  # (N, T', 2)
+    return (diff ** 2).sum((-1, -2))
+
+
+@dataclass
+class BuildReport:
+    folder: Path
+    samples: int  # computed by this run
+    shards_done: int
+    shards_skipped: int
+    seconds: float
+    candidates: int
+
+    @property
+    def samples_per_second(self) -> float:
+        return self.samples / self.seconds if self.seconds > 0 else 0.0
+
+    def summary(self) -> str:
+        rate = self.samples_per_second
+        return (f"targets: {self.samples} samples in {self.shards_done} shards "
+                f"({self.shards_skipped} already finished, skipped), {self.candidates} "
+                f"candidates each, {self.seconds:.1f} s: {rate:.2f} samples/s, "
+                f"{rate * self.candidates:.0f} candidates/s -> {self.folder}")
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(folder: Path, config: DataConfig, split: str, vocab: np.ndarray,
+                 scorer: Scorer) -> None:
+    from momworld.data.dataset import MomWorldDataset
+
+    _WORKER.update(dataset=MomWorldDataset(folder, config, split), vocab=vocab, scorer=scorer)
+
+
+def _compute_shard(out: Path, spec: CacheSpec, shard: int) -> tuple[int, int, float]:
+    """Compute and write one shard (in a worker, or in-process); returns (shard, samples, s)."""
+    dataset, vocab, scorer = _WORKER["dataset"], _WORKER["vocab"], _WORKER["scorer"]
+    start, stop = spec.shard_range(shard)
+    tick = time.perf_counter()
+    interval = dataset.config.waypoint_interval
+    scores = np.zeros((stop - start, len(vocab), 7), np.uint8)  # (S_k, N, 7)
+    imitation = np.zeros((stop - start, len(vocab)), np.float16)  # (S_k, N)
+    for row, index in enumerate(range(start, stop)):
+        scene_index, t = dataset.sample_key(index)
+        scene = dataset.scene(scene_index)
+        sub = np.asarray(scorer(scene, t, vocab, interval), np.float64)
+        if sub.shape != (len(vocab), 7) or not np.isfinite(sub).all():
+            raise TargetCacheError(f"scorer returned {sub.shape} (finite: "
+                                   f"{bool(np.isfinite(sub).all())}) for sample {index}, "
+                                   f"expected ({len(vocab)}, 7) finite values")
+        scores[row] = np.rint(np.clip(sub, 0.0, 1.0) * SCORE_SCALE)
+        gt = trajectory(scene, t, dataset.waypoint_steps(index))
+        imitation[row] = np.minimum(imitation_distance(vocab, gt, interval), 65000.0)
+    paths = shard_paths(out, shard)
+    write_array(paths["scores"], scores)
+    write_array(paths["imitation"], imitation)
+    seconds = time.perf_counter() - tick
+    atomic_write_bytes(paths["done"], json.dumps(
+        {"start": start, "stop": stop, "seconds": round(seconds, 3)}).encode())
+    return shard, stop - start, seconds
+
+
+def _prepare(dataset, vocab: np.ndarray, shard_size: int) -> tuple[Path, CacheSpec]:
+    vocab = validate_vocabulary(vocab, dataset.config.num_waypoints)
+    out = cache_folder(dataset.folder, vocab)
+    spec = CacheSpec.for_dataset(dataset, vocab, shard_size)
+    if (out / SPEC_NAME).is_file():
+        old = CacheSpec.read(out)
+        diff = old.differences(spec)
+        if diff:
+            raise TargetCacheError(
+                f"{out}: an existing cache for this vocabulary was built with other "
+                f"{', '.join(diff)}; remove that folder to rebuild, or use its settings")
+    else:
+        atomic_write_bytes(out / SPEC_NAME, spec.to_json().encode())
+    return out, spec
+
+
+def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
+                       shard: tuple[int, int] = (0, 1), shard_size: int = 32,
+                       scorer: Scorer = pdm_subscores,
+                       progress: Callable[[int, int], None] | None = None) -> BuildReport:
+    """Fill `DATA/targets/<vocab hash>/` for the samples of `dataset` (a `MomWorldDataset`).
+
+    shard (i, n): this run takes the cache shards k with k % n == i. Finished shards are
+    skipped. `progress(samples_done_now, samples_this_run)` is called after each shard.
+    """
+    part, parts = shard
+    if not (parts >= 1 and 0 <= part < parts):
+        raise TargetCacheError(f"shard {part}/{parts}: expected i/n with 0 <= i < n")
+    covered = vocab.shape[1] * dataset.config.waypoint_interval
+    if scorer is pdm_subscores and covered < PDM_HORIZON - 1e-9:
+        raise TargetCacheError(f"the vocabulary's {vocab.shape[1]} waypoints at "
+                               f"{dataset.config.waypoint_interval} s cover {covered:g} s; PDM "
+                               f"scoring needs {PDM_HORIZON:g} s (use a 4 s or longer preset)")
+    out, spec = _prepare(dataset, vocab, shard_size)
+    done = finished_shards(out, spec)
+    mine = [k for k in range(spec.num_shards) if k % parts == part]
+    todo = [k for k in mine if k not in done]
+    total = sum(spec.shard_range(k)[1] - spec.shard_range(k)[0] for k in todo)
+    tick, computed = time.perf_counter(), 0
+    init = (dataset.folder, dataset.config, dataset.split, vocab, scorer)
+    if workers <= 1 or len(todo) <= 1:
+        _WORKER.update(dataset=dataset, vocab=vocab, scorer=scorer)
+        for k in todo:
+            computed += _compute_shard(out, spec, k)[1]
+            if progress:
+                progress(computed, total)
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx,
+                                 initializer=_init_worker, initargs=init) as pool:
+            for fut in as_completed([pool.submit(_compute_shard, out, spec, k) for k in todo]):
+                computed += fut.result()[1]
+                if progress:
+                    progress(computed, total)
+    return BuildReport(out, computed, len(todo), len(mine) - len(todo),
+                       time.perf_counter() - tick, len(vocab))

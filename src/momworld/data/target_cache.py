@@ -1,0 +1,204 @@
+"""On-disk cache of per-candidate training targets (PROTOCOLS.md section 4), and its reader.
+
+Layout, beside the data: `DATA/targets/<vocabulary sha256[:12]>/`
+- `cache.json`: format version, the full vocabulary sha256 and shape, the sample-defining data
+  config, the split, the number of samples and a sha256 of their keys (scene file hash, log
+  step), the shard size.
+- per shard k (samples [k * shard_size, (k + 1) * shard_size) of the split, in dataset order):
+  `shard-KKKKK.scores.npy` (S_k, N, 7) uint8 sub-scores in `SubScore` order, value x 254
+  (so 0, 0.5 and 1 are exact; EP to 1/254); `shard-KKKKK.imitation.npy` (S_k, N) float16
+  imitation distances sum_k ||vocab_i[k] - gt[k]||^2 (m^2) over the 0.5 s waypoints;
+  `shard-KKKKK.done.json`, written last: a shard without it is unfinished and is recomputed.
+Every file is written to a temporary name and renamed.
+
+Glossary: S samples, N vocabulary entries, T waypoints.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from momworld.data.scene_io import atomic_write_bytes
+from momworld.data.vocab import validate_vocabulary, vocabulary_digest
+
+__all__ = [
+    "CACHE_FORMAT_VERSION",
+    "SCORE_SCALE",
+    "CacheSpec",
+    "TargetCache",
+    "TargetCacheError",
+    "cache_folder",
+    "finished_shards",
+    "sample_keys_digest",
+    "write_array",
+]
+
+CACHE_FORMAT_VERSION = 1
+SCORE_SCALE = 254
+SPEC_NAME = "cache.json"
+_CONFIG_FIELDS = ("num_waypoints", "waypoint_interval", "rollout_steps", "rollout_interval",
+                  "sample_interval", "val_fraction")
+
+
+class TargetCacheError(ValueError):
+    """A target cache is missing, unfinished, or does not match the vocabulary or samples."""
+
+
+def cache_folder(data_folder: str | Path, vocab: np.ndarray) -> Path:
+    """`DATA/targets/<vocabulary sha256[:12]>`."""
+    return Path(data_folder) / "targets" / vocabulary_digest(vocab)[:12]
+
+
+def sample_keys_digest(dataset) -> str:
+    """sha256 over the samples' (scene file sha256, log step), in dataset order."""
+    h = hashlib.sha256()
+    for i in range(len(dataset)):
+        scene_index, t = dataset.sample_key(i)
+        h.update(f"{dataset.entries[scene_index].sha256}:{t};".encode())
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class CacheSpec:
+    """The contents of `cache.json` (see the module docstring)."""
+
+    vocab_sha256: str
+    vocab_shape: tuple[int, int, int]
+    data_config: dict
+    split: str
+    num_samples: int
+    samples_sha256: str
+    shard_size: int
+    format_version: int = CACHE_FORMAT_VERSION
+
+    @property
+    def num_shards(self) -> int:
+        return -(-self.num_samples // self.shard_size)
+
+    def shard_range(self, shard: int) -> tuple[int, int]:
+        start = shard * self.shard_size
+        return start, min(start + self.shard_size, self.num_samples)
+
+    @classmethod
+    def for_dataset(cls, dataset, vocab: np.ndarray, shard_size: int) -> CacheSpec:
+        if shard_size < 1:
+            raise TargetCacheError(f"shard size must be >= 1, got {shard_size}")
+        cfg = {name: getattr(dataset.config, name) for name in _CONFIG_FIELDS}
+        return cls(vocabulary_digest(vocab), tuple(int(x) for x in vocab.shape), cfg,
+                   dataset.split, len(dataset), sample_keys_digest(dataset), shard_size)
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=1, sort_keys=True) + "\n"
+
+    @classmethod
+    def read(cls, folder: Path) -> CacheSpec:
+        path = folder / SPEC_NAME
+        try:
+            raw = json.loads(path.read_text())
+            if raw.get("format_version") != CACHE_FORMAT_VERSION:
+                raise TargetCacheError(f"{path}: format version {raw.get('format_version')}, "
+                                       f"this momworld reads {CACHE_FORMAT_VERSION}; rebuild it")
+            raw["vocab_shape"] = tuple(raw["vocab_shape"])
+            return cls(**raw)
+        except (OSError, json.JSONDecodeError, TypeError, KeyError) as exc:
+            raise TargetCacheError(f"{path}: unreadable target cache description ({exc})") from exc
+
+    def differences(self, other: CacheSpec) -> list[str]:
+        """Names of the fields where two specs disagree."""
+        return [k for k, v in asdict(self).items() if asdict(other)[k] != v]
+
+
+def shard_paths(folder: Path, shard: int) -> dict[str, Path]:
+    stem = f"shard-{shard:05d}"
+    return {part: folder / f"{stem}.{part}.{ext}"
+            for part, ext in (("scores", "npy"), ("imitation", "npy"), ("done", "json"))}
+
+
+def finished_shards(folder: Path, spec: CacheSpec) -> set[int]:
+    """Shards whose done marker exists and whose arrays are all there."""
+    done = set()
+    for k in range(spec.num_shards):
+        paths = shard_paths(folder, k)
+        if all(p.is_file() for p in paths.values()):
+            done.add(k)
+    return done
+
+
+def write_array(path: Path, array: np.ndarray) -> None:
+    """Atomic plain `.npy` write."""
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+class TargetCache:
+    """Reader: `cache(sample_index) -> (N, 7) float32` sub-score targets (`SubScore` order), the
+    `candidate_scores` hook of `MomWorldDataset`; `imitation_distance(i) -> (N,)` float32.
+
+    folder: the data folder (the cache is found under `targets/` by the vocabulary's hash) or a
+    cache folder itself. With `dataset`, its samples must be the ones the cache was built for.
+    """
+
+    def __init__(self, folder: str | Path, vocab: np.ndarray, dataset=None) -> None:
+        vocab = validate_vocabulary(vocab)
+        folder = Path(folder)
+        self.folder = folder if (folder / SPEC_NAME).is_file() else cache_folder(folder, vocab)
+        digest = vocabulary_digest(vocab)
+        if not (self.folder / SPEC_NAME).is_file():
+            others = sorted(p.name for p in (folder / "targets").glob("*") if p.is_dir()) \
+                if (folder / "targets").is_dir() else []
+            raise TargetCacheError(
+                f"{folder}: no target cache for this vocabulary ({digest[:12]}; caches here: "
+                f"{', '.join(others) or 'none'}); build it with `momworld targets {folder} "
+                "--vocab VOCAB.npy`")
+        self.spec = CacheSpec.read(self.folder)
+        if self.spec.vocab_sha256 != digest:
+            raise TargetCacheError(f"{self.folder}: built for vocabulary "
+                                   f"{self.spec.vocab_sha256[:12]}, not {digest[:12]} "
+                                   f"(shape {tuple(vocab.shape)}); rebuild the target cache")
+        missing = sorted(set(range(self.spec.num_shards)) - finished_shards(self.folder, self.spec))
+        if missing:
+            raise TargetCacheError(f"{self.folder}: unfinished, {len(missing)} of "
+                                   f"{self.spec.num_shards} shards missing (first: {missing[0]}); "
+                                   "rerun `momworld targets` to finish it")
+        if dataset is not None:
+            self.check_dataset(dataset)
+        self._arrays: dict[tuple[int, str], np.ndarray] = {}
+
+    def check_dataset(self, dataset) -> None:
+        """Raise unless `dataset` enumerates exactly the samples the cache was built for."""
+        if len(dataset) != self.spec.num_samples or sample_keys_digest(dataset) != \
+                self.spec.samples_sha256:
+            raise TargetCacheError(
+                f"{self.folder}: built for {self.spec.num_samples} {self.spec.split} samples "
+                f"of another sample list (data config {self.spec.data_config}); this dataset "
+                f"has {len(dataset)} {dataset.split} samples; rebuild with the same --preset")
+
+    def __len__(self) -> int:
+        return self.spec.num_samples
+
+    def _row(self, index: int, part: str) -> np.ndarray:
+        if not 0 <= index < self.spec.num_samples:
+            raise IndexError(f"sample {index} out of range ({self.spec.num_samples} cached)")
+        shard, row = divmod(int(index), self.spec.shard_size)
+        key = (shard, part)
+        if key not in self._arrays:
+            self._arrays[key] = np.load(shard_paths(self.folder, shard)[part], mmap_mode="r")
+        return self._arrays[key][row]
+
+    def __call__(self, index: int) -> np.ndarray:
+        return self._row(index, "scores").astype(np.float32) / SCORE_SCALE  # (N, 7)
+
+    def imitation_distance(self, index: int) -> np.ndarray:
+        return self._row(index, "imitation").astype(np.float32)  # (N,)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_arrays"] = {}  # memory maps are reopened in each worker
+        return state
