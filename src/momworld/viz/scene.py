@@ -96,6 +96,9 @@ def draw_scene(ax, scene: Scene, step: int, radius: float = 60.0,
                               a[:, AgentIndex.WIDTH])  # (A', 4, 2)
         types = scene.agents.types[valid]
         _draw_boxes(ax, corners, [AGENT_COLOURS[AgentType(int(t))] for t in types], 4)
+        small = types == int(AgentType.PEDESTRIAN)  # sub-metre boxes: add a visible marker
+        ax.scatter(local[small, 0], local[small, 1], s=9, color=AGENT_COLOURS[AgentType.PEDESTRIAN],
+                   zorder=5)
     ego_box = box_corners(np.zeros(1), np.zeros(1), np.zeros(1), scene.ego.length,
                           scene.ego.width)
     _draw_boxes(ax, ego_box, ["#ff7f0e"], 6)

@@ -215,8 +215,10 @@ def _tasks(config: GenerateConfig, specs: list[NetworkSpec], files: list[Path],
 
 def _run_pool(tasks: list[SceneTask], workers: int,
               on_result: Callable[[TaskResult], None]) -> None:
-    """Run tasks in spawned worker processes; a SUMO start failure stops the run."""
-    context = multiprocessing.get_context("spawn")
+    """Run tasks in worker processes forked from a clean fork server (which imports the worker
+    module once, and never libsumo's simulation); a SUMO start failure stops the run."""
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["momworld.data.sumo.worker"])
     with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=context) as pool:
         pending = {pool.submit(run_task, t): t.request.scene_id for t in tasks}
         try:

@@ -119,7 +119,8 @@ def _netgenerate_args(spec: NetworkSpec, out: str) -> list[str]:
     args += ["--tls.guess", "true", "--no-turnarounds.except-deadend", "true",
              "--junctions.corner-detail", "5", "--output-file", out, "--no-warnings", "true"]
     if spec.pedestrians:
-        args += ["--sidewalks.guess", "true", "--crossings.guess", "true"]
+        args += ["--sidewalks.guess", "true", "--sidewalks.guess.max-speed", "30",
+                 "--crossings.guess", "true"]
     return args
 
 

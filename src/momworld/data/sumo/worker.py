@@ -1,7 +1,7 @@
 """What a worker process does for one scene: simulate it, write its file, report back.
 
-libsumo holds one simulation per process, so scenes run in worker processes (started with
-'spawn'); each keeps the maps it has read. A failure comes back as a message naming the scene.
+libsumo holds one simulation per process, so scenes run in worker processes (forked from
+a fork server); each keeps the maps it has read. A failure comes back as a message naming the scene.
 """
 
 from __future__ import annotations
