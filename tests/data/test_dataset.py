@@ -171,3 +171,28 @@ def test_manifest_frame_count_mismatch_is_reported(tmp_path):
     ds = MomWorldDataset(tmp_path, DataConfig(**SMALL))
     with pytest.raises(DatasetError, match="manifest says 90"):
         ds[0]
+
+
+def test_shuffled_order_is_a_scene_local_permutation(data_dir):
+    ds = MomWorldDataset(data_dir, DataConfig(**SMALL), "all", cache_size=2)
+    order = ds.shuffled_order(seed=3)
+    assert sorted(order.tolist()) == list(range(len(ds)))
+    assert np.array_equal(order, ds.shuffled_order(seed=3))
+    assert not np.array_equal(order, ds.shuffled_order(seed=4))
+    scenes = np.array([ds.sample_key(i)[0] for i in order])
+    per_block = len(ds) // 4  # 8 scenes of equal length in blocks of 2
+    blocks = scenes.reshape(4, per_block)
+    assert all(len(set(b.tolist())) == 2 for b in blocks)  # each block mixes its two scenes
+    assert len(set(blocks.ravel().tolist())) == 8
+    loads = []
+    original = ds._load.__func__
+
+    def counting(self, scene_index):
+        if scene_index not in self._cache:
+            loads.append(scene_index)
+        return original(self, scene_index)
+
+    ds._load = counting.__get__(ds)
+    for i in order:
+        ds[int(i)]
+    assert sorted(loads) == list(range(8))  # every scene loaded once per pass

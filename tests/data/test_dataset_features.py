@@ -12,7 +12,7 @@ from momworld.data.batch import MapAttrIndex
 from momworld.data.config import DataConfig
 from momworld.data.dataset import MomWorldDataset
 from momworld.data.geometry import rotate, wrap_angle
-from momworld.data.map_features import _densify, build_map_arrays, select_polylines
+from momworld.data.map_features import build_map_arrays, select_polylines
 from momworld.data.schema import AgentIndex, AgentTracks, Junction, Lane, Scene
 from momworld.data.synthetic import ego_states_from_xy
 
@@ -156,7 +156,7 @@ def test_map_polylines_nearest_first_clipped_and_resampled(tmp_path):
         dist = np.hypot(pts[..., 0], pts[..., 1])
         assert np.all(dist[mask] <= CFG.map_radius + 1e-6)  # clipped to the radius
         nearest = np.where(mask, dist.min(1), np.inf)
-        assert np.all(np.diff(nearest[mask]) >= -1.0)  # nearest first (1 m densify spacing)
+        assert np.all(np.diff(nearest[mask]) >= -1e-9)  # nearest first
         # resampled evenly along straight centrelines at y = -3.5 k
         seg = np.hypot(*np.diff(pts, axis=1).transpose(2, 0, 1))[mask]
         np.testing.assert_allclose(seg, seg[:, :1].repeat(seg.shape[1], 1), atol=1e-6)
@@ -192,7 +192,7 @@ def test_select_polylines_matches_a_brute_force_reference():
     scene.map.lanes = [Lane(f"l{i}", c, c, c, 3.0, 10.0) for i, c in enumerate(lines)]
     scene.map.connectors, scene.route = [], []
     scene.light_states = np.zeros((20, 0), np.int64)
-    arrays = build_map_arrays(scene, spacing=0.5)
+    arrays = build_map_arrays(scene)
     poses = np.concatenate([rng.uniform(-60, 60, (6, 2)), rng.uniform(-3, 3, (6, 1))], -1)
     radius = 35.0
     feats = select_polylines(arrays, scene.light_states, poses, np.zeros(6, np.int64), radius,
@@ -201,8 +201,8 @@ def test_select_polylines_matches_a_brute_force_reference():
         exact = np.array([_polyline_distance(c, pose[:2]) for c in lines])
         chosen = feats.index[k][feats.mask[k]]
         assert np.all(exact[chosen] <= radius + 1e-9)
-        assert set(np.flatnonzero(exact <= radius - 0.25)) <= set(chosen.tolist())
-        assert np.all(np.diff(exact[chosen]) >= -0.25)  # nearest first up to the spacing
+        assert set(np.flatnonzero(exact <= radius)) == set(chosen.tolist())
+        assert np.all(np.diff(exact[chosen]) >= 0)  # nearest first
         for slot, lane in enumerate(chosen):  # resampled points lie on the lane
             pts = rotate(feats.points[k, slot], pose[2]) + pose[:2]
             on_lane = [_polyline_distance(lines[lane], p) for p in pts]
@@ -213,20 +213,19 @@ def test_select_polylines_matches_a_brute_force_reference():
                 assert abs(r - radius) < 1e-6 or (r < radius and np.allclose(end, tip))
 
 
-def test_densify_keeps_vertices_and_arc_length():
+def test_map_arrays_arc_length_restarts_per_polyline():
     rng = np.random.default_rng(0)
     lines = [np.cumsum(rng.normal(size=(n, 2)) * 3, axis=0) for n in (2, 5, 9)]
-    raw = np.concatenate(lines)
-    owner = np.repeat(np.arange(3), [2, 5, 9])
-    points, arc, own = _densify(raw, owner, 0.7)
+    scene = synthetic_scene("n1", 0, 20, num_agents=0)
+    scene.map.lanes = [Lane(f"l{i}", c, c, c, 3.0, 10.0) for i, c in enumerate(lines)]
+    arrays = build_map_arrays(scene)
+    assert arrays.ids[:3] == ["l0", "l1", "l2"] and arrays.ids[3:] == ["j_0", "j_1"]
     for k, line in enumerate(lines):
-        p, a = points[own == k], arc[own == k]
-        seg = np.hypot(*np.diff(p, axis=0).T)
-        assert np.all(seg <= 0.7 + 1e-9)
-        np.testing.assert_allclose(a, np.concatenate([[0], np.cumsum(seg)]), atol=1e-9)
-        np.testing.assert_allclose(a[-1], np.hypot(*np.diff(line, axis=0).T).sum(), atol=1e-9)
-        for vertex in line:  # every original vertex is kept
-            assert np.min(np.hypot(*(p - vertex).T)) < 1e-9
+        arc = arrays.arc[arrays.offsets[k]: arrays.offsets[k + 1]]
+        np.testing.assert_allclose(arc, np.concatenate([[0], np.cumsum(
+            [np.hypot(*(b - a)) for a, b in zip(line[:-1], line[1:])])]), atol=1e-9)
+        assert np.hypot(*(line - arrays.centre[k]).T).max() == pytest.approx(arrays.reach[k])
+    assert np.all(np.diff(arrays.arc_key) >= 0)
 
 
 def test_turning_subset_by_heading_change(tmp_path):

@@ -31,6 +31,7 @@ from momworld.data.sampling import (
     interval_steps,
     planning_times,
     read_scene_header,
+    scene_local_order,
     split_networks,
 )
 from momworld.data.scene_io import load_scene
@@ -83,7 +84,7 @@ class MomWorldDataset(Dataset):
     def __init__(self, folder: str | Path, config: DataConfig, split: Split = "all",
                  vocab: np.ndarray | None = None,
                  candidate_scores: Callable[[int], np.ndarray] | None = None,
-                 cache_size: int = 8) -> None:
+                 cache_size: int = 16) -> None:
         if split not in ("train", "val", "all"):
             raise DatasetError(f"split must be 'train', 'val' or 'all', got {split!r}")
         self.folder = Path(folder)
@@ -139,6 +140,12 @@ class MomWorldDataset(Dataset):
         scene_index, t = self.sample_key(index)
         steps = self._steps[scene_index]
         return t + steps.waypoint * np.arange(1, self.config.num_waypoints + 1)
+
+    def shuffled_order(self, seed: int, block_scenes: int | None = None) -> np.ndarray:
+        """(len,) int64 shuffled sample order that loads each scene once per pass (scenes in
+        shuffled blocks of `block_scenes`, default the cache size; samples mixed per block).
+        Use it for a sampler when the split has many more scenes than the cache holds."""
+        return scene_local_order(self._samples[:, 0], seed, block_scenes or self._cache_size)
 
     def heading_change(self, index: int) -> float:
         """Largest absolute ego heading change (rad) over the sample's waypoints."""

@@ -1,13 +1,13 @@
 """Map polylines around the ego: precomputed once per scene, selected per frame.
 
-Every lane and connector centreline is densified once (no segment longer than `spacing`, the
-original vertices kept) and stored flat with per-point arc length. Per frame, the polylines
-whose centreline comes within the map radius are kept nearest first, clipped to the part
-inside the radius (from where it first enters the circle to where it last leaves it) and
-resampled to P
-points by arc length. All of it is vectorised over the K frames of a sample.
+Every lane and connector centreline is stored once, flat, with the arc length of each vertex.
+Per frame, the polylines whose centreline comes within the map radius are kept nearest first
+(exact point-to-segment distance), clipped to the part inside the radius (from where the
+centreline first enters the circle to where it last leaves it, found exactly per segment) and
+resampled to P points by arc length. All of it is vectorised over the K frames of a sample.
 
-Glossary: K frames, L polylines, P points per polyline, N densified points of the whole map.
+Glossary: K frames, L polylines, P points per polyline, N vertices of the whole map,
+G segments (vertex pairs of one polyline).
 """
 
 from __future__ import annotations
@@ -25,12 +25,12 @@ __all__ = ["MapArrays", "MapFeatures", "build_map_arrays", "select_polylines"]
 
 @dataclass
 class MapArrays:
-    """The scene's polylines, lanes first then connectors, densified and packed flat.
+    """The scene's polylines, lanes first then connectors, packed flat.
 
-    points:    (N, 2) global centreline points of all polylines, concatenated.
-    arc:       (N,) arc length of each point along its own polyline (m).
-    offsets:   (L+1,) polyline l owns points[offsets[l]:offsets[l+1]] (at least one point).
-    centre:    (L, 2) middle of each polyline's bounding box; reach: (L,) its farthest point.
+    points:    (N, 2) global centreline vertices of all polylines, concatenated.
+    arc:       (N,) arc length of each vertex along its own polyline (m).
+    offsets:   (L+1,) polyline l owns points[offsets[l]:offsets[l+1]] (at least two).
+    centre:    (L, 2) middle of each polyline's bounding box; reach: (L,) its farthest vertex.
     attrs:     (L, 7) static `MapAttrIndex` attributes (light columns zero).
     light_column: (L,) int64 column of `scene.light_states` for connectors, -1 for lanes.
     ids:       L lane/connector ids.
@@ -45,19 +45,15 @@ class MapArrays:
     light_column: np.ndarray
     ids: list[str]
 
+    def __post_init__(self) -> None:
+        owner = np.repeat(np.arange(len(self.ids)), np.diff(self.offsets))
+        self.stride = float(self.arc.max(initial=0.0)) + 1.0
+        # arc length made globally non-decreasing, for one searchsorted over all polylines
+        self.arc_key = self.arc + owner * self.stride
+
     @property
     def num_polylines(self) -> int:
         return len(self.ids)
-
-    @property
-    def arc_key(self) -> np.ndarray:
-        """(N,) arc length made globally non-decreasing: arc + owner x (longest + 1)."""
-        owner = np.repeat(np.arange(self.num_polylines), np.diff(self.offsets))
-        return self.arc + owner * self._stride
-
-    @property
-    def _stride(self) -> float:
-        return float(self.arc.max(initial=0.0)) + 1.0
 
 
 @dataclass
@@ -71,33 +67,7 @@ class MapFeatures:
     index: np.ndarray
 
 
-def _densify(raw: np.ndarray, owner: np.ndarray, spacing: float):
-    """Subdivide the segments of concatenated polylines; keeps vertices and order.
-
-    raw (R, 2), owner (R,) polyline of each raw point -> points (N, 2), arc (N,), owner (N,).
-    """
-    same = owner[1:] == owner[:-1]  # (R-1,) segment i joins raw i and i+1
-    seg = raw[1:] - raw[:-1]
-    seg_len = np.where(same, np.hypot(seg[:, 0], seg[:, 1]), 0.0)
-    subdivisions = np.where(seg_len > 1e-9, np.ceil(seg_len / spacing), 0).astype(np.int64)
-    seg_id = np.repeat(np.arange(len(seg_len)), subdivisions)
-    first = np.repeat(np.cumsum(subdivisions) - subdivisions, subdivisions)
-    frac = (np.arange(len(seg_id)) - first) / np.maximum(subdivisions[seg_id], 1)
-    seg_pts = raw[seg_id] + frac[:, None] * seg[seg_id]
-    # cumulative arc length at each raw point, restarted at each polyline
-    cum = np.concatenate([[0.0], np.cumsum(seg_len)])  # (R,)
-    start_of_owner = np.searchsorted(owner, owner, side="left")
-    raw_arc = cum - cum[start_of_owner]
-    seg_arc = raw_arc[seg_id] + frac * seg_len[seg_id]
-    last = np.flatnonzero(np.append(~same, True))  # last raw point of each polyline
-    points = np.concatenate([seg_pts, raw[last]])
-    arc = np.concatenate([seg_arc, raw_arc[last]])
-    keys = np.concatenate([seg_id + frac, last.astype(np.float64)])
-    order = np.argsort(keys, kind="stable")
-    return points[order], arc[order], np.concatenate([owner[seg_id], owner[last]])[order]
-
-
-def build_map_arrays(scene: Scene, spacing: float = 1.0) -> MapArrays:
+def build_map_arrays(scene: Scene) -> MapArrays:
     """Precompute the scene's polylines (once per scene)."""
     lines = list(scene.map.lanes) + list(scene.map.connectors)
     num_lanes, route = len(scene.map.lanes), set(scene.route)
@@ -106,14 +76,17 @@ def build_map_arrays(scene: Scene, spacing: float = 1.0) -> MapArrays:
         return MapArrays(np.zeros((0, 2)), empty, np.zeros(1, np.int64), np.zeros((0, 2)),
                          empty, np.zeros((0, len(MapAttrIndex))), np.zeros(0, np.int64), [])
     counts = np.array([len(x.centerline) for x in lines])
-    raw = np.concatenate([x.centerline for x in lines]).astype(np.float64)
-    points, arc, owner = _densify(raw, np.repeat(np.arange(len(lines)), counts), spacing)
-    offsets = np.searchsorted(owner, np.arange(len(lines) + 1), side="left").astype(np.int64)
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    points = np.concatenate([x.centerline for x in lines]).astype(np.float64)  # (N, 2)
+    step = np.hypot(*np.diff(points, axis=0).T)  # (N-1,) includes jumps between polylines
+    step[offsets[1:-1] - 1] = 0.0
+    cum = np.concatenate([[0.0], np.cumsum(step)])
+    arc = cum - np.repeat(cum[offsets[:-1]], counts)
     lo = np.minimum.reduceat(points, offsets[:-1], axis=0)  # (L, 2)
     hi = np.maximum.reduceat(points, offsets[:-1], axis=0)
     centre = (lo + hi) / 2.0
-    diff = points - centre[owner]
-    reach = np.maximum.reduceat(np.hypot(diff[:, 0], diff[:, 1]), offsets[:-1])
+    owner = np.repeat(np.arange(len(lines)), counts)
+    reach = np.maximum.reduceat(np.hypot(*(points - centre[owner]).T), offsets[:-1])
     attrs = np.zeros((len(lines), len(MapAttrIndex)))
     attrs[num_lanes:, MapAttrIndex.IS_CONNECTOR] = 1.0
     attrs[:, MapAttrIndex.ON_ROUTE] = [x.id in route for x in lines]
@@ -124,25 +97,12 @@ def build_map_arrays(scene: Scene, spacing: float = 1.0) -> MapArrays:
                      [x.id for x in lines])
 
 
-def _circle_crossing(arc: np.ndarray, delta: np.ndarray, inner: np.ndarray, outer: np.ndarray,
-                     radius: float) -> np.ndarray:
-    """Arc length where the segment from an inside point to its outside neighbour crosses the
-    circle. arc (1, n); delta (K, n, 2) points relative to the pose; inner, outer (K, C)
-    indices into n -> (K, C)."""
-    rows = np.arange(delta.shape[0])[:, None]
-    p, q = delta[rows, inner], delta[rows, outer]  # (K, C, 2)
-    d = q - p
-    a = np.maximum((d * d).sum(-1), 1e-12)
-    b = 2.0 * (p * d).sum(-1)
-    c = (p * p).sum(-1) - radius**2  # <= 0: p is inside
-    u = np.clip((-b + np.sqrt(np.maximum(b * b - 4 * a * c, 0.0))) / (2 * a), 0.0, 1.0)
-    return arc[0, inner] + u * (arc[0, outer] - arc[0, inner])
-
-
 def _inside_spans(arrays: MapArrays, poses: np.ndarray, radius: float):
-    """Candidate polylines and, per frame, their nearest distance and the arc span of the part
-    inside the circle (from where it first enters to where it last leaves).
+    """Candidate polylines and, per frame, their distance and the arc span of the part inside
+    the circle (from where the centreline first enters it to where it last leaves it).
 
+    Each segment a + u (b - a), u in [0, 1], is inside where |a + u d - c|^2 <= R^2: a quadratic
+    in u whose roots bound the inside interval; exact, whatever the segment length.
     -> cand (C,), nearest (K, C) (inf: nowhere inside), s_first (K, C), s_last (K, C).
     """
     gap = np.hypot(*(arrays.centre[None] - poses[:, None, :2]).transpose(2, 0, 1))  # (K, L)
@@ -150,24 +110,30 @@ def _inside_spans(arrays: MapArrays, poses: np.ndarray, radius: float):
     k = len(poses)
     if len(cand) == 0:
         return cand, np.zeros((k, 0)), np.zeros((k, 0)), np.zeros((k, 0))
-    counts = arrays.offsets[cand + 1] - arrays.offsets[cand]
-    starts = np.cumsum(counts) - counts  # (C,) start of each candidate in the gathered run
-    ends = starts + counts - 1
-    n = int(counts.sum())
-    flat = np.repeat(arrays.offsets[cand] - starts, counts) + np.arange(n)
-    delta = arrays.points[flat][None] - poses[:, None, :2]  # (K, n, 2)
-    dist = np.hypot(delta[..., 0], delta[..., 1])
-    inside = dist <= radius
-    arc = arrays.arc[flat][None]
+    segments = np.diff(arrays.offsets)[cand] - 1  # (C,) segments of each candidate
+    starts = np.cumsum(segments) - segments  # (C,) first segment of each candidate
+    first = np.repeat(arrays.offsets[cand] - starts, segments) + np.arange(segments.sum())
+    p = arrays.points[first][None] - poses[:, None, :2]  # (K, G, 2) segment start - centre
+    d = (arrays.points[first + 1] - arrays.points[first])[None]  # (1, G, 2)
+    a = (d * d).sum(-1)  # (1, G)
+    b = (p * d).sum(-1)  # (K, G) half the linear coefficient
+    c = (p * p).sum(-1) - radius**2
+    safe_a = np.where(a > 1e-12, a, 1.0)
+    root = np.sqrt(np.maximum(b * b - a * c, 0.0))
+    u_in = np.where(a > 1e-12, np.maximum((-b - root) / safe_a, 0.0), 0.0)
+    u_out = np.where(a > 1e-12, np.minimum((-b + root) / safe_a, 1.0), 0.0)
+    inside = (b * b - a * c >= 0) & (u_in <= u_out) & ((a > 1e-12) | (c <= 0))
+    u_near = np.where(a > 1e-12, np.clip(-b / safe_a, 0.0, 1.0), 0.0)
+    near = p + u_near[..., None] * d
+    dist = np.hypot(near[..., 0], near[..., 1])
+    seg_len, arc0 = np.sqrt(a), arrays.arc[first][None]
     nearest = np.minimum.reduceat(np.where(inside, dist, np.inf), starts, axis=1)  # (K, C)
-    position = np.arange(n)[None]
-    first = np.minimum.reduceat(np.where(inside, position, n), starts, axis=1)
-    last = np.maximum.reduceat(np.where(inside, position, -1), starts, axis=1)
-    found = first < n
-    first, last = np.where(found, first, starts), np.where(found, last, starts)
-    s_first = _circle_crossing(arc, delta, first, np.maximum(first - 1, starts), radius)
-    s_last = _circle_crossing(arc, delta, last, np.minimum(last + 1, ends), radius)
-    return cand, nearest, s_first, s_last
+    s_first = np.minimum.reduceat(np.where(inside, arc0 + u_in * seg_len, np.inf), starts,
+                                  axis=1)
+    s_last = np.maximum.reduceat(np.where(inside, arc0 + u_out * seg_len, -np.inf), starts,
+                                 axis=1)
+    found = nearest < np.inf
+    return cand, nearest, np.where(found, s_first, 0.0), np.where(found, s_last, 0.0)
 
 
 def _resample(arrays: MapArrays, index: np.ndarray, s0: np.ndarray, s1: np.ndarray,
@@ -176,7 +142,7 @@ def _resample(arrays: MapArrays, index: np.ndarray, s0: np.ndarray, s1: np.ndarr
     (K, L, P, 2)."""
     u = np.linspace(0.0, 1.0, num_points)
     s = s0[..., None] + (s1 - s0)[..., None] * u  # (K, L, P)
-    key = s + index[..., None] * arrays._stride
+    key = s + index[..., None] * arrays.stride
     lo = arrays.offsets[index][..., None]  # (K, L, 1)
     end = arrays.offsets[index + 1][..., None] - 1
     j = np.searchsorted(arrays.arc_key, key, side="right") - 1

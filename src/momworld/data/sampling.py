@@ -15,6 +15,7 @@ __all__ = [
     "STEP_TIMES_KEY",
     "DatasetError",
     "history_valid",
+    "scene_local_order",
     "interval_steps",
     "planning_times",
     "read_scene_header",
@@ -104,3 +105,20 @@ def read_scene_header(path: str | Path) -> tuple[float, np.ndarray | None]:
         raise DatasetError(f"{path}: not a readable scene file ({exc}); regenerate it with "
                            "`momworld generate`") from exc
     return dt, None if times is None else np.asarray(times, np.float64)
+
+
+def scene_local_order(scene_of_sample: np.ndarray, seed: int, block_scenes: int = 8
+                      ) -> np.ndarray:
+    """A shuffled order of all samples that keeps scene loading cheap: the scenes are shuffled,
+    cut into blocks of `block_scenes`, and the samples of each block are shuffled together.
+    With a scene cache of at least `block_scenes` every scene is loaded once per pass.
+
+    scene_of_sample (n,) int scene index of each sample -> (n,) int64 permutation.
+    """
+    rng = np.random.default_rng(seed)
+    scenes = np.unique(scene_of_sample)
+    rank = np.empty(int(scenes.max(initial=-1)) + 1, np.int64)
+    rank[rng.permutation(scenes)] = np.arange(len(scenes))
+    block = rank[scene_of_sample] // max(1, block_scenes)  # (n,) block of each sample
+    jitter = rng.random(len(scene_of_sample))
+    return np.lexsort((jitter, block)).astype(np.int64)

@@ -156,7 +156,8 @@ def load_scene(path: str | Path) -> Scene:
     if not path.is_file():
         raise SceneFileError(f"{path}: no such scene file")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with np.load(path, allow_pickle=False) as npz:
+            z = {key: npz[key] for key in npz.files}  # read each entry once, not per lane
             meta = json.loads(bytes(z["meta_json"]).decode())
             version = meta.get("format_version")
             if version != FORMAT_VERSION:
