@@ -2,8 +2,8 @@
 
 Glossary: B batch, H world-model rollout steps, T waypoints, A agent slots, L map polylines,
 P points per polyline. Everything is in the ego frame at the planning time t (x forward,
-y left, heading counter-clockwise), except each future observation, which is in its own ego
-frame (it is what the encoder would have seen then).
+y left, heading counter-clockwise), except the history observation and each future
+observation, which are in their own ego frames (what the encoder saw, or would have seen, then).
 """
 
 from __future__ import annotations
@@ -165,7 +165,8 @@ class PlannerInputs:
     """Everything the planner may see at time t.
 
     current:       Observation at t, leading dims (B,).
-    history:       Observation at t - history_interval (one planning interval earlier), (B,).
+    history:       Observation at t - history_interval (one planning interval earlier), (B,),
+                   in the ego frame of that earlier step (as the encoder saw it then).
     history_valid: (B,) float in {0, 1}: v_t (paper Eq. app_temporal_fallback); 0 at a scene's
                    first frame, a missing predecessor or a broken frame interval. Where 0, the
                    history tensors are a copy of `current`.
