@@ -1,0 +1,141 @@
+import numpy as np
+import pytest
+import shapely
+
+from momworld.data.geometry import box_corners
+from momworld.data.schema import AgentType
+from momworld.metrics.pdm import build_pdm_scene, pdm_closed_plan, score_plans
+from momworld.metrics.pdm.boxes import box_overlap
+from tests.metrics.conftest import road_scene, straight_plan
+
+V, S = int(AgentType.VEHICLE), int(AgentType.STATIC)
+
+
+def _score(scene, plan, t=0, **kw):
+    return score_plans(build_pdm_scene(scene, t), plan[None], 0.1, **kw)
+
+
+def test_head_on_hit_is_nc_0():
+    scene = road_scene(agents=[(40.0, 0.0, np.pi, 10.0, V)])
+    r = _score(scene, straight_plan(10.0))
+    assert r.nc[0] == 0.0 and r.pdms[0] == 0.0
+
+
+def test_rear_hit_while_stopped_is_nc_1():
+    scene = road_scene(ego_speed=0.0, agents=[(-12.0, 0.0, 0.0, 5.0, V)])
+    r = _score(scene, straight_plan(0.0))
+    assert r.nc[0] == 1.0
+
+
+def test_static_object_hit_is_nc_half():
+    scene = road_scene(agents=[(25.0, 0.0, 0.0, 0.0, S)])
+    assert _score(scene, straight_plan(10.0)).nc[0] == 0.5
+
+
+def test_empty_scene_has_no_collision():
+    r = _score(road_scene(), straight_plan(10.0))
+    assert r.nc[0] == 1.0 and r.ttc[0] == 1.0 and r.dac[0] == 1.0
+
+
+def test_corner_over_road_edge_is_dac_0():
+    scene = road_scene()
+    assert _score(scene, straight_plan(10.0, y=1.0, ramp=2.0)).dac[0] == 0.0
+    assert _score(scene, straight_plan(10.0, y=0.2, ramp=2.0)).dac[0] == 1.0
+
+
+def test_swerve_over_comfort_bounds_is_c_0():
+    scene = road_scene(opposite=True)
+    t = np.arange(1, 41) * 0.1
+    y = 3.0 * np.sin(2 * np.pi * t / 3.0)
+    swerve = np.stack([10 * t, y, np.arctan2(np.gradient(y, 0.1), 10.0)], -1)
+    assert _score(scene, swerve).c[0] == 0.0
+    assert _score(scene, straight_plan(10.0)).c[0] == 1.0
+
+
+def test_red_connector_is_tlc_0():
+    plan = straight_plan(10.0)
+    assert _score(road_scene(ego_x=130.0, red=True), plan).tlc[0] == 0.0
+    assert _score(road_scene(ego_x=130.0, red=False), plan).tlc[0] == 1.0
+
+
+def test_lane_offset_over_2s_is_lk_0():
+    scene = road_scene(opposite=True)
+    assert _score(scene, straight_plan(10.0, y=0.6)).lk[0] == 0.0
+    assert _score(scene, straight_plan(10.0, y=0.2)).lk[0] == 1.0
+
+
+def test_opposite_lane_ddc():
+    # 3 m/s in the opposite-direction lane: 3 m per 1 s window -> 0.5
+    scene = road_scene(ego_y=3.5, ego_speed=3.0, opposite=True)
+    assert _score(scene, straight_plan(3.0)).ddc[0] == 0.5
+    slow = road_scene(ego_y=3.5, ego_speed=1.0, opposite=True)
+    assert _score(slow, straight_plan(1.0)).ddc[0] == 1.0
+    fast = road_scene(ego_y=3.5, ego_speed=10.0, opposite=True)
+    assert _score(fast, straight_plan(10.0)).ddc[0] == 0.0
+    assert _score(road_scene(opposite=True), straight_plan(10.0)).ddc[0] == 1.0
+
+
+def test_ttc_for_a_close_leader():
+    scene = road_scene(agents=[(14.0, 0.0, 0.0, 6.0, V)])
+    r = score_plans(build_pdm_scene(scene, 0), np.stack([straight_plan(10.0),
+                                                         straight_plan(5.0)]), 0.1)
+    assert r.ttc[0] == 0.0
+
+
+def test_box_overlap_touching_and_rotated():
+    z = np.zeros(1)
+    half = np.array([[1.0, 0.5]])
+    assert box_overlap(np.zeros((1, 2)), z, half, np.array([[2.0, 0.0]]), z, half)[0]
+    assert not box_overlap(np.zeros((1, 2)), z, half, np.array([[2.01, 0.0]]), z, half)[0]
+    rng = np.random.default_rng(0)
+    m = 2000
+    ca, cb = rng.uniform(-3, 3, (m, 2)), rng.uniform(-3, 3, (m, 2))
+    ha, hb = rng.uniform(-np.pi, np.pi, m), rng.uniform(-np.pi, np.pi, m)
+    sa, sb = rng.uniform(0.3, 2.5, (m, 2)), rng.uniform(0.3, 2.5, (m, 2))
+    fast = box_overlap(ca, ha, sa, cb, hb, sb)
+    pa = shapely.polygons(box_corners(ca[:, 0], ca[:, 1], ha, 2 * sa[:, 0], 2 * sa[:, 1]))
+    pb = shapely.polygons(box_corners(cb[:, 0], cb[:, 1], hb, 2 * sb[:, 0], 2 * sb[:, 1]))
+    np.testing.assert_array_equal(fast, shapely.intersects(pa, pb))
+    assert 0.2 < fast.mean() < 0.8
+
+
+def test_pdm_closed_plan_stops_behind_a_stopped_car():
+    scene = road_scene(agents=[(30.0, 0.0, 0.0, 0.0, V)])
+    ps = build_pdm_scene(scene, 0)
+    plan = pdm_closed_plan(ps)
+    assert plan.shape == (40, 3)
+    r = score_plans(ps, plan[None], 0.1)
+    assert r.nc[0] == 1.0 and r.dac[0] == 1.0 and plan[-1, 0] < 30.0 - 4.5
+
+
+def test_subscores_order_and_human_filter():
+    scene = road_scene(ego_y=3.5, ego_speed=10.0, opposite=True, num_steps=80)
+    ps = build_pdm_scene(scene, 0)
+    plans = np.stack([straight_plan(10.0), straight_plan(10.0, y=-3.5, ramp=3.0)])
+    plain = score_plans(ps, plans, 0.1)
+    filt = score_plans(ps, plans, 0.1, human_filter=True)
+    assert plain.ddc[0] == 0.0 and filt.ddc[0] == 1.0  # the human drives there too
+    sub = filt.subscores()
+    assert sub.shape == (2, 7) and sub.dtype == np.float32
+    np.testing.assert_array_equal(sub[:, 4], filt.ddc)
+
+
+def test_bad_input():
+    ps = build_pdm_scene(road_scene(), 0)
+    plan = straight_plan(10.0)[None]
+    with pytest.raises(ValueError, match="NaN"):
+        score_plans(ps, np.where(np.arange(3) == 0, np.nan, plan), 0.1)
+    with pytest.raises(ValueError, match="waypoints"):
+        score_plans(ps, plan[:, :20], 0.1)
+    with pytest.raises(ValueError, match="shape"):
+        score_plans(ps, plan[..., :2], 0.1)
+    with pytest.raises(ValueError, match="previous_plan"):
+        score_plans(ps, plan, 0.1, previous_plan=plan)
+
+
+def test_two_hz_plans_and_ec():
+    scene = road_scene(num_steps=80)
+    ps = build_pdm_scene(scene, 10)
+    plan = straight_plan(10.0, steps=8, dt=0.5)
+    r = score_plans(ps, plan[None], 0.5, previous_plan=plan)
+    assert r.valid["ec"][0] and r.ec[0] == 1.0 and r.progress[0] > 35.0
