@@ -14,7 +14,11 @@ from momworld.data.batch import (
     SubScore,
     TrajIndex,
 )
+from momworld.data.collate import Sample, collate
 from momworld.data.config import DataConfig
+from momworld.data.dataset import MomWorldDataset
+from momworld.data.presets import HORIZON_PRESETS, data_config
+from momworld.data.sampling import DatasetError
 from momworld.data.schema import (
     AgentIndex,
     AgentTracks,
@@ -34,6 +38,7 @@ from momworld.data.schema import (
 )
 
 __all__ = [
+    "DatasetError", "HORIZON_PRESETS", "MomWorldDataset", "Sample", "collate", "data_config",
     "AgentIndex", "AgentTracks", "AgentType", "Batch", "BatchError", "Command", "DataConfig",
     "EgoIndex", "EgoStatusIndex", "EgoTrack", "FutureAgentIndex", "FutureEgoIndex", "Junction",
     "Lane", "LaneConnector", "LightState", "MapAttrIndex", "MapData", "Observation",
