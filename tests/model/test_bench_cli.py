@@ -1,0 +1,20 @@
+import json
+
+from typer.testing import CliRunner
+
+from momworld.cli.main import app
+
+
+def test_bench_planner_prints_one_json_line():
+    result = CliRunner().invoke(app, ["bench", "planner", "--preset", "tiny", "--repeats", "1",
+                                      "--threads", "1"])
+    assert result.exit_code == 0, result.output
+    line = json.loads(result.output.strip().splitlines()[-1])
+    assert line["candidates"] == 64 and line["batch_size"] == 1 and line["device"] == "cpu"
+    assert set(line["latency_ms"]) == {"encoder", "molwm", "scoring", "moflow"}
+    assert line["total_ms_per_scene"] > 0 and line["threads"] == 1
+
+
+def test_bench_planner_bad_preset_is_a_usage_error():
+    result = CliRunner().invoke(app, ["bench", "planner", "--preset", "mars"])
+    assert result.exit_code != 0
