@@ -89,8 +89,11 @@ _WORKER: dict = {}
 
 def _init_worker(folder: Path, config: DataConfig, split: str, vocab: np.ndarray,
                  scorer: Scorer) -> None:
+    from threadpoolctl import threadpool_limits
+
     from momworld.data.dataset import MomWorldDataset
 
+    threadpool_limits(1)  # one BLAS thread per worker process: the workers are the parallelism
     _WORKER.update(dataset=MomWorldDataset(folder, config, split), vocab=vocab, scorer=scorer)
 
 
