@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from conftest import DATA_NETWORKS, synthetic_scene, write_data_folder
+from scene_factories import DATA_NETWORKS, synthetic_scene, write_data_folder
 from momworld.data.batch import Batch, SubScore
 from momworld.data.collate import collate
 from momworld.data.config import DataConfig

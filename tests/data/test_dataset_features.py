@@ -7,7 +7,7 @@ import copy
 import numpy as np
 import pytest
 
-from conftest import synthetic_scene, write_data_folder
+from scene_factories import synthetic_scene, write_data_folder
 from momworld.data.batch import MapAttrIndex
 from momworld.data.config import DataConfig
 from momworld.data.dataset import MomWorldDataset

@@ -7,7 +7,7 @@ from dataclasses import fields
 
 import numpy as np
 
-from conftest import synthetic_scene, write_data_folder
+from scene_factories import synthetic_scene, write_data_folder
 from momworld.data.dataset import MomWorldDataset
 from momworld.data.features import ObservationArrays
 from momworld.data.presets import data_config
