@@ -10,6 +10,7 @@ libsumo runs one simulation per process: call `log_scene` from a worker process.
 
 from __future__ import annotations
 
+import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,13 +71,26 @@ def sumo_arguments(request: SceneRequest, route_files: list[Path]) -> list[str]:
 
 
 def _start(args: list[str]) -> None:
+    """libsumo.start with SUMO's own error text (written to stderr) captured into the error."""
     import libsumo
 
-    try:
-        libsumo.start(args)
-    except (libsumo.TraCIException, libsumo.FatalTraCIError, RuntimeError) as exc:
-        message = str(exc).strip().splitlines()
-        raise SumoStartError(f"SUMO failed to start: {message[-1] if message else exc}") from exc
+    with tempfile.TemporaryFile() as captured:
+        saved = os.dup(2)
+        os.dup2(captured.fileno(), 2)
+        try:
+            libsumo.start(args)
+            error = None
+        except (libsumo.TraCIException, libsumo.FatalTraCIError, RuntimeError) as exc:
+            error = exc
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        if error is not None:
+            captured.seek(0)
+            said = [ln.strip() for ln in captured.read().decode(errors="replace").splitlines()
+                    if ln.strip() and not ln.startswith("Quitting")]
+            detail = " ".join(said[-2:]) if said else str(error).strip()
+            raise SumoStartError(f"SUMO failed to start: {detail}") from error
 
 
 def _insert_ego(sumo_map: SumoMap, rng: np.random.Generator, request: SceneRequest) -> list[str]:

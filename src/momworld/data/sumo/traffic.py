@@ -50,10 +50,12 @@ def _random_trips_module():
 
 def random_trips(net_file: str | Path, out_file: str | Path, seed: int, end: float,
                  density: float, extra: list[str]) -> None:
-    """Run `randomTrips.py` in this process (its console output is swallowed)."""
+    """Run `randomTrips.py` in this process (its console output is swallowed). Trips are not
+    validated by duarouter: SUMO routes each at departure and drops unroutable ones."""
     module = _random_trips_module()
     args = ["-n", str(net_file), "-o", str(out_file), "-b", "0", "-e", f"{end:.1f}",
-            "--insertion-density", f"{density:.3f}", "--seed", str(seed)] + extra
+            "--insertion-density", f"{density:.3f}", "--seed", str(seed),
+            "--no-validate"] + extra  # SUMO routes the trips itself (no duarouter, no stray files)
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         module.main(module.get_options(args))
 
