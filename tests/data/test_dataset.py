@@ -9,7 +9,6 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from scene_factories import DATA_NETWORKS, synthetic_scene, write_data_folder
 from momworld.data.batch import Batch, SubScore
 from momworld.data.collate import collate
 from momworld.data.config import DataConfig
@@ -17,6 +16,8 @@ from momworld.data.dataset import MomWorldDataset
 from momworld.data.manifest import ManifestError
 from momworld.data.presets import HORIZON_PRESETS, data_config
 from momworld.data.sampling import DatasetError, planning_times, split_networks
+
+from scene_factories import DATA_NETWORKS, synthetic_scene, write_data_folder
 
 SMALL = dict(max_agents=8, max_polylines=6, points_per_polyline=5, max_eval_boxes=10)
 

@@ -7,14 +7,17 @@ import copy
 import numpy as np
 import pytest
 
-from scene_factories import synthetic_scene, write_data_folder
 from momworld.data.batch import MapAttrIndex
+from momworld.data.collate import collate
 from momworld.data.config import DataConfig
 from momworld.data.dataset import MomWorldDataset
 from momworld.data.geometry import rotate, wrap_angle
 from momworld.data.map_features import build_map_arrays, select_polylines
 from momworld.data.schema import AgentIndex, AgentTracks, Junction, Lane, Scene
 from momworld.data.synthetic import ego_states_from_xy
+from momworld.data.targets import is_turning
+
+from scene_factories import synthetic_scene, write_data_folder
 
 CFG = DataConfig(max_agents=6, max_polylines=8, points_per_polyline=9, max_eval_boxes=12,
                  agent_radius=40.0, map_radius=40.0)
@@ -239,6 +242,9 @@ def test_turning_subset_by_heading_change(tmp_path):
     assert ds.turning(0) and not ds.turning(0, threshold_deg=45)
     straight = one_scene_dataset(tmp_path / "straight", synthetic_scene("n1", 0, 100))
     assert not straight.turning(0) and straight.heading_change(0) < 1e-6
+    batch = collate([ds[0], straight[0]])  # the same rule on a batch's GT trajectories
+    assert is_turning(batch.targets.trajectory).tolist() == [True, False]
+    assert is_turning(batch.targets.trajectory.numpy()).tolist() == [True, False]
 
 
 def test_scene_without_agents_or_connectors(tmp_path):

@@ -7,12 +7,13 @@ from dataclasses import fields
 
 import numpy as np
 
-from scene_factories import synthetic_scene, write_data_folder
 from momworld.data.dataset import MomWorldDataset
 from momworld.data.features import ObservationArrays
 from momworld.data.presets import data_config
 from momworld.data.sampling import STEP_TIMES_KEY, history_valid, planning_times
 from momworld.data.schema import LightState
+
+from scene_factories import synthetic_scene, write_data_folder
 
 CFG = data_config("3s-2hz", max_agents=6, max_polylines=6, points_per_polyline=5,
                   max_eval_boxes=8)
@@ -76,7 +77,8 @@ def _perturb_after(scene, step: int):
     """A copy whose everything after log step `step` is changed."""
     out = copy.deepcopy(scene)
     rng = np.random.default_rng(0)
-    out.agents.states[step + 1:, :, :2] += rng.normal(size=out.agents.states[step + 1:, :, :2].shape)
+    future = out.agents.states[step + 1:, :, :2]
+    future += rng.normal(size=future.shape)
     out.agents.valid[step + 12:, ::2] = False
     out.ego.states[step + 1:, :2] += np.cumsum(rng.normal(size=(len(out.ego.states) - step - 1, 2)),
                                                axis=0)

@@ -7,15 +7,14 @@ Glossary: T waypoints, H rollout steps, A agent slots, E evaluation boxes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from momworld.data.batch import FutureAgentIndex, FutureEgoIndex
 from momworld.data.geometry import pose_to_local, rotate, wrap_angle
 from momworld.data.schema import AgentIndex, EgoIndex, Scene
 
-__all__ = ["future_agents", "future_ego", "eval_boxes", "heading_change", "trajectory"]
+__all__ = ["eval_boxes", "future_agents", "future_ego", "heading_change", "is_turning",
+           "trajectory"]
 
 
 def _pose(scene: Scene, step: int) -> np.ndarray:
@@ -93,3 +92,11 @@ def heading_change(scene: Scene, step: int, waypoint_index: np.ndarray) -> float
     """Largest absolute ego heading change (rad) from `step` over the waypoints."""
     heading = scene.ego.heading
     return float(np.abs(wrap_angle(heading[waypoint_index] - heading[step])).max(initial=0.0))
+
+
+def is_turning(trajectory_local, threshold_deg: float = 30.0):
+    """Turning subset from expert trajectories in the ego frame at t: (..., T, 3) numpy array or
+    torch tensor -> (...) bool, largest |heading| over the waypoints > threshold."""
+    heading = trajectory_local[..., 2]
+    return abs(heading).amax(-1) > np.deg2rad(threshold_deg) if hasattr(heading, "amax") \
+        else np.abs(heading).max(-1) > np.deg2rad(threshold_deg)
