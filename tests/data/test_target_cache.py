@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import write_data_folder
 from momworld.cli.main import UsageError, app
 from momworld.data.batch import SubScore
 from momworld.data.dataset import MomWorldDataset
@@ -15,7 +14,7 @@ from momworld.data.target_build import build_target_cache, imitation_distance, p
 from momworld.data.target_cache import TargetCache, TargetCacheError, cache_folder
 from momworld.data.targets import trajectory
 from momworld.data.vocab import save_vocabulary
-from test_vocab import varied_scenes
+from varied_data import varied_scenes, write_folder
 
 CFG = data_config("6s-2hz", max_agents=4, max_polylines=4, points_per_polyline=4,
                   max_eval_boxes=4)
@@ -35,7 +34,7 @@ def _vocab(n: int = 6, seed: int = 0) -> np.ndarray:
 @pytest.fixture(scope="module")
 def small_data(tmp_path_factory):
     """4 networks (one for validation) x 1 scene of 7 s: 6 training samples."""
-    return write_data_folder(tmp_path_factory.mktemp("tdata"), varied_scenes(4, num_steps=70))
+    return write_folder(tmp_path_factory.mktemp("tdata"), varied_scenes(4, num_steps=70))
 
 
 def _bad_scorer(scene, t, vocab, interval):

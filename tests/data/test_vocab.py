@@ -6,10 +6,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import synthetic_scene, write_data_folder
 from momworld.cli.main import UsageError, app
-from momworld.data.schema import EgoTrack
-from momworld.data.synthetic import ego_states_from_xy
 from momworld.data.vocab import (
     VocabError,
     fit_vocabulary,
@@ -17,20 +14,7 @@ from momworld.data.vocab import (
     save_vocabulary,
     vocabulary_digest,
 )
-
-
-def varied_scenes(count: int, num_steps: int = 100):
-    """Scenes on 4 networks whose ego accelerates and weaves differently: varied futures."""
-    rng = np.random.default_rng(5)
-    scenes = []
-    for k in range(count):
-        scene = synthetic_scene(f"net-{k % 4}", k, num_steps)
-        t = np.arange(num_steps) * scene.dt
-        accel, amp, freq = rng.uniform(-0.8, 1.5), rng.uniform(0, 1.5), rng.uniform(0.2, 0.6)
-        xy = np.stack([8.0 * t + 0.5 * accel * t ** 2, amp * np.sin(freq * t)], -1)
-        scene.ego = EgoTrack(ego_states_from_xy(xy, scene.dt), 4.6, 1.9)
-        scenes.append(scene)
-    return scenes
+from varied_data import varied_scenes, write_folder
 
 
 def _groups(rng, per_group=40):
@@ -93,7 +77,7 @@ def test_file_round_trip_and_validation(tmp_path):
 
 
 def test_cli_builds_vocabulary_from_training_split(tmp_path):
-    data = write_data_folder(tmp_path / "data", varied_scenes(8))
+    data = write_folder(tmp_path / "data", varied_scenes(8))
     out = tmp_path / "vocab.npy"
     result = CliRunner().invoke(app, ["vocab", str(data), "--size", "4", "--out", str(out),
                                       "--preset", "3s-2hz"])
@@ -108,7 +92,7 @@ def test_cli_bad_input_is_one_clear_error(tmp_path):
     res = runner.invoke(app, ["vocab", str(tmp_path / "nope"), "--size", "4", "--out",
                               str(tmp_path / "v.npy")])
     assert isinstance(res.exception, UsageError) and "no such data folder" in str(res.exception)
-    data = write_data_folder(tmp_path / "data", varied_scenes(4, num_steps=70))
+    data = write_folder(tmp_path / "data", varied_scenes(4, num_steps=70))
     res = runner.invoke(app, ["vocab", str(data), "--size", "100000", "--out",
                               str(tmp_path / "v.npy")])
     assert isinstance(res.exception, UsageError) and "training samples" in str(res.exception)

@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from conftest import synthetic_scene, write_data_folder
 from momworld.data.collate import collate
 from momworld.data.dataset import MomWorldDataset
+from momworld.data.manifest import Manifest, SceneEntry, write_manifest
 from momworld.data.presets import data_config
+from momworld.data.scene_io import save_scene
 from momworld.data.schema import EgoTrack
-from momworld.data.synthetic import ego_states_from_xy
+from momworld.data.synthetic import ego_states_from_xy, straight_road_scene
 from momworld.metrics import OpenLoopAccumulator, open_loop_markdown
 
 
@@ -21,7 +24,8 @@ def varied_scenes(count: int, num_steps: int):
     rng = np.random.default_rng(7)
     scenes = []
     for k in range(count):
-        scene = synthetic_scene(f"net-{k % 4}", k, num_steps)
+        scene = straight_road_scene(num_steps=num_steps, seed=k)
+        scene.metadata.network, scene.metadata.scene_id = f"net-{k % 4}", f"s{k}"
         t = np.arange(num_steps) * scene.dt
         xy = np.stack([8.0 * t + 0.5 * rng.uniform(0.5, 1.5) * t ** 2,
                        rng.uniform(0.5, 1.5) * np.sin(0.4 * t)], -1)
@@ -32,7 +36,14 @@ def varied_scenes(count: int, num_steps: int):
 
 @pytest.mark.parametrize("preset", ["6s-2hz", "4s-10hz"])
 def test_expert_plans_score_zero_and_are_consistent(tmp_path, preset):
-    data = write_data_folder(tmp_path, varied_scenes(4, num_steps=90))
+    entries = []
+    for scene in varied_scenes(4, num_steps=90):
+        raw = save_scene(scene, tmp_path / f"{scene.metadata.scene_id}.npz")
+        entries.append(SceneEntry(scene.metadata.scene_id, f"{scene.metadata.scene_id}.npz",
+                                  scene.metadata.network, scene.num_steps,
+                                  hashlib.sha256(raw).hexdigest()))
+    write_manifest(tmp_path, Manifest(scenes=entries))
+    data = tmp_path
     cfg = data_config(preset, max_agents=4, max_polylines=4, points_per_polyline=4,
                       max_eval_boxes=6)
     dataset = MomWorldDataset(data, cfg, "all")
