@@ -105,6 +105,8 @@ class OpenLoopResult:
     tpc_aligned: (B, K) per-waypoint aligned TPC distance (NaN where none), see `tpc`.
     tpc_legacy:  (B, K) per-waypoint legacy TPC distance (NaN where none).
     command:     (B,) int64 nuScenes-style `Command` from the GT endpoint (for turning subsets).
+    L2 and collision cover the valid samples only; TPC needs no ground truth and covers every
+    sample that has a comparison.
     """
 
     step_times: np.ndarray
