@@ -7,7 +7,7 @@ import json
 import torch
 import typer
 
-__all__ = ["bench_app", "planner", "register"]
+__all__ = ["bench_app", "planner", "register", "scorer"]
 
 bench_app = typer.Typer(name="bench", help="Latency benchmarks (one JSON line each).",
                         no_args_is_help=True)
@@ -55,6 +55,26 @@ def planner(
         "device": torch.cuda.get_device_name(0) if device.startswith("cuda") else "cpu",
         "threads": torch.get_num_threads(),
     }))
+
+
+@bench_app.command("scorer")
+def scorer(
+    candidates: int = typer.Option(16384, min=1, help="candidate plans scored in one scene"),
+    agents: int = typer.Option(30, min=0, help="agents in the synthetic scene"),
+    reference_subset: int = typer.Option(16, min=1, help="candidates scored by the reference"),
+    repeats: int = typer.Option(3, min=1, help="timed repetitions (median reported)"),
+    threads: int = typer.Option(1, help="CPU threads for numpy/torch (0: library default)"),
+) -> None:
+    """PDM scorer throughput: vectorised scorer vs the shapely reference (one JSON line)."""
+    from threadpoolctl import threadpool_limits
+
+    from momworld.metrics.pdm.benchmark import run_scorer_benchmark
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+    with threadpool_limits(threads if threads > 0 else None):
+        out = run_scorer_benchmark(candidates, agents, reference_subset, repeats)
+    print(json.dumps(out | {"threads": threads}))
 
 
 def register(app: typer.Typer) -> None:

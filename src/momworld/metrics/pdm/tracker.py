@@ -78,8 +78,9 @@ def fit_profiles(ref: np.ndarray, cfg: TrackerConfig) -> tuple[np.ndarray, np.nd
     """Reference speed and curvature (N, S) from reference poses (N, S, 3).
 
     Speed: v = A z, z = [v0, a_0..a_{S-3}], minimising |A z - v_fd|^2 + lambda_j |D a / dt|^2.
-    Curvature: dtheta_k = v_k dt kappa_k, kappa = A y, minimising the residual plus
-    lambda_k |kappa_dot|^2 (regularised least squares, penalties from `cfg`).
+    Curvature: dtheta_k = v_k dt kappa_k, kappa = A y with y = [kappa_0, kappa_dot..],
+    minimising the residual plus lambda_k |kappa_dot|^2 (regularised least squares, penalties
+    from `cfg`), solved in kappa as a tridiagonal system.
     """
     dt, n = cfg.dt, ref.shape[1] - 1
     d = np.diff(ref[..., :2], axis=1)  # (N, n, 2)
@@ -95,16 +96,35 @@ def fit_profiles(ref: np.ndarray, cfg: TrackerConfig) -> tuple[np.ndarray, np.nd
     speed = np.concatenate([speed, speed[:, -1:] + dt * z[:, -1:]], 1)  # (N, n+1)
 
     dtheta = wrap_angle(np.diff(ref[..., 2], axis=1))  # (N, n)
-    weights = (speed[:, :-1] * dt) ** 2  # (N, n)
-    outer = np.einsum("ki,kj->kij", a, a).reshape(n, n * n)
-    lhs = (weights @ outer).reshape(-1, n, n)  # (N, n, n)
-    reg = np.full(n, cfg.curvature_rate_penalty)
-    reg[0] = 1e-6
-    lhs += np.diag(reg)
-    rhs = (dtheta * speed[:, :-1] * dt) @ a  # (N, n)
-    y = np.linalg.solve(lhs, rhs[..., None])[..., 0]
-    kappa = y @ a.T  # (N, n)
+    vdt = speed[:, :-1] * dt
+    # In the curvatures themselves (kappa = A y is a bijection) the normal equations are
+    # tridiagonal: (diag(vdt^2) + lambda_k / dt^2 D^T D + ridge e_0) kappa = vdt dtheta.
+    c = cfg.curvature_rate_penalty / dt ** 2
+    degree = np.full(n, 2.0)
+    degree[[0, -1]] = 1.0
+    diag = vdt ** 2 + c * degree
+    diag[:, 0] += 1e-6
+    kappa = _solve_tridiagonal(diag, -c, vdt * dtheta)
     return speed, np.concatenate([kappa, kappa[:, -1:]], 1)
+
+
+def _solve_tridiagonal(diag: np.ndarray, off: float, rhs: np.ndarray) -> np.ndarray:
+    """Thomas algorithm for symmetric tridiagonal systems, batched: diag, rhs (N, n), constant
+    off-diagonal `off`."""
+    n = diag.shape[1]
+    cp = np.zeros_like(diag)
+    dp = np.zeros_like(rhs)
+    cp[:, 0] = off / diag[:, 0]
+    dp[:, 0] = rhs[:, 0] / diag[:, 0]
+    for i in range(1, n):
+        denom = diag[:, i] - off * cp[:, i - 1]
+        cp[:, i] = off / denom
+        dp[:, i] = (rhs[:, i] - off * dp[:, i - 1]) / denom
+    x = np.zeros_like(rhs)
+    x[:, -1] = dp[:, -1]
+    for i in range(n - 2, -1, -1):
+        x[:, i] = dp[:, i] - cp[:, i] * x[:, i + 1]
+    return x
 
 
 def lateral_gains(v_ref: np.ndarray, k_ref: np.ndarray, cfg: TrackerConfig) -> np.ndarray:

@@ -1,0 +1,31 @@
+import numpy as np
+import pytest
+
+from momworld.metrics.closed_loop import (Infraction, RouteRecord, ability_scores, comfort,
+                                          driving_score, efficiency, success_rate)
+
+
+def test_driving_score_and_success():
+    routes = [
+        RouteRecord(100.0, abilities=frozenset({"merging"})),
+        RouteRecord(80.0, infractions={Infraction.COLLISION_VEHICLE: 1,
+                                       Infraction.RED_LIGHT: 2},
+                    abilities=frozenset({"merging", "traffic_signs"})),
+        RouteRecord(100.0, off_route=10.0),
+    ]
+    assert driving_score(routes) == pytest.approx((100 + 80 * 0.6 * 0.7 ** 2 + 90) / 3)
+    assert success_rate(routes) == pytest.approx(100 / 3)
+    assert ability_scores(routes) == {"merging": 50.0, "traffic_signs": 0.0}
+
+
+def test_efficiency_and_comfort():
+    r = RouteRecord(100.0, ego_speed=np.array([5.0, 10.0, 3.0]),
+                    traffic_speed=np.array([10.0, 10.0, 0.0]),
+                    comfortable=np.array([True, False, True, True]))
+    assert efficiency([r]) == pytest.approx(75.0)
+    assert comfort([r]) == pytest.approx(75.0)
+
+
+def test_bad_record():
+    with pytest.raises(ValueError, match="completion"):
+        RouteRecord(120.0)
