@@ -60,7 +60,7 @@ def test_headings_follow_motion_and_boxes_sit_on_the_road(made):
 
 def test_same_seed_same_bytes_other_seed_differs(made, tmp_path):
     _, hashes = made
-    assert _make(tmp_path / "b") == hashes
+    assert _make(tmp_path / "b", workers=1) == hashes  # one worker runs both, in turn
     other = _make(tmp_path / "c", seed=4, scenes=1)
     assert other["scene-000000"] != hashes["scene-000000"]
 
