@@ -83,8 +83,8 @@ class RngState(L.Callback):
 
 
 class RunCheckpoints(L.Callback):
-    """Writes `last` every `every_steps` optimiser steps, at each epoch end and at the end of
-    training, and `best` whenever the validation loss improves. `meta` (preset, config, vocab
+    """Writes `last` every `every_steps` optimiser steps, at each epoch end and at the last step
+    (`max_steps`) or end of training, and `best` whenever the validation loss improves. `meta` (preset, config, vocab
     reference) goes into every `.meta.json`."""
 
     def __init__(self, folder: str | Path, every_steps: int, meta: dict[str, Any],
@@ -109,7 +109,7 @@ class RunCheckpoints(L.Callback):
     def save(self, trainer: L.Trainer, name: str) -> None:
         """Write `name`.ckpt (all ranks take part), then, on rank 0, the exported weights."""
         ckpt = self.folder / f"{name}.ckpt"
-        trainer.save_checkpoint(ckpt)
+        trainer.save_checkpoint(ckpt, weights_only=False)
         if name == "last":
             self._last_saved_step = trainer.global_step
         if trainer.is_global_zero:
@@ -127,7 +127,9 @@ class RunCheckpoints(L.Callback):
 
     def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule,
                            outputs: Any, batch: Any, batch_idx: int) -> None:
-        if trainer.global_step > 0 and trainer.global_step % self.every_steps == 0:
+        step = trainer.global_step
+        final = 0 < trainer.max_steps <= step  # a stop by --max-steps is saved here, mid-epoch
+        if step > 0 and (step % self.every_steps == 0 or final):
             self.save(trainer, "last")
 
     def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -139,7 +141,12 @@ class RunCheckpoints(L.Callback):
             self.save(trainer, "best")
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self.save(trainer, "last")  # even at a step already saved: the epoch is now complete
+        # Lightning also ends the epoch when --max-steps stops it part-way; a checkpoint taken
+        # then would resume as if the epoch were complete, so only a full epoch is saved here
+        # (even at a step already saved: the loop state now says the epoch is done).
+        done = trainer.fit_loop.epoch_loop.batch_progress.current.ready
+        if done >= trainer.num_training_batches:
+            self.save(trainer, "last")
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self._last_saved_step != trainer.global_step:

@@ -34,11 +34,12 @@ class MomWorldModule(L.LightningModule):
         total, terms = self.model.loss(batch, output)
         size = batch.batch_size
         on_step = stage == "train"
+        # sync_dist: epoch means over all DDP replicas (a no-op on one process)
         self.log(f"{stage}/loss", total, prog_bar=True, batch_size=size, on_step=on_step,
-                 on_epoch=True, sync_dist=not on_step)
+                 on_epoch=True, sync_dist=True)
         for name, value in terms.items():
             self.log(f"{stage}/{name}", value, batch_size=size, on_step=on_step, on_epoch=True,
-                     sync_dist=not on_step)
+                     sync_dist=True)
         return total
 
     def training_step(self, batch: Any, batch_idx: int) -> torch.Tensor:

@@ -120,15 +120,18 @@ def _load_vocab(request: TrainRequest, config) -> tuple[Path, np.ndarray]:
         raise TrainError(f"vocabulary {path}: no such file; pass --vocab or build one with "
                          "`momworld vocab`")
     try:
-        vocab = load_vocabulary(path, config.data.num_waypoints)
+        vocab = load_vocabulary(path, config.data.num_waypoints)  # messages name the file
+    except ModelInputError as exc:
+        raise TrainError(str(exc)) from exc
+    try:
         check_vocabulary(vocab, config)
     except ModelInputError as exc:
-        raise TrainError(f"vocabulary {path}: {exc}") from exc
+        raise TrainError(f"{path}: {exc}") from exc
     return path, vocab.numpy()
 
 
 def _trainer(request: TrainRequest, config, accelerator: str, callbacks: list,
-             has_val: bool) -> L.Trainer:
+             datamodule: MomWorldDataModule) -> L.Trainer:
     from lightning.pytorch.callbacks import RichProgressBar
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
     from lightning.pytorch.strategies import DDPStrategy
@@ -143,6 +146,7 @@ def _trainer(request: TrainRequest, config, accelerator: str, callbacks: list,
     if request.progress:
         callbacks = [*callbacks, RichProgressBar()]
     out = Path(request.out)
+    steps_per_epoch = -(-len(datamodule.train_set) // (world * config.train.batch_size))
     return L.Trainer(
         accelerator=accelerator, devices=request.devices, num_nodes=request.num_nodes,
         strategy=strategy, precision=resolve_precision(config.train.precision, accelerator),
@@ -151,8 +155,8 @@ def _trainer(request: TrainRequest, config, accelerator: str, callbacks: list,
         logger=[CSVLogger(out, name="csv"), TensorBoardLogger(out, name="tensorboard")],
         plugins=[AtomicCheckpointIO()], enable_checkpointing=False,
         enable_progress_bar=request.progress, use_distributed_sampler=False,
-        limit_val_batches=None if has_val else 0, num_sanity_val_steps=0,
-        log_every_n_steps=10, deterministic=accelerator == "cpu", default_root_dir=out)
+        limit_val_batches=None if datamodule.has_val else 0, num_sanity_val_steps=0,
+        log_every_n_steps=max(1, min(50, steps_per_epoch)), deterministic=accelerator == "cpu", default_root_dir=out)
 
 
 def _is_global_zero_from_env() -> bool:
@@ -224,7 +228,7 @@ def train(request: TrainRequest) -> TrainResult:
     checkpoints = RunCheckpoints(out / "checkpoints", config.train.checkpoint_every_steps, meta)
     digest, throughput = ReplicaDigest(), Throughput()
     trainer = _trainer(request, config, accelerator,
-                       [checkpoints, RngState(), digest, throughput], prep.datamodule.has_val)
+                       [checkpoints, RngState(), digest, throughput], prep.datamodule)
     trainer.fit(MomWorldModule(model, config.train), datamodule=prep.datamodule,
                 ckpt_path=prep.resume_from, weights_only=True)
     per_epoch = max(1, int(trainer.num_training_batches))

@@ -1,0 +1,57 @@
+"""`momworld eval --checkpoint`: evaluate trained runs and the baselines on one split."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from momworld.data.dataset import MomWorldDataset
+from momworld.data.scene_io import atomic_write_bytes
+from momworld.model.planner import MomWorld
+from momworld.training.baselines import ConstantVelocityPlanner, ModelPlanner, PDMClosedPlanner
+from momworld.training.evaluate import evaluate_planners
+from momworld.training.report import eval_markdown, eval_summary
+
+__all__ = ["evaluate_checkpoint", "load_weights"]
+
+
+def load_weights(path: Path) -> MomWorld:
+    """A `.safetensors` checkpoint, or a run folder (its best, else last, checkpoint)."""
+    path = Path(path)
+    if path.is_dir():
+        for name in ("best", "last"):
+            candidate = path / "checkpoints" / f"{name}.safetensors"
+            if candidate.is_file():
+                return MomWorld.load(candidate).eval()
+        raise FileNotFoundError(f"{path}: no checkpoints/best.safetensors or last.safetensors "
+                                "(train one with `momworld train`)")
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such checkpoint")
+    return MomWorld.load(path).eval()
+
+
+def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Path,
+                        split: str = "val", batch_size: int = 16, pdm: bool = True,
+                        console=None) -> str:
+    """Evaluate; writes OUT/results.json and OUT/results.md; returns the Markdown."""
+    model = load_weights(checkpoint)
+    config = model.config
+    dataset = MomWorldDataset(data, config.data, split)
+    planners = [ModelPlanner("MomWorld", model),
+                ModelPlanner("MomWorld base plan (tau0, no MoFlow)", model, "base")]
+    if base is not None:
+        base_model = load_weights(base)
+        if base_model.config.data != config.data:
+            raise ValueError(f"{base}: the base planner was trained with another data config "
+                             "(horizon, slots) than the checkpoint; they cannot share samples")
+        planners.append(ModelPlanner("Base planner", base_model))
+    planners += [ConstantVelocityPlanner(config.data), PDMClosedPlanner(dataset, config.data)]
+    if console is not None:
+        console.print(f"evaluating {len(planners)} planners on {len(dataset)} {split} samples")
+    result = evaluate_planners(planners, dataset, batch_size=batch_size, pdm=pdm)
+    md = eval_markdown(result, f"Evaluation of {checkpoint}")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out / "results.md", md.encode())
+    atomic_write_bytes(out / "results.json",
+                       (json.dumps(eval_summary(result), indent=1) + "\n").encode())
+    return md

@@ -1,0 +1,117 @@
+"""`momworld train` in-process: outputs, exact resume, and clear errors for bad input."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+import torch
+from train_helpers import make_data_folder, write_vocab
+
+from momworld.config import preset_config
+from momworld.data.dataset import MomWorldDataset
+from momworld.model.io import CheckpointError
+from momworld.model.planner import MomWorld
+from momworld.training.checkpoint import read_meta
+from momworld.training.replicas import state_digest
+from momworld.training.run import TrainError, TrainRequest, train
+from momworld.training.run_folder import file_sha256
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    folder = make_data_folder(tmp_path_factory.mktemp("train-data"))
+    write_vocab(folder / "vocab.npy")
+    return folder
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)  # same summation order in every run; fast on a shared machine
+    yield
+    torch.set_num_threads(before)
+
+
+def _train(data, out, **kw) -> object:
+    kw.setdefault("overrides", ("train.checkpoint_every_steps=4",))
+    return train(TrainRequest(data=data, out=out, preset="tiny", accelerator="cpu",
+                              progress=False, **kw))
+
+
+def test_run_writes_checkpoints_logs_and_summary(data, tmp_path):
+    out = tmp_path / "run"
+    result = _train(data, out, max_steps=10)  # 8 steps an epoch: crosses one validation
+    train_samples = len(MomWorldDataset(data, preset_config("tiny").data, split="train"))
+    assert result.global_step == 10 and train_samples == 30
+    assert result.samples == train_samples + 2 * 4
+    assert result.best_val_loss is not None and result.best_step == 8
+    ck = out / "checkpoints"
+    for name in ("last", "best"):
+        for suffix in (".ckpt", ".safetensors", ".json", ".meta.json"):
+            assert (ck / f"{name}{suffix}").is_file(), f"{name}{suffix}"
+    meta = read_meta(ck / "last.safetensors")
+    assert meta["global_step"] == 10 and meta["preset"] == "tiny"
+    assert meta["vocab"]["sha256"] == file_sha256(data / "vocab.npy")
+    model = MomWorld.load(ck / "last.safetensors")
+    assert state_digest(model)[:14] == result.replica_digests[0]
+    assert read_meta(ck / "best.ckpt")["global_step"] == 8
+    header = next(iter((out / "csv" / "version_0" / "metrics.csv").open())).strip().split(",")
+    for term in ("train/loss_step", "train/percep_step", "train/world_step", "train/moflow_step",
+                 "val/loss", "val/plan"):
+        assert term in header
+    assert list((out / "tensorboard").rglob("events.out.tfevents.*"))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["global_step"] == 10 and summary["samples_per_second"] > 0
+    assert "samples/s" in result.summary_line() and "best val loss" in result.summary_line()
+
+
+def test_stopped_and_resumed_run_matches_an_uninterrupted_one(data, tmp_path):
+    full = _train(data, tmp_path / "full", max_steps=11)
+    part = _train(data, tmp_path / "part", max_steps=5)  # stops mid-epoch 0
+    assert part.global_step == 5
+    resumed = _train(data, tmp_path / "part", max_steps=11, resume=True)
+    assert resumed.global_step == full.global_step == 11
+    assert resumed.resumed_from.endswith("last.ckpt")
+    assert resumed.samples == 5 * 4 + 2  # steps 6..11; step 8 ends epoch 0 with 30 % 4 = 2
+    assert resumed.replica_digests == full.replica_digests  # bit-identical weights
+    assert resumed.best_val_loss == full.best_val_loss
+
+
+def test_missing_data_folder_is_a_train_error(tmp_path):
+    with pytest.raises(TrainError, match="no such data folder"):
+        _train(tmp_path / "nope", tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_vocabulary_of_another_preset_is_refused(data, tmp_path):
+    bad = write_vocab(tmp_path / "nuscenes.npy", preset="nuscenes-6s")
+    with pytest.raises(TrainError, match="T=12 waypoints, but data.num_waypoints is 6"):
+        _train(data, tmp_path / "run", vocab=bad)
+    assert not (tmp_path / "run").exists()
+
+
+def test_checkpoint_of_another_config_is_refused(data, tmp_path):
+    out = tmp_path / "run"
+    _train(data, out, max_steps=2)
+    with pytest.raises(TrainError, match=r"different run.*model.dim \(32 there, 64 here\)"):
+        _train(data, out, max_steps=4, resume=True,
+               overrides=("train.checkpoint_every_steps=4", "model.dim=64"))
+    other = MomWorld.load(out / "checkpoints" / "last.safetensors").config
+    with pytest.raises(CheckpointError, match="another config"):
+        MomWorld.load(out / "checkpoints" / "last.safetensors", preset_config("sumo-6s"))
+    assert other.model.dim == 32
+
+
+def test_cli_reports_bad_input_on_one_line(tmp_path, monkeypatch, capsys):
+    from momworld.cli.main import main
+
+    monkeypatch.setattr(sys, "argv", ["momworld", "train", str(tmp_path / "missing"),
+                                      "--preset", "tiny", "--out", str(tmp_path / "run")])
+    with pytest.raises(SystemExit) as info:
+        main()
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.strip().endswith("missing: no such data folder") and len(err.splitlines()) == 1
+    assert not (tmp_path / "run").exists()
