@@ -54,7 +54,7 @@ _register_all()
 
 
 def main() -> None:
-    err = Console(stderr=True)
+    err = Console(stderr=True, soft_wrap=True)  # one line, however long the path
     try:
         app(standalone_mode=False)
     except UsageError as exc:
