@@ -1,0 +1,64 @@
+"""`momworld eval`: plan every validation sample with a trained run and the baselines, print and
+save the tables (JSON + Markdown); `--ablations` trains and evaluates the paper's ablation rows."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+__all__ = ["register"]
+
+
+def eval_command(
+    data: Path = typer.Argument(..., help="data folder (from `momworld generate`)"),
+    checkpoint: Path | None = typer.Option(None, "--checkpoint", "-c", help="a run folder or a "
+                                           "checkpoint .safetensors of MomWorld"),
+    base: Path | None = typer.Option(None, "--base", help="run folder or .safetensors of the "
+                                     "base planner (every MomWorld part off), same budget"),
+    out: Path = typer.Option(Path("runs/eval"), "--out", "-o", help="where to write "
+                             "results.json and results.md"),
+    split: str = typer.Option("val", "--split", help="val (networks unseen in training), "
+                              "train or all"),
+    batch_size: int = typer.Option(16, "--batch-size", min=1),
+    pdm: bool = typer.Option(True, "--pdm/--no-pdm", help="also score PDMS/EPDMS (slower)"),
+    ablations: bool = typer.Option(False, "--ablations", help="train and evaluate the paper's "
+                                   "ablation rows instead of --checkpoint"),
+    tables: str = typer.Option("component,molwm,moflow", "--tables", help="with --ablations: "
+                               "which ablation tables"),
+    vocab: Path | None = typer.Option(None, "--vocab", help="with --ablations: vocabulary "
+                                      ".npy (default DATA/vocab.npy)"),
+    preset: str = typer.Option("sumo-6s", "--preset", help="with --ablations"),
+    max_steps: int = typer.Option(300, "--max-steps", min=1, help="with --ablations: training "
+                                  "steps per row"),
+    overrides: list[str] = typer.Option([], "--set", help="with --ablations: config overrides"),
+) -> None:
+    """Open-loop L2 / collision (stp3 and uniad), TPC (aligned and legacy), PDMS and EPDMS with
+    their sub-metrics and a turning subset, for MomWorld, the base planner, constant velocity
+    and PDM-Closed, all on the same samples."""
+    from rich.console import Console
+
+    from momworld.cli.main import UsageError
+
+    console = Console()
+    try:
+        if ablations:
+            from momworld.training.ablations import run_ablations
+
+            md = run_ablations(data, out, preset=preset, vocab=vocab, max_steps=max_steps,
+                               tables=tuple(t for t in tables.split(",") if t),
+                               overrides=tuple(overrides), console=console)
+        else:
+            if checkpoint is None:
+                raise UsageError("give --checkpoint RUN (or --ablations)")
+            from momworld.training.eval_run import evaluate_checkpoint
+
+            md = evaluate_checkpoint(data, checkpoint, base, out, split, batch_size, pdm,
+                                     console)
+    except (ValueError, FileNotFoundError) as exc:
+        raise UsageError(str(exc)) from None
+    console.print(md)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("eval")(eval_command)
