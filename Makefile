@@ -1,4 +1,4 @@
-# The two commands of the README.
+# The two commands of the README: `make demo` (the main job) and `make test` (what CI runs).
 PY ?= python3
 
 .PHONY: setup demo test
@@ -9,5 +9,7 @@ setup:
 demo: setup
 	momworld demo
 
+# end-to-end smoke test (the quick demo), then the test suite
 test: setup
+	momworld demo --quick --out runs/ci-demo
 	$(PY) -m pytest

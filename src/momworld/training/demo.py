@@ -47,7 +47,7 @@ BUDGETS = {
     # CI smoke test: every step runs, on very little data (< 3 min on 2 cores)
     "quick": DemoBudget("quick", networks=4, scenes=8, seconds=20.0, vocab_size=64,
                         max_steps=40, batch_size=8,
-                        overrides=("model.dim=64", "model.ffn=128", "data.sample_interval=1.0")),
+                        overrides=("model.dim=64", "model.ffn=128")),
     # the default demo (< 15 min on 2 cores)
     "default": DemoBudget("default", networks=8, scenes=24, seconds=40.0, vocab_size=256,
                           max_steps=600, batch_size=16),
