@@ -59,16 +59,20 @@ def ablation_markdown(rows, result) -> str:
 def run_ablations(data: Path, out: Path, preset: str = "sumo-6s", vocab: Path | None = None,
                   max_steps: int = 300, tables: tuple[str, ...] = ("component", "molwm",
                                                                    "moflow"),
-                  overrides: tuple[str, ...] = (), console=None) -> str:
+                  overrides: tuple[str, ...] = (), names: tuple[str, ...] | None = None,
+                  console=None) -> str:
+    """Train each row (same data, vocabulary and steps) into OUT/runs/<table>-<row>, evaluate
+    all rows on the validation split, write OUT/ablations.md and .json; returns the Markdown.
+    `names` keeps only the rows of those names."""
     from momworld.training.eval_run import load_weights
 
-    rows = [r for r in ablation_rows() if r.table in tables]
+    rows = [r for r in ablation_rows() if r.table in tables and (names is None or r.name in names)]
     if not rows:
         raise ValueError(f"--tables: none of {tables} is an ablation table "
                          "(component, molwm, moflow)")
     planners, trained = [], {}
     for row in rows:
-        key = (row.overrides, )
+        key = row.overrides
         if key not in trained:  # the full model appears once per table: train it once
             run = Path(out) / "runs" / _slug(f"{row.table}-{row.name}")
             request = TrainRequest(data=data, out=run, preset=preset, vocab=vocab,
