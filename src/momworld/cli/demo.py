@@ -19,7 +19,9 @@ def demo_command(
                                 "target caching"),
     seed: int = typer.Option(0, "--seed", help="seed of the world and the training"),
 ) -> None:
-    """Generate a small SUMO world, build the vocabulary and target cache, train MomWorld and
+    """Run the main job: world, vocabulary, targets, training, evaluation and report.
+
+    Generate a small SUMO world, build the vocabulary and target cache, train MomWorld and
     the base planner, evaluate them with constant velocity and PDM-Closed on unseen networks,
     and write OUT/report.md with tables and figures. Rerunning resumes finished steps."""
     from rich.console import Console

@@ -33,7 +33,9 @@ def eval_command(
                                   "steps per row"),
     overrides: list[str] = typer.Option([], "--set", help="with --ablations: config overrides"),
 ) -> None:
-    """Open-loop L2 / collision (stp3 and uniad), TPC (aligned and legacy), PDMS and EPDMS with
+    """Evaluate MomWorld and the baselines (open loop, TPC, PDMS / EPDMS) on one split.
+
+    Open-loop L2 / collision (stp3 and uniad), TPC (aligned and legacy), PDMS and EPDMS with
     their sub-metrics and a turning subset, for MomWorld, the base planner, constant velocity
     and PDM-Closed, all on the same samples."""
     from rich.console import Console
