@@ -23,11 +23,12 @@ def test_new_folder_is_made_and_recorded(tmp_path):
 def test_same_run_needs_resume_and_resumes_from_last(tmp_path):
     out = tmp_path / "run"
     prepare_run_folder(out, _record(), resume=False)
-    with pytest.raises(RunFolderError, match="already holds this run; pass --resume"):
-        prepare_run_folder(out, _record(), resume=False)
     assert prepare_run_folder(out, _record(), resume=True) is None  # no checkpoint yet
+    assert prepare_run_folder(out, _record(), resume=False) is None  # nothing to lose
     (out / "checkpoints").mkdir()
     (out / "checkpoints" / "last.ckpt").write_bytes(b"x")
+    with pytest.raises(RunFolderError, match="already holds this run; pass --resume"):
+        prepare_run_folder(out, _record(), resume=False)
     assert prepare_run_folder(out, _record(), resume=True) == out / "checkpoints" / "last.ckpt"
     # training longer is the same run
     assert prepare_run_folder(out, _record(**{"train.epochs": 99}), resume=True) is not None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import sys
 
@@ -46,7 +47,8 @@ def test_run_writes_checkpoints_logs_and_summary(data, tmp_path):
     train_samples = len(MomWorldDataset(data, preset_config("tiny").data, split="train"))
     assert result.global_step == 10 and train_samples == 30
     assert result.samples == train_samples + 2 * 4
-    assert result.best_val_loss is not None and result.best_step == 8
+    # validated at the epoch end (step 8) and, as it stops between validations, at step 10
+    assert result.best_val_loss is not None and result.best_step in (8, 10)
     ck = out / "checkpoints"
     for name in ("last", "best"):
         for suffix in (".ckpt", ".safetensors", ".json", ".meta.json"):
@@ -56,11 +58,14 @@ def test_run_writes_checkpoints_logs_and_summary(data, tmp_path):
     assert meta["vocab"]["sha256"] == file_sha256(data / "vocab.npy")
     model = MomWorld.load(ck / "last.safetensors")
     assert state_digest(model)[:14] == result.replica_digests[0]
-    assert read_meta(ck / "best.ckpt")["global_step"] == 8
-    header = next(iter((out / "csv" / "version_0" / "metrics.csv").open())).strip().split(",")
+    assert read_meta(ck / "best.ckpt")["global_step"] == result.best_step
+    with (out / "csv" / "version_0" / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
     for term in ("train/loss_step", "train/percep_step", "train/world_step", "train/moflow_step",
                  "val/loss", "val/plan"):
-        assert term in header
+        assert term in rows[0]
+    # the epoch-end validation after step 8 (logged at index 7), the final one at step 10
+    assert sorted(int(r["step"]) for r in rows if r["val/loss"]) == [7, 10]
     assert list((out / "tensorboard").rglob("events.out.tfevents.*"))
     summary = json.loads((out / "summary.json").read_text())
     assert summary["global_step"] == 10 and summary["samples_per_second"] > 0

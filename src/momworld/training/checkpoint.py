@@ -93,6 +93,7 @@ class RunCheckpoints(L.Callback):
         self.monitor = monitor
         self.best_score: float | None = None
         self.best_step: int | None = None
+        self.validated_step: int | None = None  # step of the latest validation
         self._last_saved_step = -1
 
     @property
@@ -136,6 +137,7 @@ class RunCheckpoints(L.Callback):
         if trainer.sanity_checking or self.monitor not in trainer.callback_metrics:
             return
         score = float(trainer.callback_metrics[self.monitor])
+        self.validated_step = int(trainer.global_step)
         if np.isfinite(score) and (self.best_score is None or score < self.best_score):
             self.best_score, self.best_step = score, int(trainer.global_step)
             self.save(trainer, "best")

@@ -76,6 +76,8 @@ class TrainResult:
     def summary_line(self) -> str:
         best = ("n/a" if self.best_val_loss is None
                 else f"{self.best_val_loss:.4f} (step {self.best_step})")
+        if self.samples == 0:
+            return f"already at step {self.global_step}, nothing to train; run in {self.out}"
         return (f"trained to step {self.global_step} ({self.epochs:.2f} epochs): "
                 f"{self.samples_per_second:.1f} samples/s, {self.seconds:.1f} s, "
                 f"best val loss {best}; run in {self.out}")
@@ -229,8 +231,12 @@ def train(request: TrainRequest) -> TrainResult:
     digest, throughput = ReplicaDigest(), Throughput()
     trainer = _trainer(request, config, accelerator,
                        [checkpoints, RngState(), digest, throughput], prep.datamodule)
-    trainer.fit(MomWorldModule(model, config.train), datamodule=prep.datamodule,
-                ckpt_path=prep.resume_from, weights_only=True)
+    module = MomWorldModule(model, config.train)
+    trainer.fit(module, datamodule=prep.datamodule, ckpt_path=prep.resume_from,
+                weights_only=True)
+    if prep.datamodule.has_val and checkpoints.validated_step != trainer.global_step \
+            and throughput.samples > 0:  # stopped between validations: score the final weights
+        trainer.validate(module, datamodule=prep.datamodule, verbose=False)
     per_epoch = max(1, int(trainer.num_training_batches))
     result = TrainResult(out, int(trainer.global_step), trainer.global_step / per_epoch,
                          throughput.samples * trainer.world_size, throughput.seconds,

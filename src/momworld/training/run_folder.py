@@ -104,7 +104,7 @@ def prepare_run_folder(out: str | Path, record: RunRecord, resume: bool) -> Path
     """Make or check the run folder; returns the checkpoint to resume from (None: start anew).
 
     Raises RunFolderError when `out` holds another run (or anything that is not a run), when
-    it holds this run but `resume` is False, or when `resume` finds no run there.
+    it holds this run with a checkpoint but `resume` is False, or when `resume` finds no run.
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -124,11 +124,13 @@ def prepare_run_folder(out: str | Path, record: RunRecord, resume: bool) -> Path
         raise RunFolderError(f"--out {out} holds a different run, refusing to reuse it: "
                              f"{'; '.join(diffs[:4])}{' ...' if len(diffs) > 4 else ''}; "
                              "choose another --out")
+    last = out / "checkpoints" / "last.ckpt"
+    if not last.is_file():
+        return None  # this run, stopped before its first checkpoint: start it anew
     if not resume:
         raise RunFolderError(f"--out {out} already holds this run; pass --resume to continue "
                              "it, or choose another --out")
-    last = out / "checkpoints" / "last.ckpt"
-    return last if last.is_file() else None  # killed before its first checkpoint: start anew
+    return last
 
 
 def data_fingerprint(scene_entries: list[Any]) -> str:
