@@ -139,3 +139,24 @@ def test_two_hz_plans_and_ec():
     plan = straight_plan(10.0, steps=8, dt=0.5)
     r = score_plans(ps, plan[None], 0.5, previous_plan=plan)
     assert r.valid["ec"][0] and r.ec[0] == 1.0 and r.progress[0] > 35.0
+
+
+def test_ego_box_is_centred_on_the_logged_pose():
+    # stopped with the front bumper 0.2 m before the end of the road: the box centre is the pose
+    end = 400.0 - 5.176 / 2 - 0.2
+    r = _score(road_scene(ego_x=end, ego_speed=0.0), straight_plan(0.0))
+    assert r.dac[0] == 1.0
+    np.testing.assert_allclose(r.trajectory[0, :, :2], 0.0, atol=1e-9)
+    assert _score(road_scene(ego_x=end + 0.4, ego_speed=0.0), straight_plan(0.0)).dac[0] == 0.0
+
+
+def test_tracker_follows_a_circle_of_box_centres():
+    from momworld.metrics.pdm.scene import EgoStart
+    from momworld.metrics.pdm.tracker import track_plans
+
+    radius, speed = 10.0, 5.0
+    heading = speed * np.arange(1, 41) * 0.1 / radius
+    plan = np.stack([radius * np.sin(heading), radius * (1 - np.cos(heading)), heading], -1)
+    r = track_plans(plan[None], 0.1, 40, EgoStart(speed, 0.0, speed / radius))
+    err = np.hypot(*(r.poses[0, 1:, :2] - plan[:, :2]).T)
+    assert err.max() < 0.3

@@ -1,5 +1,8 @@
 """Ego vehicle model and oriented-box overlap tests (separating axis theorem) in numpy.
 
+Ego poses here are box-centre poses (the scorer's convention, see `tracker.py`): the Pacifica box
+is centred on the pose, its front edge `length / 2` ahead of it.
+
 Corners (..., 4, 2) follow `momworld.data.geometry.box_corners` (front-left, front-right,
 rear-right, rear-left). Touching counts as overlapping (closed sets), as for shapely's
 `intersects`.
@@ -19,7 +22,7 @@ __all__ = ["PACIFICA", "EgoVehicle", "box_overlap", "ego_centre", "ego_corners",
 
 @dataclass(frozen=True)
 class EgoVehicle:
-    """Ego box about its rear axle (PROTOCOLS.md section 2)."""
+    """Ego vehicle (PROTOCOLS.md section 2): box size, rear-axle offsets and wheelbase."""
 
     width: float = 2.297
     length: float = 5.176
@@ -41,13 +44,12 @@ PACIFICA = EgoVehicle()
 
 
 def ego_centre(poses: np.ndarray, vehicle: EgoVehicle = PACIFICA) -> np.ndarray:
-    """Box centres (..., 2) from rear-axle poses (..., 3)."""
-    off = vehicle.centre_offset
-    return poses[..., :2] + off * np.stack([np.cos(poses[..., 2]), np.sin(poses[..., 2])], -1)
+    """Box centres (..., 2) of box-centre poses (..., 3)."""
+    return poses[..., :2]
 
 
 def ego_corners(poses: np.ndarray, vehicle: EgoVehicle = PACIFICA) -> np.ndarray:
-    """Box corners (..., 4, 2) from rear-axle poses (..., 3)."""
+    """Box corners (..., 4, 2) from box-centre poses (..., 3)."""
     c = ego_centre(poses, vehicle)
     return box_corners(c[..., 0], c[..., 1], poses[..., 2], vehicle.length, vehicle.width)
 
@@ -83,6 +85,6 @@ def ego_half_extents(vehicle: EgoVehicle = PACIFICA) -> np.ndarray:
 def front_edge(poses: np.ndarray, vehicle: EgoVehicle = PACIFICA
                ) -> tuple[np.ndarray, np.ndarray]:
     """The ego's front edge as a degenerate box: centre (..., 2) and half extents (2,)."""
-    c = poses[..., :2] + vehicle.front * np.stack([np.cos(poses[..., 2]),
-                                                   np.sin(poses[..., 2])], -1)
+    c = poses[..., :2] + vehicle.length / 2.0 * np.stack([np.cos(poses[..., 2]),
+                                                          np.sin(poses[..., 2])], -1)
     return c, np.array([0.0, vehicle.width / 2.0])

@@ -67,42 +67,55 @@ def _obstacles(scene: PDMScene, xy: np.ndarray, arc: np.ndarray) -> tuple[np.nda
             np.concatenate([speed, np.zeros_like(stop_rear)], 1))
 
 
-def _idm_rollout(scene: PDMScene, target: float, rear: np.ndarray, lead_speed: np.ndarray,
-                 cfg: IDMConfig) -> np.ndarray:
-    """Arc positions (S,) of the rear axle under IDM towards `target` m/s."""
+def _idm_rollout(scene: PDMScene, targets: np.ndarray, rear: np.ndarray,
+                 lead_speed: np.ndarray, cfg: IDMConfig) -> np.ndarray:
+    """Arc positions (P, S) of the box centre under IDM, all P proposals at once.
+
+    targets (P,) desired speeds m/s; rear (P, S, O) arc position of each obstacle's rear (inf:
+    not on the path); lead_speed (P, S, O). IDM: a = a_max (1 - (v / v0)^4 - (s* / gap)^2),
+    s* = s_min + v T + v dv / (2 sqrt(a_max b)), clipped to [-b, a_max]."""
     steps = scene.horizon_steps
-    s, v = 0.0, scene.start.speed
-    out = np.zeros(steps + 1)
+    n = targets.shape[0]
+    s, v = np.zeros(n), np.full(n, scene.start.speed)
+    out = np.zeros((n, steps + 1))
+    rows = np.arange(n)
+    v0 = np.maximum(targets, 0.1)
     for k in range(steps):
-        front = s + PACIFICA.front
-        ahead = rear[k] > front - 0.5  # obstacles not yet passed
-        accel = cfg.max_accel * (1.0 - (v / max(target, 0.1)) ** 4)
-        if ahead.any():
-            i = np.argmin(np.where(ahead, rear[k], np.inf))
-            gap = max(rear[k, i] - front, 0.01)
-            dv = v - lead_speed[k, i]
+        front = s + PACIFICA.length / 2.0
+        ahead = np.where(rear[:, k] > (front - 0.5)[:, None], rear[:, k], np.inf)  # (P, O)
+        accel = cfg.max_accel * (1.0 - (v / v0) ** 4)
+        if ahead.shape[1]:
+            i = np.argmin(ahead, 1)
+            lead = np.isfinite(ahead[rows, i])
+            gap = np.maximum(np.where(lead, ahead[rows, i], 0.0) - front, 0.01)
+            dv = v - lead_speed[rows, k, i]
             desired = cfg.min_gap + v * cfg.headway + v * dv / (2 * np.sqrt(cfg.max_accel
                                                                              * cfg.decel))
-            accel -= cfg.max_accel * (max(desired, 0.0) / gap) ** 2
-        accel = float(np.clip(accel, -cfg.decel, cfg.max_accel))
-        v = max(v + accel * SIM_DT, 0.0)
-        s += v * SIM_DT
-        out[k + 1] = s
+            accel -= np.where(lead, cfg.max_accel * (np.maximum(desired, 0.0) / gap) ** 2, 0.0)
+        accel = np.clip(accel, -cfg.decel, cfg.max_accel)
+        v = np.maximum(v + accel * SIM_DT, 0.0)
+        s = s + v * SIM_DT
+        out[:, k + 1] = s
     return out
 
 
 def idm_proposals(scene: PDMScene, cfg: IDMConfig = IDMConfig()) -> np.ndarray:
-    """(15, H, 3) proposals at 10 Hz (the current pose excluded): offsets x speed fractions."""
+    """(15, H, 3) box-centre proposals at 10 Hz (the current pose excluded), offsets x speed
+    fractions (offset-major). The path is the route centreline (shifted by the lateral offset)
+    from the projection of the ego's box centre; the box centre follows it."""
+    paths = [_offset_path(scene, offset, cfg.path_spacing) for offset in cfg.lateral_offsets]
+    obstacles = [_obstacles(scene, xy, arc) for xy, _, arc in paths]
+    fracs = len(cfg.speed_fractions)
+    rear = np.repeat(np.stack([o[0] for o in obstacles]), fracs, 0)  # (P, S, O)
+    lead_speed = np.repeat(np.stack([o[1] for o in obstacles]), fracs, 0)  # (P, S, O)
+    targets = np.tile(np.asarray(cfg.speed_fractions) * scene.speed_limit, len(paths))  # (P,)
+    arc_pos = _idm_rollout(scene, targets, rear, lead_speed, cfg)[:, 1:]  # (P, H)
     out = []
-    for offset in cfg.lateral_offsets:
-        xy, heading, arc = _offset_path(scene, offset, cfg.path_spacing)
-        rear, lead_speed = _obstacles(scene, xy, arc)
-        for frac in cfg.speed_fractions:
-            s = _idm_rollout(scene, frac * scene.speed_limit, rear, lead_speed, cfg)[1:]
-            s = np.minimum(s, arc[-1])
-            pose = np.stack([np.interp(s, arc, xy[:, 0]), np.interp(s, arc, xy[:, 1]),
-                             np.interp(s, arc, heading)], -1)
-            out.append(pose)
+    for p, s in enumerate(arc_pos):
+        xy, heading, arc = paths[p // fracs]
+        s = np.minimum(s, arc[-1])
+        out.append(np.stack([np.interp(s, arc, xy[:, 0]), np.interp(s, arc, xy[:, 1]),
+                             np.interp(s, arc, heading)], -1))
     return np.stack(out)  # (15, H, 3)
 
 
@@ -125,6 +138,7 @@ def closed_reference(scene: PDMScene) -> tuple[float, float]:
 
 
 def pdm_closed_plan(pdm_scene: PDMScene) -> np.ndarray:
-    """The PDM-Closed plan (H, 3) at 10 Hz in the ego frame (the current pose excluded)."""
+    """The PDM-Closed plan (H, 3) at 10 Hz: box-centre poses in the ego frame at t (the plans'
+    convention of `score_plans`; the current pose excluded)."""
     closed_reference(pdm_scene)
     return pdm_scene.cache["closed"][0].copy()

@@ -1,8 +1,9 @@
 """PDMScene: one log step of a `Scene` prepared for the PDM-style scorer.
 
-Everything is in the ego frame at step t (x forward, y left, origin at the logged ego pose, which
-is taken as the rear-axle reference of the ego model). Other agents are replayed from the log
-(non-reactive), interpolated to 10 Hz over the scoring horizon. Map geometry is kept as shapely
+Everything is in the ego frame at step t (x forward, y left, origin at the logged ego pose).
+Logged poses are box centres (the schema's convention), so the origin is the ego's box centre;
+plans are box-centre poses in this frame, and so are the tracker's simulated poses
+(`tracker.py`). Other agents are replayed from the log (non-reactive), interpolated to 10 Hz over the scoring horizon. Map geometry is kept as shapely
 polygons (prepared for vectorised point queries) plus numpy bounds for cheap prefilters.
 
 On-route lanes: the route's lanes and connectors plus every lane sharing an `edge_id` with a route
@@ -46,8 +47,10 @@ class PDMScene:
     drivable, route_area, junction_area: prepared shapely geometries (junction may be empty).
     route_connectors: C polygons; route_connector_red: (H+1, C) bool.
     route_line: shapely LineString of the route centreline (for progress).
-    past_states: (P, 4) x, y, heading, speed of the logged past at 10 Hz ending at t (P <= 16).
-    human_plan: (H, 3) logged future rear-axle poses, or None if the log ends before the horizon.
+    past_states: (P, 4) x, y (box centre), heading, speed of the logged past at 10 Hz ending at t
+    (P <= 16).
+    human_plan: (H, 3) logged future box-centre poses (a plan at 10 Hz), or None if the log ends
+    before the horizon.
     previous_start: ego state and pose (3,) in the current frame at t - 0.5 s, or None.
     """
 

@@ -24,7 +24,8 @@ class PDMResult:
     """Scores of N candidates. Sub-metrics (N,): nc, dac, ttc, c, ep (v2 normaliser: progress x
     NC x DAC x DDC x TLC), ep_v1 (v1 normaliser: progress x NC x DAC), ddc, tlc, lk, hc, ec;
     progress (N,) raw metres; pdms (with ep_v1), epdms (with ep) (N,); valid: name -> (N,) bool
-    (False: not computable, value 1); trajectory (N, H+1, 3) simulated rear-axle poses."""
+    (False: not computable, value 1); trajectory (N, H+1, 3) simulated box-centre poses in the
+    ego frame at t (the plans' convention)."""
 
     nc: np.ndarray
     dac: np.ndarray
@@ -141,6 +142,12 @@ def score_plans(pdm_scene: PDMScene, plans: np.ndarray, interval: float, *,
                 ) -> PDMResult:
     """Score candidate plans (N, T, 3) in the ego frame at t, sampled every `interval` s starting
     at `interval` (the current pose (0, 0, 0) is implicit); only the first 4 s are used.
+
+    Convention: every waypoint (x, y, heading) is the pose of the ego's box centre, in the ego
+    frame at t whose origin is the ego's logged box centre (x forward, y left): the convention
+    of the logged scenes and of the dataset's trajectory targets. The tracker's reference point
+    is the box centre (see `tracker.py`), and the Pacifica box (5.176 x 2.297 m) is centred on
+    each simulated pose: its front edge lies 2.588 m ahead of the pose, not 4.049 m.
 
     previous_plan: (T, 3) or (N, T, 3), the plan(s) made 0.5 s earlier, in the ego frame of that
     time, same interval, for EC. human_filter: apply the human filter (needs the logged future).

@@ -108,7 +108,7 @@ def traffic_light_compliance(ctx: ScoringContext) -> MetricValue:
 
 
 def ego_progress(ctx: ScoringContext) -> np.ndarray:
-    """Raw progress (N,) m: projection of the last minus the first rear-axle position on the
+    """Raw progress (N,) m: projection of the last minus the first box-centre position on the
     route centreline, floored at 0."""
     xy = ctx.rollout.poses[..., :2]
     return route_progress(ctx.scene, xy[:, 0], xy[:, -1])

@@ -2,8 +2,17 @@
 
 PROTOCOLS.md section 2: the plan is interpolated to 10 Hz, reference velocity and curvature
 profiles are fitted by regularised least squares, and an LQR controller (longitudinal on speed,
-lateral on lateral error / heading error / steering angle) drives a kinematic bicycle (rear-axle
-reference, explicit Euler at 0.1 s, no lateral slip) with first-order command lags.
+lateral on lateral error / heading error / steering angle) drives a kinematic bicycle (no-slip
+reference point, explicit Euler at 0.1 s, no lateral slip) with first-order command lags.
+
+Reference point: the box centre. Plans, like the logged scenes and the dataset's trajectory
+targets, are box-centre poses, and the logged kinematics move the box centre along the heading
+(no sideslip at the centre, `momworld.data.sumo.kinematics` eq. (1)). The bicycle model is
+therefore referenced at that no-slip point (kappa = tan(delta) / wheelbase), and the simulated
+pose is the box centre. Converting such a plan to a rear axle 1.461 m behind the centre would
+give a reference that no rear-axle bicycle can follow (its path direction differs from the
+heading by atan(1.461 kappa), 8 deg at a 10 m radius): tracking errors grew from 0.17 m to 1.4 m
+on a 10 m circle, and the logged human future failed DAC more often.
 """
 
 from __future__ import annotations
@@ -42,7 +51,8 @@ class TrackerConfig:
 class Rollout:
     """Simulated ego states, S = H + 1 states including the current one.
 
-    poses: (N, S, 3) rear axle x, y, heading; speed, accel, steering, yaw_rate: (N, S).
+    poses: (N, S, 3) box-centre x, y, heading in the ego frame at t; speed, accel, steering,
+    yaw_rate: (N, S).
     """
 
     poses: np.ndarray
