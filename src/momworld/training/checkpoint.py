@@ -1,6 +1,6 @@
 """Checkpoints: a Lightning `.ckpt` for exact resume, plus exported weights beside it.
 
-Each checkpoint `NAME` (`last`, `best`) in a run's `checkpoints/` folder is three files:
+Each checkpoint `NAME` (`last`, `best`) in a run's `checkpoints/` folder is four files:
 - `NAME.ckpt`: Lightning's full state (weights, Adam moments, loop progress: step, epoch and
   batch within the epoch, the data loader's position) plus the RNG states (`RngState`);
   `momworld train --resume` continues from `last.ckpt`.
@@ -8,8 +8,9 @@ Each checkpoint `NAME` (`last`, `best`) in a run's `checkpoints/` folder is thre
   them (what `MomWorld.load` and `eval` read).
 - `NAME.meta.json`: preset, full config, vocabulary reference (path and sha256), step, epoch,
   validation loss.
-Every file is written to a temporary name and renamed, so a kill leaves the previous complete
-checkpoint, never a truncated one.
+Every file is written to a temporary name and renamed, so a kill leaves complete files, never a
+truncated one; the `.ckpt` is written first, so after a kill between the files the exports may
+lag one checkpoint behind it (resume reads only the `.ckpt`).
 """
 
 from __future__ import annotations
