@@ -19,7 +19,7 @@ import numpy as np
 
 from momworld.data.sumo.mapping import SumoMap
 from momworld.data.sumo.recorder import Recorder
-from momworld.data.sumo.traffic import NoRouteError, TrafficConfig, choose_ego_route, write_trips
+from momworld.data.sumo.traffic import CAR_TYPE, NoRouteError, TrafficConfig, choose_ego_route, write_trips
 
 __all__ = ["EGO_ID", "STEP_LENGTH", "SceneRequest", "SceneError", "SumoStartError", "log_scene",
            "sumo_arguments"]
@@ -97,13 +97,14 @@ def _insert_ego(sumo_map: SumoMap, rng: np.random.Generator, request: SceneReque
     """Add the ego on a random route; step until it has entered. Returns its route edges."""
     import libsumo
 
+    car_type = CAR_TYPE if CAR_TYPE in libsumo.vehicletype.getIDList() else "DEFAULT_VEHTYPE"
     for attempt in range(5):
         edges = choose_ego_route(sumo_map, rng, min_length=8.0 * request.seconds)
         route_id = f"ego_route_{attempt}"
         try:
             libsumo.route.add(route_id, edges)
             libsumo.vehicle.add(EGO_ID, route_id,
-                                typeID="DEFAULT_VEHTYPE", departLane="best", departSpeed="max")
+                                typeID=car_type, departLane="best", departSpeed="max")
         except libsumo.TraCIException:
             continue
         for _ in range(int(30.0 / STEP_LENGTH)):

@@ -10,14 +10,36 @@ from __future__ import annotations
 
 import numpy as np
 
-from momworld.data.schema import (AgentIndex, AgentTracks, EgoIndex, EgoTrack,
+from momworld.data.sampling import STEP_TIMES_KEY
+from momworld.data.schema import (AgentIndex, AgentType, AgentTracks, EgoIndex, EgoTrack,
                                   LightState, Scene, SceneMetadata)
 from momworld.data.sumo.conversions import (agent_type_from_vclass, front_to_centre,
                                             light_states_from_string, sumo_angle_to_heading)
+from momworld.data.sumo.kinematics import ego_motion, trailing_pose, trailing_pose_runs
 from momworld.data.sumo.mapping import SumoMap
 from momworld.data.sumo.routing import dedupe_consecutive, extend_route, route_commands
 
 __all__ = ["Recorder"]
+
+
+def _agent_poses(rows: np.ndarray, step: np.ndarray, col: np.ndarray,
+                 info: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Box centres (R, 2) and headings (R,) of agent rows sorted by (agent, step): vehicles
+    and bicycles by Eq. (1) of `kinematics` on each run of consecutive steps, persons (who
+    side-step on their stripes) from SUMO's own angle."""
+    sumo_heading = sumo_angle_to_heading(rows[:, 4])
+    centre = front_to_centre(rows[:, 2:4], sumo_heading, info[col, 0])
+    heading = sumo_heading.copy()
+    new_run = np.ones(len(rows), bool)
+    new_run[1:] = (col[1:] != col[:-1]) | (step[1:] != step[:-1] + 1)
+    bounds = np.append(np.flatnonzero(np.diff(col, prepend=-1) != 0), len(rows))
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        length, kind = info[col[lo], 0], int(info[col[lo], 2])
+        if kind == int(AgentType.PEDESTRIAN):
+            continue
+        centre[lo:hi], heading[lo:hi] = trailing_pose_runs(rows[lo:hi, 2:4], length,
+                                                           sumo_heading[lo:hi], new_run[lo:hi])
+    return centre, heading
 
 
 class Recorder:
@@ -34,6 +56,7 @@ class Recorder:
         self.columns: dict[str, int] = {}
         self.agent_info: list[tuple[float, float, int]] = []  # (length, width, type)
         self.lights: list[np.ndarray] = []
+        self.step_times: list[float] = []  # SUMO's clock at each logged step (s)
         self.ego_size = (5.0, 1.8)
         self.collisions = 0
         self.end_reason = "duration"
@@ -81,6 +104,7 @@ class Recorder:
             self.end_reason = "teleport"
             return False
         step = len(self.ego_rows)
+        self.step_times.append(round(float(libsumo.simulation.getTime()), 6))
         pos = ego[tc.VAR_POSITION]
         self.ego_rows.append((pos[0], pos[1], ego[tc.VAR_ANGLE], ego[tc.VAR_SPEED],
                               ego[tc.VAR_LANE_ID], ego[tc.VAR_LANEPOSITION]))
@@ -116,18 +140,12 @@ class Recorder:
 
     def _ego_track(self, dt: float) -> tuple[EgoTrack, np.ndarray]:
         rows = np.array([r[:4] for r in self.ego_rows], np.float64)  # (T, 4)
-        heading = sumo_angle_to_heading(rows[:, 2])
-        centre = front_to_centre(rows[:, :2], heading, np.full(len(rows), self.ego_size[0]))
+        sumo_heading = sumo_angle_to_heading(rows[:, 2])
+        centre, heading = trailing_pose(rows[:, :2], self.ego_size[0], float(sumo_heading[0]))
+        vel, acc, yaw_rate = ego_motion(centre, heading, rows[:, 3], dt)
         states = np.zeros((len(rows), len(EgoIndex)))
         states[:, EgoIndex.X], states[:, EgoIndex.Y] = centre[:, 0], centre[:, 1]
         states[:, EgoIndex.HEADING] = heading
-        if len(rows) > 1:  # velocities of the box centre (lateral motion of lane changes too)
-            vel = np.gradient(centre, dt, axis=0)  # (T, 2)
-            acc = np.gradient(vel, dt, axis=0)
-            yaw_rate = np.gradient(np.unwrap(heading), dt)
-        else:
-            vel = rows[:, 3:4] * np.stack([np.cos(heading), np.sin(heading)], -1)
-            acc, yaw_rate = np.zeros_like(vel), np.zeros(len(rows))
         states[:, EgoIndex.VX:EgoIndex.VY + 1] = vel
         states[:, EgoIndex.AX:EgoIndex.AY + 1] = acc
         states[:, EgoIndex.YAW_RATE] = yaw_rate
@@ -137,19 +155,19 @@ class Recorder:
         count = len(self.columns)
         states = np.zeros((num_steps, count, len(AgentIndex)))
         valid = np.zeros((num_steps, count), bool)
+        info = np.array(self.agent_info, np.float64).reshape(count, 3)  # (A, 3)
         if self.agent_rows:
             rows = np.array(self.agent_rows, np.float64)  # (R, 6)
+            rows = rows[np.lexsort((rows[:, 0], rows[:, 1]))]  # by agent, then step
             step, col = rows[:, 0].astype(np.int64), rows[:, 1].astype(np.int64)
-            info = np.array(self.agent_info, np.float64)  # (A, 3)
-            heading = sumo_angle_to_heading(rows[:, 4])
             length, width = info[col, 0], info[col, 1]
-            centre = front_to_centre(rows[:, 2:4], heading, length)
+            centre, heading = _agent_poses(rows, step, col, info)
             speed = rows[:, 5]
             packed = np.stack([centre[:, 0], centre[:, 1], heading, speed * np.cos(heading),
                                speed * np.sin(heading), length, width], -1)  # (R, 7)
             states[step, col] = packed
             valid[step, col] = True
-        types = np.array([t for _, _, t in self.agent_info], np.int64).reshape(count)
+        types = info[:, 2].astype(np.int64)
         return AgentTracks(states, valid, types, list(self.columns))
 
     def _route(self, planned_edges: list[str]) -> tuple[list[str], np.ndarray, np.ndarray]:
@@ -171,7 +189,8 @@ class Recorder:
         extra = {"warmup": request.warmup, "ego_route_edges": ego_edges,
                  "ego_collision_steps": self.collisions,
                  "end_reason": self.end_reason,
-                 "density": request.traffic.density, **request.extra}
+                 "density": request.traffic.density, STEP_TIMES_KEY: list(self.step_times),
+                 **request.extra}
         metadata = SceneMetadata(request.scene_id, request.network, int(request.seed), dt,
                                  "sumo", extra)
         return Scene(metadata, ego, agents, self.sumo_map.map, np.stack(self.lights),

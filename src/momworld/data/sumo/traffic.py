@@ -18,7 +18,13 @@ import numpy as np
 
 from momworld.data.sumo.mapping import SumoMap
 
-__all__ = ["NoRouteError", "TrafficConfig", "choose_ego_route", "random_trips", "write_trips"]
+__all__ = ["CAR_TYPE", "CAR_TYPE_ATTRIBUTES", "NoRouteError", "TrafficConfig", "choose_ego_route", "random_trips", "write_trips"]
+
+
+# the cars' vType (`CAR_TYPE`, the ego's too): a lane change moves sideways at no more than
+# a fifth of the forward speed (SUMO's default allows 1 m/s even when nearly standing: a crab)
+CAR_TYPE = "veh_passenger"
+CAR_TYPE_ATTRIBUTES = 'lcMaxSpeedLatStanding="0" lcMaxSpeedLatFactor="0.2"'
 
 
 class NoRouteError(ValueError):
@@ -66,7 +72,7 @@ def write_trips(net_file: str | Path, work_dir: str | Path, seed: int, end: floa
     work_dir = Path(work_dir)
     cars = work_dir / "cars.trips.xml"
     common = ["--fringe-factor", f"{config.fringe_factor}", "--min-distance", "150",
-              "--trip-attributes", 'departLane="best" departSpeed="max"']
+              "--trip-attributes", f'departLane="best" departSpeed="max" {CAR_TYPE_ATTRIBUTES}']
     random_trips(net_file, cars, seed, end, config.density,
                  common + ["--prefix", "veh", "--vehicle-class", "passenger"])
     files = [cars]
@@ -84,9 +90,16 @@ def write_trips(net_file: str | Path, work_dir: str | Path, seed: int, end: floa
     return [f for f in files if f.is_file()]
 
 
+def _turns_around(path) -> bool:
+    """True when the edge path drives back along an edge it just came along."""
+    return any(a.getFromNode() is b.getToNode() and a.getToNode() is b.getFromNode()
+               for a, b in zip(path[:-1], path[1:]))
+
+
 def choose_ego_route(sumo_map: SumoMap, rng: np.random.Generator, min_length: float,
                      tries: int = 40) -> list[str]:
-    """Edges of a random car route at least `min_length` metres long (else the longest found).
+    """Edges of a random car route at least `min_length` metres long (else the longest found),
+    without a U-turn (a dead end's turnaround is a loop of a metre or two no car could drive).
 
     Raises `NoRouteError` when no car route of two or more edges exists at all.
     """
@@ -101,7 +114,7 @@ def choose_ego_route(sumo_map: SumoMap, rng: np.random.Generator, min_length: fl
             continue
         path, _cost = net.getShortestPath(net.getEdge(edges[start]), net.getEdge(edges[goal]),
                                           vClass="passenger")
-        if not path:
+        if not path or _turns_around(path):
             continue
         length = float(sum(e.getLength() for e in path))
         if length > best_length:
