@@ -26,7 +26,6 @@ BEHIND_ANGLE = np.deg2rad(150.0)
 AHEAD_ANGLE = np.deg2rad(30.0)
 TTC_TIMES = (0.3, 0.6, 0.9)
 TTC_MIN_SPEED = 5e-3
-_CHUNK = 2048
 
 
 def agent_corners(scene: PDMScene) -> np.ndarray:
@@ -35,30 +34,60 @@ def agent_corners(scene: PDMScene) -> np.ndarray:
     return box_corners(b[..., 0], b[..., 1], b[..., 2], b[..., 3], b[..., 4])
 
 
+def _close_pairs(xy: np.ndarray, agent_xy: np.ndarray, reach: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (i, a) with |xy_i - agent_xy_a| <= reach_a, by a sweep over x: points xy (M, 2),
+    agents (A, 2), reach (A,) (negative: never). Cost grows with the pairs close in x, not M A."""
+    order = np.argsort(xy[:, 0], kind="stable")
+    sx = xy[order, 0]
+    lo = np.searchsorted(sx, agent_xy[:, 0] - reach, "left")
+    hi = np.searchsorted(sx, agent_xy[:, 0] + reach, "right")
+    counts = np.maximum(hi - lo, 0)
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    a = np.repeat(np.arange(agent_xy.shape[0]), counts)  # (total,)
+    start = np.cumsum(counts) - counts
+    i = order[lo[a] + np.arange(total) - start[a]]
+    d = xy[i] - agent_xy[a]
+    keep = (d * d).sum(-1) <= reach[a] ** 2
+    return i[keep], a[keep]
+
+
 def collision_pairs(centre: np.ndarray, heading: np.ndarray, scene: PDMScene, shift: int,
-                    active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    active: np.ndarray, first_hit: np.ndarray, record: bool = False
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Indices (n, k, a) where the ego box (centre (N, K, 2), heading (N, K)) of candidate n at
-    step k overlaps agent a at step k + shift; only where `active` (N, K)."""
+    step k overlaps agent a at step k + shift; only where `active` (N, K) and k < first_hit
+    (N, A). record: write each pair's first contact step into `first_hit` as it is found, so
+    only first contacts are returned.
+
+    Broad phase: per step, an x-sweep keeps the pairs whose centres are within the sum of the
+    two half diagonals (no box pair farther apart can touch); narrow phase: separating axes."""
     k_len = centre.shape[1]
     boxes = scene.agent_boxes[shift:shift + k_len]  # (K, A, 5)
     valid = scene.agent_valid[shift:shift + k_len]
     reach = PACIFICA.half_diagonal + 0.5 * np.hypot(boxes[..., 3], boxes[..., 4])  # (K, A)
-    reach2 = np.where(valid, reach ** 2, -1.0).astype(np.float32)
-    ax, ay = boxes[..., 0].astype(np.float32), boxes[..., 1].astype(np.float32)
+    reach = np.where(valid, reach, -1.0)
+    half = ego_half_extents()
     found = []
-    for lo in range(0, centre.shape[0], _CHUNK):
-        c = centre[lo:lo + _CHUNK].astype(np.float32)
-        d2 = (c[:, :, None, 0] - ax) ** 2 + (c[:, :, None, 1] - ay) ** 2  # (n, K, A)
-        close = (d2 <= reach2) & active[lo:lo + _CHUNK, :, None]
-        n, k, a = np.nonzero(close)
-        found.append((n + lo, k, a))
-    n, k, a = (np.concatenate(x) for x in zip(*found))
-    if n.size == 0:
-        return n, k, a
-    b = boxes[k, a]  # (M, 5)
-    hit = box_overlap(centre[n, k], heading[n, k], ego_half_extents(), b[:, :2], b[:, 2],
-                      b[:, 3:5] / 2.0)
-    return n[hit], k[hit], a[hit]
+    for k in range(k_len):
+        if not valid[k].any():
+            continue
+        rows = np.nonzero(active[:, k])[0]
+        i, a = _close_pairs(centre[rows, k], boxes[k, :, :2], reach[k])
+        n = rows[i]
+        keep = first_hit[n, a] > k
+        n, a = n[keep], a[keep]
+        b = boxes[k, a]  # (M, 5)
+        hit = box_overlap(centre[n, k], heading[n, k], half, b[:, :2], b[:, 2], b[:, 3:5] / 2.0)
+        n, a = n[hit], a[hit]
+        if record:
+            first_hit[n, a] = k
+        found.append((n, np.full(n.size, k), a))
+    if not found:
+        return (np.zeros(0, np.int64),) * 3
+    return tuple(np.concatenate(x) for x in zip(*found))
 
 
 def bearing(from_xy: np.ndarray, heading: np.ndarray, to_xy: np.ndarray) -> np.ndarray:
@@ -71,12 +100,9 @@ def no_collision(ctx: ScoringContext) -> tuple[MetricValue, np.ndarray]:
     """NC in {0, 0.5, 1} (N,) and the first step each agent is hit (N, A) (S where never)."""
     scene, r = ctx.scene, ctx.rollout
     n_cand, s_len = ctx.centre.shape[:2]
-    n, k, a = collision_pairs(ctx.centre, r.poses[..., 2], scene, 0,
-                              np.ones((n_cand, s_len), bool))
     first_hit = np.full((n_cand, scene.num_agents), s_len, np.int64)
-    np.minimum.at(first_hit, (n, a), k)
-    first = first_hit[n, a] == k
-    n, k, a = n[first], k[first], a[first]
+    n, k, a = collision_pairs(ctx.centre, r.poses[..., 2], scene, 0,
+                              np.ones((n_cand, s_len), bool), first_hit, record=True)
     values = np.ones(n_cand)
     if n.size:
         values_at = _at_fault_penalty(ctx, n, k, a)
@@ -120,9 +146,7 @@ def time_to_collision(ctx: ScoringContext, first_hit: np.ndarray) -> MetricValue
         offset = (r.speed[:, :k_len] * lookahead)[..., None] * direction[:, :k_len]
         centre = ctx.centre[:, :k_len] + offset
         active = (r.speed[:, :k_len] >= TTC_MIN_SPEED) & (ttc[:, None] > 0)
-        n, k, a = collision_pairs(centre, heading[:, :k_len], scene, m, active)
-        keep = first_hit[n, a] > k
-        n, k, a = n[keep], k[keep], a[keep]
+        n, k, a = collision_pairs(centre, heading[:, :k_len], scene, m, active, first_hit)
         if n.size == 0:
             continue
         ang = bearing(centre[n, k], heading[n, k], scene.agent_boxes[k + m, a, :2])
