@@ -160,3 +160,19 @@ def test_tracker_follows_a_circle_of_box_centres():
     r = track_plans(plan[None], 0.1, 40, EgoStart(speed, 0.0, speed / radius))
     err = np.hypot(*(r.poses[0, 1:, :2] - plan[:, :2]).T)
     assert err.max() < 0.3
+
+
+def test_near_centreline_is_exact_at_the_threshold():
+    from momworld.metrics.pdm.boxes import ego_corners
+    from momworld.metrics.pdm.mapquery import near_centreline
+
+    ps = build_pdm_scene(road_scene(opposite=True), 0)
+    rng = np.random.default_rng(0)
+    xy = np.stack([rng.uniform(-60, 410, 4000), rng.uniform(-2, 6, 4000)], -1)
+    xy[:1000, 1] = rng.choice([0.5, 3.0, 4.0], 1000) + rng.uniform(-2e-3, 2e-3, 1000)
+    lines = shapely.MultiLineString(ps.lane_centerlines)
+    truth = shapely.distance(lines, shapely.points(xy)) <= 0.5
+    np.testing.assert_array_equal(near_centreline(ps, xy), truth)
+    poses = rng.normal(0, 3, (50, 3))
+    np.testing.assert_allclose(ego_corners(poses), box_corners(
+        poses[:, 0], poses[:, 1], poses[:, 2], 5.176, 2.297), atol=1e-12)

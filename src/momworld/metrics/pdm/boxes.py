@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from momworld.data.geometry import box_corners
 
 __all__ = ["PACIFICA", "EgoVehicle", "box_overlap", "ego_centre", "ego_corners",
            "ego_half_extents", "front_edge"]
@@ -49,9 +48,14 @@ def ego_centre(poses: np.ndarray, vehicle: EgoVehicle = PACIFICA) -> np.ndarray:
 
 
 def ego_corners(poses: np.ndarray, vehicle: EgoVehicle = PACIFICA) -> np.ndarray:
-    """Box corners (..., 4, 2) from box-centre poses (..., 3)."""
-    c = ego_centre(poses, vehicle)
-    return box_corners(c[..., 0], c[..., 1], poses[..., 2], vehicle.length, vehicle.width)
+    """Box corners (..., 4, 2) from box-centre poses (..., 3), in `box_corners` order."""
+    hl, hw = vehicle.length / 2.0, vehicle.width / 2.0
+    dx, dy = np.array([hl, hl, -hl, -hl]), np.array([hw, -hw, -hw, hw])  # (4,)
+    c, s = np.cos(poses[..., 2:3]), np.sin(poses[..., 2:3])  # (..., 1)
+    out = np.empty(poses.shape[:-1] + (4, 2))
+    out[..., 0] = poses[..., 0:1] + c * dx - s * dy
+    out[..., 1] = poses[..., 1:2] + s * dx + c * dy
+    return out
 
 
 def box_overlap(centre_a: np.ndarray, heading_a: np.ndarray, half_a: np.ndarray,

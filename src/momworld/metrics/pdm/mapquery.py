@@ -53,14 +53,47 @@ def _segment_distance(xy: np.ndarray, line: np.ndarray) -> np.ndarray:
     return np.sqrt((d * d).sum(-1)).min(-1)
 
 
-def near_centreline(scene: PDMScene, xy: np.ndarray, tol: float = 0.5) -> np.ndarray:
-    """(M,) bool: points (M, 2) within `tol` m of some lane centreline."""
+_BAND = 0.01  # buffer margin of the centreline prefilter (m), > the buffer's chord error
+
+
+def _centreline_bands(scene: PDMScene, tol: float) -> tuple[object, object]:
+    """Prepared unions of the centrelines buffered by tol -+ `_BAND` (cached on the scene).
+
+    A buffer's arcs are chords with vertices on the circle, so the inner polygon lies within
+    tol - _BAND of the lines and the outer polygon covers every point within
+    (tol + _BAND) cos(pi / 32) > tol of them: inside the inner one is near, outside the outer
+    one is far, and only the points between need the exact distance."""
+    key = ("centreline_bands", tol)
+    if key not in scene.cache:
+        lines = shapely.MultiLineString([ln for ln in scene.lane_centerlines if len(ln) > 1])
+        inner = lines.buffer(max(tol - _BAND, 0.0), quad_segs=8)
+        outer = lines.buffer(tol + _BAND, quad_segs=8)
+        shapely.prepare(inner)
+        shapely.prepare(outer)
+        scene.cache[key] = (inner, outer)
+    return scene.cache[key]
+
+
+def _near_exact(scene: PDMScene, xy: np.ndarray, tol: float) -> np.ndarray:
     near = np.zeros(xy.shape[0], bool)
     for line in scene.lane_centerlines:
         lo, hi = line.min(0) - tol, line.max(0) + tol
         idx = np.nonzero(~near & (xy >= lo).all(-1) & (xy <= hi).all(-1))[0]
         if idx.size:
             near[idx] = _segment_distance(xy[idx], line) <= tol
+    return near
+
+
+def near_centreline(scene: PDMScene, xy: np.ndarray, tol: float = 0.5) -> np.ndarray:
+    """(M,) bool: points (M, 2) within `tol` m of some lane centreline (exact: a buffered
+    prefilter decides all points but a thin band, which get the exact segment distance)."""
+    if not scene.lane_centerlines or xy.shape[0] == 0:
+        return np.zeros(xy.shape[0], bool)
+    inner, outer = _centreline_bands(scene, tol)
+    near = in_area(inner, xy)
+    band = np.nonzero(~near)[0]
+    band = band[in_area(outer, xy[band])]
+    near[band] = _near_exact(scene, xy[band], tol)
     return near
 
 
