@@ -38,7 +38,7 @@ def _close_pairs(xy: np.ndarray, agent_xy: np.ndarray, reach: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (i, a) with |xy_i - agent_xy_a| <= reach_a, by a sweep over x: points xy (M, 2),
     agents (A, 2), reach (A,) (negative: never). Cost grows with the pairs close in x, not M A."""
-    order = np.argsort(xy[:, 0], kind="stable")
+    order = np.argsort(xy[:, 0])
     sx = xy[order, 0]
     lo = np.searchsorted(sx, agent_xy[:, 0] - reach, "left")
     hi = np.searchsorted(sx, agent_xy[:, 0] + reach, "right")
