@@ -37,7 +37,7 @@ def generate_command(
                                   help="New cars per hour per km of lane (randomTrips)."),
     pedestrians: bool = typer.Option(False, "--pedestrians",
                                      help="Sidewalks, crossings and pedestrians."),
-    warmup: float = typer.Option(30.0, "--warmup", help="Seconds of traffic before the ego."),
+    warmup: float = typer.Option(20.0, "--warmup", help="Seconds of traffic before the ego."),
     sumo_arg: list[str] = typer.Option([], "--sumo-arg",
                                        help="Extra SUMO option, e.g. --sumo-arg=--scale=2."),
 ) -> None:

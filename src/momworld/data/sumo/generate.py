@@ -58,7 +58,7 @@ class GenerateConfig:
     kinds: tuple[str, ...] = KINDS
     density: float = 400.0
     pedestrians: bool = False
-    warmup: float = 30.0
+    warmup: float = 20.0
     sumo_args: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:

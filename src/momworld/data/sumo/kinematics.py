@@ -47,7 +47,8 @@ def smooth_path(points: np.ndarray, arc: np.ndarray, first_heading: float,
     back = np.array([np.cos(first_heading), np.sin(first_heading)])
     last = points[-1] - points[np.searchsorted(arc, arc[-1] - 1e-6) - 1]
     ahead = last / max(np.linalg.norm(last), 1e-9)
-    resampled += np.minimum(grid, 0.0)[:, None] * back + np.maximum(grid - arc[-1], 0.0)[:, None] * ahead
+    resampled += (np.minimum(grid, 0.0)[:, None] * back
+                  + np.maximum(grid - arc[-1], 0.0)[:, None] * ahead)
     offsets = np.arange(-pad, pad + _SPACING / 2, _SPACING)
     weights = np.exp(-0.5 * (offsets / sigma) ** 2)
     weights /= weights.sum()

@@ -19,7 +19,8 @@ import numpy as np
 
 from momworld.data.sumo.mapping import SumoMap
 from momworld.data.sumo.recorder import Recorder
-from momworld.data.sumo.traffic import CAR_TYPE, NoRouteError, TrafficConfig, choose_ego_route, write_trips
+from momworld.data.sumo.traffic import (CAR_TYPE, NoRouteError, TrafficConfig, choose_ego_route,
+                                        write_trips)
 
 __all__ = ["EGO_ID", "STEP_LENGTH", "SceneRequest", "SceneError", "SumoStartError", "log_scene",
            "sumo_arguments"]
@@ -46,7 +47,7 @@ class SceneRequest:
     net_file: str
     seed: int
     seconds: float
-    warmup: float = 30.0
+    warmup: float = 20.0
     traffic: TrafficConfig = TrafficConfig()
     agent_radius: float = 100.0
     lanechange_duration: float = 3.0

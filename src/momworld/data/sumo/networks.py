@@ -118,7 +118,8 @@ def _netgenerate_args(spec: NetworkSpec, out: str) -> list[str]:
             args.append(value)
     args += ["--tls.guess", "true", "--no-turnarounds.except-deadend", "true",
              "--junctions.corner-detail", "5",
-             "--junctions.internal-link-detail", "16", "--output-file", out, "--no-warnings", "true"]
+             "--junctions.internal-link-detail", "16",  # smooth turns (SUMO's default is 5)
+             "--output-file", out, "--no-warnings", "true"]
     if spec.pedestrians:
         args += ["--sidewalks.guess", "true", "--sidewalks.guess.max-speed", "30",
                  "--crossings.guess", "true"]

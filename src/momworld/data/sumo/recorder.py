@@ -2,8 +2,9 @@
 
 Everything is read through subscriptions: the ego's own variables, a context subscription
 around the ego for vehicles and one for persons (radius `agent_radius`), and each signal's
-state string. Conversions (front bumper -> box centre, SUMO angle -> heading) happen once, on
-whole arrays, in `to_scene`.
+state string. Conversions (front bumper -> box centre and heading along the driven path, see
+`kinematics`) happen once, on whole arrays, in `to_scene`. SUMO's clock at every logged step
+goes into `metadata.extra["step_times"]`.
 """
 
 from __future__ import annotations
@@ -186,7 +187,8 @@ class Recorder:
         route, step_element, positions = self._route(planned)
         commands = route_commands(route, step_element, positions, self.sumo_map.map)
         agents = self._agent_tracks(num_steps)
-        extra = {"warmup": request.warmup, "ego_route_edges": ego_edges,
+        extra = {"warmup": request.warmup, "prefill": request.traffic.prefill,
+                 "ego_route_edges": ego_edges,
                  "ego_collision_steps": self.collisions,
                  "end_reason": self.end_reason,
                  "density": request.traffic.density, STEP_TIMES_KEY: list(self.step_times),

@@ -18,7 +18,8 @@ import numpy as np
 
 from momworld.data.sumo.mapping import SumoMap
 
-__all__ = ["CAR_TYPE", "CAR_TYPE_ATTRIBUTES", "NoRouteError", "TrafficConfig", "choose_ego_route", "random_trips", "write_trips"]
+__all__ = ["CAR_TYPE", "CAR_TYPE_ATTRIBUTES", "NoRouteError",
+           "TrafficConfig", "choose_ego_route", "random_trips", "write_trips"]
 
 
 # the cars' vType (`CAR_TYPE`, the ego's too): a lane change moves sideways at no more than
@@ -34,13 +35,16 @@ class NoRouteError(ValueError):
 @dataclass(frozen=True)
 class TrafficConfig:
     """density: cars per hour per km of lane; pedestrians/bicycles: their density as a fraction
-    of the car density (pedestrians only where the network has sidewalks)."""
+    of the car density (pedestrians only where the network has sidewalks); prefill: at time 0
+    the network already holds the cars of this many seconds of demand, on random edges at
+    random positions (an empty network takes minutes of simulation to fill up; 0: none)."""
 
     density: float = 400.0
     pedestrians: bool = False
     pedestrian_fraction: float = 0.5
     bicycle_fraction: float = 0.05
     fringe_factor: float = 5.0
+    prefill: float = 75.0
 
 
 def _random_trips_module():
@@ -76,6 +80,13 @@ def write_trips(net_file: str | Path, work_dir: str | Path, seed: int, end: floa
     random_trips(net_file, cars, seed, end, config.density,
                  common + ["--prefix", "veh", "--vehicle-class", "passenger"])
     files = [cars]
+    if config.prefill > 0:  # the cars that would be driving at time 0, inserted at once
+        initial = work_dir / "initial.trips.xml"
+        random_trips(net_file, initial, seed + 3, 1.0, config.density * config.prefill,
+                     ["--fringe-factor", "1", "--min-distance", "150", "--random-departpos",
+                      "--prefix", "init", "--vehicle-class", "passenger", "--trip-attributes",
+                      f'departLane="random" departSpeed="random" {CAR_TYPE_ATTRIBUTES}'])
+        files.append(initial)
     if config.bicycle_fraction > 0:
         bikes = work_dir / "bikes.trips.xml"
         random_trips(net_file, bikes, seed + 1, end, config.density * config.bicycle_fraction,
