@@ -79,7 +79,8 @@ PRESETS: dict[str, tuple[str, ...]] = {
     "nuscenes-3s": ("data.num_waypoints=6", "data.rollout_steps=6",
                     "model.scorer.num_candidates=8192"),
     # the built-in SUMO world: sized for CPU training
-    "sumo-6s": ("data.num_waypoints=12", "data.rollout_steps=12", "model.dim=128",
+    "sumo-6s": ("data.num_waypoints=12", "data.rollout_steps=12", "data.max_polylines=48",
+                "data.points_per_polyline=10", "model.dim=128",
                 "model.ffn=512", "model.heads=4", "model.scorer.num_candidates=1024"),
     # unit tests
     "tiny": (

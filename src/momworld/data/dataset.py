@@ -79,12 +79,14 @@ class MomWorldDataset(Dataset):
     vocab: (N, T, 3) trajectory vocabulary, or None. candidate_scores: sample index -> (N, 7)
     cached sub-score targets (`SubScore` order) of the vocabulary, or None.
     cache_size: scenes kept loaded (per DataLoader worker).
+    memoize: built samples kept in memory (per worker), for training over several epochs;
+    0 builds every sample each time it is asked for.
     """
 
     def __init__(self, folder: str | Path, config: DataConfig, split: Split = "all",
                  vocab: np.ndarray | None = None,
                  candidate_scores: Callable[[int], np.ndarray] | None = None,
-                 cache_size: int = 16) -> None:
+                 cache_size: int = 16, memoize: int = 0) -> None:
         if split not in ("train", "val", "all"):
             raise DatasetError(f"split must be 'train', 'val' or 'all', got {split!r}")
         self.folder = Path(folder)
@@ -94,6 +96,8 @@ class MomWorldDataset(Dataset):
         self._candidate_scores = candidate_scores
         self._cache_size = max(1, cache_size)
         self._cache: OrderedDict[int, _LoadedScene] = OrderedDict()
+        self._memo_size = max(0, memoize)
+        self._memo: dict[int, Sample] = {}
         manifest = read_manifest(self.folder)
         self.manifest = manifest
         self.train_networks, self.val_networks = split_networks(manifest.networks,
@@ -183,6 +187,7 @@ class MomWorldDataset(Dataset):
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_cache"] = OrderedDict()  # workers start with an empty cache of their own
+        state["_memo"] = {}
         return state
 
     # -- samples ----------------------------------------------------------------------------
@@ -190,6 +195,14 @@ class MomWorldDataset(Dataset):
         if not -len(self) <= index < len(self):
             raise IndexError(f"sample {index} out of range ({len(self)} samples)")
         index = int(index) % len(self)
+        sample = self._memo.get(index)
+        if sample is None:
+            sample = self._build(index)
+            if len(self._memo) < self._memo_size:
+                self._memo[index] = sample
+        return sample
+
+    def _build(self, index: int) -> Sample:
         scene_index, t = self.sample_key(index)
         loaded = self._load(scene_index)
         scene, steps, cfg = loaded.scene, self._steps[scene_index], self.config

@@ -17,6 +17,7 @@ class TrainConfig:
     batch_size: int = 2
     precision: str = "auto"  # "auto": 16-mixed on CUDA, 32 on CPU (or "bf16-mixed")
     num_workers: int = 0
+    sample_cache: int = 20000  # built samples kept in memory by each loader process
     seed: int = 0
     checkpoint_every_steps: int = 100  # the `last` checkpoint is also written at each epoch end
 

@@ -112,7 +112,8 @@ class MomWorldDataModule(L.LightningDataModule):
         from momworld.data.dataset import MomWorldDataset
 
         return MomWorldDataset(self.folder, self.config.data, split=split, vocab=self.vocab,
-                               candidate_scores=candidate_scores)
+                               candidate_scores=candidate_scores,
+                               memoize=self.config.train.sample_cache)
 
     def setup(self, stage: str | None = None) -> None:
         """Build the splits; raises ValueError (DatasetError, TargetCacheError) on bad data."""
