@@ -131,6 +131,10 @@ class MomWorldDataset(Dataset):
         scene_index, step = self._samples[index]
         return int(scene_index), int(step)
 
+    def scene_dt(self, scene_index: int) -> float:
+        """Log step (s) of scene `scene_index`, read from its header (the scene is not loaded)."""
+        return self._steps[scene_index].dt
+
     def scene(self, scene_index: int) -> Scene:
         """The raw scene behind `sample_key(i)[0]` (cached)."""
         return self._load(scene_index).scene

@@ -131,6 +131,9 @@ class ScorerConfig:
     vocab_keep: float = 0.5  # vocabulary dropout keeps this share at train time
     imitation_sigma: float = 0.5
     imitation_interval: float = 0.5  # s between the waypoints used by the imitation target
+    # weight of log pi_imi in the inference score S_i: 0.03 in Eq. app_candidate_score (NAVSIM,
+    # ranked by PDMS); open-loop (L2-ranked) presets may lean on imitation instead
+    imitation_weight: float = 0.03
     # BCE weights in SubScore order: NC, DAC, TTC, EP, DDC, LK, TLC
     subscore_weights: tuple[float, ...] = (3.0, 3.0, 4.0, 2.0, 1.0, 2.0, 3.0)
 
@@ -143,6 +146,9 @@ class ScorerConfig:
         if len(self.subscore_weights) != 7:
             raise ValueError("model.scorer.subscore_weights needs 7 values (NC, DAC, TTC, EP, "
                              f"DDC, LK, TLC), got {len(self.subscore_weights)}")
+        if self.imitation_weight < 0:
+            raise ValueError("model.scorer.imitation_weight must be >= 0, got "
+                             f"{self.imitation_weight}")
         if self.imitation_sigma <= 0 or self.imitation_interval <= 0:
             raise ValueError("model.scorer.imitation_sigma and imitation_interval must be > 0")
 

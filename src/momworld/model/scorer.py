@@ -37,13 +37,15 @@ class ScoreOutput:
     best: torch.Tensor
 
 
-def aggregate_score(imitation_logits: torch.Tensor, subscore_logits: torch.Tensor) -> torch.Tensor:
-    """Eq. app_candidate_score (exact coefficients), (B, N) and (B, N, 7) -> (B, N)."""
+def aggregate_score(imitation_logits: torch.Tensor, subscore_logits: torch.Tensor,
+                    imitation_weight: float = 0.03) -> torch.Tensor:
+    """Eq. app_candidate_score (exact coefficients; `imitation_weight` is the paper's 0.03 on
+    log pi_imi unless a preset sets another), (B, N) and (B, N, 7) -> (B, N)."""
     log_pi = torch.log_softmax(imitation_logits, dim=-1)
     log_p = nn.functional.logsigmoid(subscore_logits)
     p = torch.sigmoid(subscore_logits)
     progress = 7.0 * p[..., SubScore.TTC] + 7.0 * p[..., SubScore.EP] + 3.0 * p[..., SubScore.LK]
-    return (0.03 * log_pi + 0.10 * log_p[..., SubScore.TLC] + 0.10 * log_p[..., SubScore.NC]
+    return (imitation_weight * log_pi + 0.10 * log_p[..., SubScore.TLC] + 0.10 * log_p[..., SubScore.NC]
             + 0.90 * log_p[..., SubScore.DAC] + 0.20 * log_p[..., SubScore.DDC]
             + 6.0 * torch.log(progress))
 
@@ -125,7 +127,11 @@ class CandidateScorer(nn.Module):
                                      for _ in range(cfg.scorer.decoder_layers))
         self.status = nn.Linear(EGO_FEATURES, d)  # W_s
         self.out_norm = nn.LayerNorm(d)
-        self.heads = nn.Linear(d, NUM_HEADS)  # g_r for r in R, one linear head each
+        # g_r for r in R: one hidden layer shared by the eight heads, then one output each. A
+        # purely linear head would add the same W_s s_t term to every candidate's logit, so the
+        # ego status could never change the ranking; the non-linearity lets it interact with
+        # each candidate's features.
+        self.heads = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, NUM_HEADS))
         self._cache: tuple[tuple, torch.Tensor] | None = None
 
     def train(self, mode: bool = True) -> CandidateScorer:
@@ -163,6 +169,6 @@ class CandidateScorer(nn.Module):
         h = self.out_norm(h) + self.status(status).unsqueeze(1)  # h_{t,i} = H + W_s s_t
         logits = self.heads(h)  # (B, N', 8)
         imitation, sub = logits[..., 0], logits[..., 1:]
-        scores = aggregate_score(imitation, sub)
+        scores = aggregate_score(imitation, sub, self.cfg.imitation_weight)
         best = candidate_index[scores.argmax(dim=-1)]  # (B,)
         return ScoreOutput(candidate_index, imitation, sub, scores, best)

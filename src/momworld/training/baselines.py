@@ -74,9 +74,13 @@ class PDMClosedPlanner:
                              f"of the simulator step {SIM_DT} s")
         self.steps = np.arange(1, config.num_waypoints + 1) * int(round(stride)) - 1
 
+    def plan_sample(self, index: int) -> np.ndarray:
+        """(T, 3) plan of dataset sample `index` (the evaluator runs these in parallel)."""
+        si, t = self.dataset.sample_key(index)
+        scene = build_pdm_scene(self.dataset.scene(si), t, horizon=self.config.horizon)
+        return pdm_closed_plan(scene)[self.steps]
+
     def plan(self, batch: Batch) -> np.ndarray:
-        out = []
-        for si, t in zip(batch.meta.scene_index.tolist(), batch.meta.time_index.tolist()):
-            scene = build_pdm_scene(self.dataset.scene(si), t, horizon=self.config.horizon)
-            out.append(pdm_closed_plan(scene)[self.steps])
-        return np.stack(out)
+        si, t = batch.meta.scene_index.tolist(), batch.meta.time_index.tolist()
+        index = {self.dataset.sample_key(i): i for i in range(len(self.dataset))}
+        return np.stack([self.plan_sample(index[k]) for k in zip(si, t)])

@@ -9,8 +9,10 @@ second of the planner alone (batched as evaluated), with the device named.
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,7 +21,7 @@ from torch.utils.data import DataLoader
 
 from momworld.data.collate import collate
 from momworld.metrics.open_loop import OpenLoopResult, evaluate_open_loop
-from momworld.metrics.pdm import build_pdm_scene, score_plans
+from momworld.metrics.pdm import build_pdm_scene, score_each
 from momworld.training.baselines import Planner
 
 __all__ = ["EvalResult", "MethodResult", "PDM_V1_KEYS", "PDM_V2_KEYS", "evaluate_planners"]
@@ -69,9 +71,19 @@ class EvalResult:
         raise KeyError(name)
 
 
-def _plan_all(planner: Planner, loader: DataLoader) -> tuple[np.ndarray, float]:
+def _plan_all(planner: Planner, batches: list, workers: int = 1) -> tuple[np.ndarray, float]:
+    """Plans (S, T, 3) in dataset order and planning frames per second. A planner that plans
+    from the raw scene (`plan_sample(i)`) runs in worker processes; FPS is then per process."""
+    if hasattr(planner, "plan_sample"):
+        indices = list(range(sum(b.batch_size for b in batches)))
+        start = time.perf_counter()
+        done = _pool_map(_plan_chunk, [(planner, c) for c in _chunks(indices, workers)],
+                         workers, None)
+        seconds = (time.perf_counter() - start) * max(1, min(workers, len(indices)))
+        plans = np.stack([p for _, p in sorted(done, key=lambda r: r[0])])
+        return plans, len(plans) / max(seconds, 1e-9)
     plans, seconds = [], 0.0
-    for batch in loader:
+    for batch in batches:
         start = time.perf_counter()
         plans.append(planner.plan(batch))
         seconds += time.perf_counter() - start
@@ -79,9 +91,9 @@ def _plan_all(planner: Planner, loader: DataLoader) -> tuple[np.ndarray, float]:
     return out, len(out) / max(seconds, 1e-9)
 
 
-def _targets(loader: DataLoader) -> dict[str, np.ndarray]:
+def _targets(batches: list) -> dict[str, np.ndarray]:
     parts: dict[str, list[np.ndarray]] = {}
-    for batch in loader:
+    for batch in batches:
         t, m = batch.targets, batch.meta
         for key, value in (("gt", t.trajectory), ("eval_boxes", t.eval_boxes),
                            ("eval_boxes_mask", t.eval_boxes_mask), ("scene_index", m.scene_index),
@@ -90,34 +102,80 @@ def _targets(loader: DataLoader) -> dict[str, np.ndarray]:
     return {k: np.concatenate(v) for k, v in parts.items()}
 
 
-def _pdm_scores(dataset, plans: dict[str, np.ndarray], interval: float,
+def _score_chunk(dataset, interval: float, items: list) -> list:
+    """Worker: items of (sample index, plans (P, T, 3), previous plans (P, T, 3) or None) ->
+    (sample index, v1 metric -> (P,), v2 metric -> (P,))."""
+    out = []
+    for i, plans, previous in items:
+        si, t = dataset.sample_key(i)
+        pscene = build_pdm_scene(dataset.scene(si), t, horizon=PDM_HORIZON)
+        if pscene.previous_start is None:
+            previous = None
+        v1, v2 = score_each(pscene, plans, interval, previous_plans=previous,
+                            human_filter=pscene.human_plan is not None)
+        out.append((i, {k: (v1.ep_v1 if k == "ep" else getattr(v1, k)) for k in PDM_V1_KEYS},
+                    {k: getattr(v2, k) for k in PDM_V2_KEYS}))
+    return out
+
+
+def _plan_chunk(planner, indices: list[int]) -> list:
+    return [(i, planner.plan_sample(i)) for i in indices]
+
+
+def _pool_map(fn, chunks: list, workers: int, progress: Callable[[int], None] | None) -> list:
+    """fn(*chunk) over chunks, in `workers` spawned processes (in this one if workers <= 1);
+    results concatenated in completion order (each item carries its sample index)."""
+    results: list = []
+    if workers <= 1 or len(chunks) <= 1:
+        for chunk in chunks:
+            results += fn(*chunk)
+            if progress:
+                progress(len(results))
+        return results
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=ctx,
+                             initializer=_single_thread) as pool:
+        for fut in as_completed([pool.submit(fn, *chunk) for chunk in chunks]):
+            results += fut.result()
+            if progress:
+                progress(len(results))
+    return results
+
+
+def _single_thread() -> None:
+    torch.set_num_threads(1)
+
+
+def _chunks(indices: list[int], workers: int) -> list[list[int]]:
+    size = max(1, min(32, -(-len(indices) // (4 * max(workers, 1)))))
+    return [indices[k: k + size] for k in range(0, len(indices), size)]
+
+
+def _pdm_scores(dataset, plans: dict[str, np.ndarray], interval: float, workers: int,
                 progress: Callable[[int], None] | None) -> dict[str, tuple[dict, dict]]:
-    """Per planner name: (v1 metric -> (S,), v2 metric -> (S,)). EC uses the same planner's
-    plan 0.5 s earlier in the same scene when the split holds it."""
+    """Per planner name: (v1 metric -> (S,), v2 metric -> (S,)). Each planner's plan is scored
+    as if submitted alone (`score_each`); EC compares it with the same planner's plan 0.5 s
+    earlier in the same scene when the split holds that sample."""
+    names = list(plans)
+    stacked = np.stack([plans[n] for n in names], 1)  # (S, P, T, 3)
     keys = [dataset.sample_key(i) for i in range(len(dataset))]
     index = {k: i for i, k in enumerate(keys)}
-    out = {name: ({k: [] for k in PDM_V1_KEYS}, {k: [] for k in PDM_V2_KEYS}) for name in plans}
+    items = []
     for i, (si, t) in enumerate(keys):
-        scene = dataset.scene(si)
-        pscene = build_pdm_scene(scene, t, horizon=PDM_HORIZON)
-        prev_i = index.get((si, t - int(round(0.5 / scene.dt))))
-        for name, p in plans.items():
-            v1 = score_plans(pscene, p[i][None], interval)
-            prev = None if prev_i is None or pscene.previous_start is None else p[prev_i]
-            v2 = score_plans(pscene, p[i][None], interval, previous_plan=prev,
-                             human_filter=pscene.human_plan is not None)
-            for k in PDM_V1_KEYS:
-                out[name][0][k].append(float((v1.ep_v1 if k == "ep" else getattr(v1, k))[0]))
-            for k in PDM_V2_KEYS:
-                out[name][1][k].append(float(getattr(v2, k)[0]))
-        if progress is not None:
-            progress(i)
-    return {n: ({k: np.asarray(v) for k, v in a.items()}, {k: np.asarray(v) for k, v in b.items()})
-            for n, (a, b) in out.items()}
+        prev = index.get((si, t - int(round(0.5 / dataset.scene_dt(si)))))
+        items.append((i, stacked[i], None if prev is None else stacked[prev]))
+    chunks = [(dataset, interval, [items[i] for i in c]) for c in _chunks(list(range(len(items))), workers)]
+    done = sorted(_pool_map(_score_chunk, chunks, workers, progress), key=lambda r: r[0])
+    out = {}
+    for p, name in enumerate(names):
+        v1 = {k: np.array([r[1][k][p] for r in done]) for k in PDM_V1_KEYS}
+        v2 = {k: np.array([r[2][k][p] for r in done]) for k in PDM_V2_KEYS}
+        out[name] = (v1, v2)
+    return out
 
 
 def evaluate_planners(planners: Sequence[Planner], dataset, *, batch_size: int = 16,
-                      pdm: bool = True, device: str = "cpu",
+                      pdm: bool = True, device: str = "cpu", workers: int = 2,
                       progress: Callable[[str, int, int], None] | None = None) -> EvalResult:
     """Plan all samples of `dataset` (a `MomWorldDataset`, in its order) with each planner and
     evaluate them on the same samples."""
@@ -125,16 +183,17 @@ def evaluate_planners(planners: Sequence[Planner], dataset, *, batch_size: int =
         raise ValueError(f"{dataset.folder}: the {dataset.split} split has no samples")
     cfg = dataset.config
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate)
-    targets = _targets(loader)
+    batches = list(loader)  # built once, planned by every planner
+    targets = _targets(batches)
     notes, plans, fps = [], {}, {}
     for planner in planners:
-        plans[planner.name], fps[planner.name] = _plan_all(planner, loader)
+        plans[planner.name], fps[planner.name] = _plan_all(planner, batches, workers)
         if progress:
             progress(f"planned: {planner.name}", 0, 0)
     scores = {}
     if pdm and cfg.horizon + 1e-9 >= PDM_HORIZON:
-        cb = (lambda i: progress("PDM scoring", i + 1, len(dataset))) if progress else None
-        scores = _pdm_scores(dataset, plans, cfg.waypoint_interval, cb)
+        cb = (lambda i: progress("PDM scoring", i, len(dataset))) if progress else None
+        scores = _pdm_scores(dataset, plans, cfg.waypoint_interval, workers, cb)
     elif pdm:
         notes.append(f"PDMS/EPDMS skipped: the preset's horizon ({cfg.horizon:g} s) is shorter "
                      f"than NAVSIM's {PDM_HORIZON:g} s")

@@ -5,10 +5,10 @@ from momworld.metrics.pdm.context import MetricValue
 from momworld.metrics.pdm.pdms import (apply_human_filter, epdms, gaussian_weights, pdms,
                                        two_stage_score)
 from momworld.metrics.pdm.scene import PDMScene, build_pdm_scene
-from momworld.metrics.pdm.scorer import PDMResult, score_plans
+from momworld.metrics.pdm.scorer import PDMResult, score_each, score_plans
 from momworld.metrics.pdm.tracker import TrackerConfig, interpolate_plans, track_plans
 
 __all__ = ["IDMConfig", "MetricValue", "PDMResult", "PDMScene", "TrackerConfig",
            "apply_human_filter", "build_pdm_scene", "epdms", "gaussian_weights",
-           "idm_proposals", "interpolate_plans", "pdm_closed_plan", "pdms", "score_plans",
+           "idm_proposals", "interpolate_plans", "pdm_closed_plan", "pdms", "score_each", "score_plans",
            "track_plans", "two_stage_score"]

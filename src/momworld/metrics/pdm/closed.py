@@ -31,13 +31,23 @@ class IDMConfig:
     path_spacing: float = 0.5
 
 
+def _reach(scene: PDMScene) -> float:
+    """Farthest the box centre can get along the path within the horizon (IDM never exceeds
+    the larger of the speed limit and the current speed; +max_accel headroom), plus margin."""
+    horizon = scene.horizon_steps * SIM_DT
+    top = max(scene.speed_limit, scene.start.speed) + IDMConfig.max_accel * horizon
+    return top * horizon + 20.0
+
+
 def _offset_path(scene: PDMScene, offset: float, spacing: float) -> tuple[np.ndarray, ...]:
-    """Path ahead of the ego's projection on the route: xy (P, 2), heading (P,), arc (P,)."""
+    """Path ahead of the ego's projection on the route, as far as the ego can reach within the
+    horizon: xy (P, 2), heading (P,), arc (P,)."""
     line = scene.route_line
     s0 = line.project(shapely.Point(0.0, 0.0))
-    s = np.arange(s0, line.length + spacing, spacing).clip(max=line.length)
+    end = min(line.length, s0 + _reach(scene))
+    s = np.arange(s0, end + spacing, spacing).clip(max=end)
     if s.size < 2:
-        s = np.array([max(line.length - spacing, 0.0), line.length])
+        s = np.array([max(end - spacing, 0.0), end])
     xy = shapely.get_coordinates(shapely.line_interpolate_point(line, s))
     d = np.gradient(xy, axis=0)
     heading = np.arctan2(d[:, 1], d[:, 0])

@@ -14,7 +14,8 @@ from momworld.metrics.pdm.pdms import apply_human_filter, epdms, pdms
 from momworld.metrics.pdm.scene import SIM_DT, PDMScene
 from momworld.metrics.pdm.tracker import Rollout, track_plans
 
-__all__ = ["PDMResult", "RawScores", "check_plans", "compose", "score_plans", "score_raw"]
+__all__ = ["PDMResult", "RawScores", "check_plans", "compose", "score_each", "score_plans",
+           "score_raw"]
 
 METRICS = ("nc", "dac", "ttc", "c", "ddc", "tlc", "lk", "hc", "ec")
 
@@ -159,11 +160,61 @@ def score_plans(pdm_scene: PDMScene, plans: np.ndarray, interval: float, *,
     raw = score_raw(pdm_scene, plans, interval,
                     _previous_rollout(pdm_scene, previous_plan, interval))
     reference = closed_reference(pdm_scene)
-    human = None
-    if human_filter:
-        if pdm_scene.human_plan is None:
-            raise ValueError("human_filter: the log ends before the scoring horizon, so the "
-                             "human future cannot be scored; use human_filter=False")
-        h = compose(score_raw(pdm_scene, pdm_scene.human_plan[None], SIM_DT), reference)
-        human = {k: float(getattr(h, k)[0]) for k in METRICS + ("ep",)}
-    return compose(raw, reference, human)
+    return compose(raw, reference, _human_metrics(pdm_scene) if human_filter else None)
+
+
+def _human_metrics(pdm_scene: PDMScene) -> dict[str, float]:
+    """The logged human future's sub-metrics (for the human filter), cached on the scene."""
+    from momworld.metrics.pdm.closed import closed_reference
+
+    if pdm_scene.human_plan is None:
+        raise ValueError("human_filter: the log ends before the scoring horizon, so the "
+                         "human future cannot be scored; use human_filter=False")
+    if "human" not in pdm_scene.cache:
+        h = compose(score_raw(pdm_scene, pdm_scene.human_plan[None], SIM_DT),
+                    closed_reference(pdm_scene))
+        pdm_scene.cache["human"] = {k: float(getattr(h, k)[0]) for k in METRICS + ("ep",)}
+    return pdm_scene.cache["human"]
+
+
+def _take(raw: RawScores, i: int) -> RawScores:
+    """Plan i of `raw` alone (leading dim kept)."""
+    cut = slice(i, i + 1)
+    metrics = {k: MetricValue(v.values[cut], v.valid[cut]) for k, v in raw.metrics.items()}
+    rollout = Rollout(**{f: getattr(raw.rollout, f)[cut]
+                         for f in raw.rollout.__dataclass_fields__})
+    return RawScores(metrics, raw.progress[cut], rollout)
+
+
+def score_each(pdm_scene: PDMScene, plans: np.ndarray, interval: float, *,
+               previous_plans: np.ndarray | None = None, human_filter: bool = False
+               ) -> tuple[PDMResult, PDMResult]:
+    """Score P plans of different planners (P, T, 3) as if each were submitted alone: one
+    batched simulation, then each plan's EP normalised by max(that plan, PDM-Closed) (NAVSIM's
+    per-agent rule), unlike `score_plans`, which normalises over all its candidates.
+
+    Returns (v1, v2): v1 without the human filter (PDMS), v2 with it when `human_filter`
+    (EPDMS). previous_plans (P, T, 3): each planner's plan 0.5 s earlier, for EC.
+    """
+    from momworld.metrics.pdm.closed import closed_reference
+
+    plans = check_plans(plans, interval, pdm_scene.horizon_steps)
+    raw = score_raw(pdm_scene, plans, interval,
+                    _previous_rollout(pdm_scene, previous_plans, interval))
+    reference = closed_reference(pdm_scene)
+    human = _human_metrics(pdm_scene) if human_filter else None
+    parts = [_take(raw, i) for i in range(len(plans))]
+    v1 = [compose(p, reference) for p in parts]
+    v2 = [compose(p, reference, human) for p in parts]
+    return _stack(v1), _stack(v2)
+
+
+def _stack(results: list[PDMResult]) -> PDMResult:
+    first = results[0]
+    out = {}
+    for name in first.__dataclass_fields__:
+        if name == "valid":
+            out[name] = {k: np.concatenate([r.valid[k] for r in results]) for k in first.valid}
+        else:
+            out[name] = np.concatenate([getattr(r, name) for r in results])
+    return PDMResult(**out)
