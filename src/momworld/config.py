@@ -78,10 +78,12 @@ PRESETS: dict[str, tuple[str, ...]] = {
                     "model.scorer.num_candidates=8192"),
     "nuscenes-3s": ("data.num_waypoints=6", "data.rollout_steps=6",
                     "model.scorer.num_candidates=8192"),
-    # the built-in SUMO world: sized for CPU training
+    # the built-in SUMO world: sized for CPU training; evaluated open loop (L2-ranked), so the
+    # candidate score leans on imitation (weight 1.0 on log pi_imi instead of NAVSIM's 0.03)
     "sumo-6s": ("data.num_waypoints=12", "data.rollout_steps=12", "data.max_polylines=48",
-                "data.points_per_polyline=10", "model.dim=128",
-                "model.ffn=512", "model.heads=4", "model.scorer.num_candidates=1024"),
+                "data.points_per_polyline=10", "model.scorer.imitation_weight=1.0",
+                "model.dim=128", "model.ffn=512", "model.heads=4",
+                "model.scorer.num_candidates=1024"),
     # unit tests
     "tiny": (
         "data.num_waypoints=6", "data.rollout_steps=6", "data.max_agents=4",
