@@ -74,3 +74,24 @@ def test_tables_label_every_convention(setup):
     assert cv["open_loop"]["l2_stp3_avg"] == pytest.approx(0.0, abs=1e-4)
     assert 0.0 <= cv["pdm_v1"]["pdms"] <= 1.0
     assert "CPU" in cv["device"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["eval", "{missing}", "--checkpoint", "{missing}"], "no such data folder"),
+    (["eval", "{data}"], "give --checkpoint RUN"),
+    (["eval", "{data}", "--checkpoint", "{missing}"], "no such checkpoint"),
+    (["demo", "--budget", "huge"], "unknown budget 'huge'"),
+])
+def test_eval_and_demo_report_bad_input_on_one_line(argv, message, data_dir, tmp_path,
+                                                     monkeypatch, capsys):
+    import sys
+
+    from momworld.cli.main import main
+
+    args = [a.format(missing=tmp_path / "missing", data=data_dir) for a in argv]
+    monkeypatch.setattr(sys, "argv", ["momworld", *args])
+    with pytest.raises(SystemExit) as info:
+        main()
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from momworld.data.dataset import MomWorldDataset
+from momworld.data.manifest import read_manifest
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.model.planner import MomWorld
 from momworld.training.baselines import ConstantVelocityPlanner, ModelPlanner, PDMClosedPlanner
@@ -34,6 +35,7 @@ def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Pa
                         split: str = "val", batch_size: int = 16, pdm: bool = True,
                         console=None) -> str:
     """Evaluate; writes OUT/results.json and OUT/results.md; returns the Markdown."""
+    read_manifest(data)  # a bad data folder is named before any checkpoint is read
     model = load_weights(checkpoint)
     config = model.config
     dataset = MomWorldDataset(data, config.data, split)
