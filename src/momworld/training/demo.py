@@ -49,8 +49,8 @@ BUDGETS = {
                         max_steps=40, batch_size=8,
                         overrides=("model.dim=64", "model.ffn=128")),
     # the default demo (< 15 min on 2 cores)
-    "default": DemoBudget("default", networks=12, scenes=48, seconds=40.0, vocab_size=256,
-                          max_steps=600, batch_size=16),
+    "default": DemoBudget("default", networks=10, scenes=40, seconds=40.0, vocab_size=256,
+                          max_steps=500, batch_size=16),
     # a longer run for the README's second table
     "full": DemoBudget("full", networks=12, scenes=96, seconds=60.0, vocab_size=1024,
                        max_steps=6000, batch_size=16),
