@@ -14,23 +14,15 @@ from momworld.data.dataset import MomWorldDataset
 from momworld.data.manifest import read_manifest
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.data.vocab import load_vocabulary
-from momworld.model.planner import MomWorld
 from momworld.training.baselines import ConstantVelocityPlanner, ModelPlanner, PDMClosedPlanner
+from momworld.model.planner import MomWorld
+from momworld.training.eval_run import load_weights
 from momworld.training.evaluate import evaluate_planners
 from momworld.training.report import eval_markdown, eval_summary
 from momworld.viz.figures import plot_candidates, plot_consecutive, plot_gates, \
     plot_training_curves
 
-__all__ = ["load_run_model", "write_report"]
-
-
-def load_run_model(run: Path) -> MomWorld:
-    """The best checkpoint of a run folder (by validation loss), else its last one."""
-    folder = Path(run) / "checkpoints"
-    for name in ("best", "last"):
-        if (folder / f"{name}.safetensors").is_file():
-            return MomWorld.load(folder / f"{name}.safetensors").eval()
-    raise FileNotFoundError(f"{run}: no checkpoints/best.safetensors or last.safetensors")
+__all__ = ["write_report"]
 
 
 def _examples(dataset, turning: np.ndarray) -> dict[str, int]:
@@ -122,7 +114,7 @@ def _header(data: Path, budget, train_results: dict, dataset) -> str:
 
 def write_report(out: Path, data: Path, runs: dict[str, Path], train_results: dict,
                  vocab_path: Path, budget, log) -> Path:
-    models = {name: load_run_model(run) for name, run in runs.items()}
+    models = {name: load_weights(run) for name, run in runs.items()}
     config = models["MomWorld"].config
     vocab = load_vocabulary(vocab_path, config.data.num_waypoints)
     val = MomWorldDataset(data, config.data, "val")
