@@ -93,4 +93,4 @@ def test_other_kinds_and_user_network(tmp_path, kind):
     result = _run("--out", str(user), "--net", str(net), *TINY)
     assert result.exit_code == 0, result.output
     manifest = json.loads((user / "manifest.json").read_text())
-    assert manifest["scenes"][0]["network"] == f"user-{net.name.removesuffix('.net.xml')}"
+    assert manifest["scenes"][0]["network"].startswith(f"user-{net.name.removesuffix('.net.xml')}-")

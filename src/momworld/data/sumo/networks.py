@@ -1,12 +1,21 @@
 """Road networks: procedural ones made with SUMO's `netgenerate`, or a user's `.net.xml`.
 
 A `NetworkSpec` is drawn deterministically from a seed; its name (e.g. `grid-3x3-s17`) is the
-network's identity in scene metadata, used to split train/validation by map.
+network's identity in scene metadata, used to split train/validation by map. A user's file is
+named after its stem and its content (`user-osm-1a2b3c4d`), so two different files of the same
+name stay two networks.
+
+A stored network carries no header: SUMO's leading comment (the tool's configuration, with the
+time of the run and the absolute output path) is dropped, so a folder made twice is the same
+bytes and names no path of the machine that made it.
 """
 
 from __future__ import annotations
 
+import gzip
+import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -16,9 +25,12 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["KINDS", "NetworkError", "NetworkSpec", "build_network", "draw_network_specs",
-           "netgenerate_binary", "user_network_spec"]
+           "netgenerate_binary", "strip_header", "user_network_spec"]
 
 KINDS = ("grid", "spider", "random")
+USER_HASH_CHARS = 8  # hex digits of the content hash in a user network's name
+# comments before the root element: SUMO's "generated on <time> by ..." configuration header
+_HEADER = re.compile(rb"\A(\s*<\?xml[^>]*\?>)?((?:\s*<!--.*?-->)+)", re.DOTALL)
 
 
 class NetworkError(ValueError):
@@ -102,12 +114,46 @@ def draw_network_specs(count: int, kinds: tuple[str, ...], seed: int,
 
 
 def user_network_spec(path: str | Path) -> NetworkSpec:
-    """A user's `.net.xml`; named after the file (`user-<stem>`)."""
+    """A user's `.net.xml` (or `.net.xml.gz`); named `user-<stem>-<8 hex digits of the
+    file's sha256>`."""
     path = Path(path)
     if not path.is_file():
         raise NetworkError(f"{path}: no such network file (pass an existing SUMO .net.xml)")
     stem = path.name.removesuffix(".gz").removesuffix(".xml").removesuffix(".net")
-    return NetworkSpec(f"user-{stem}", "file", (), str(path.resolve()))
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:USER_HASH_CHARS]
+    return NetworkSpec(f"user-{stem}-{digest}", "file", (), str(path.resolve()))
+
+
+def strip_header(text: bytes) -> bytes:
+    """The network without the comments between the XML declaration and the root element."""
+    match = _HEADER.match(text)
+    if match is None:
+        return text
+    declaration, rest = match.group(1), text[match.end():].lstrip()
+    return declaration.strip() + b"\n" + rest if declaration else rest
+
+
+def _store(text: bytes, target: Path) -> None:
+    """Write the header-free network to `target` atomically."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(strip_header(text))
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _read_network(source: str) -> bytes:
+    raw = Path(source).read_bytes()
+    if raw[:2] == b"\x1f\x8b":  # gzip
+        try:
+            return gzip.decompress(raw)
+        except (OSError, EOFError) as exc:
+            raise NetworkError(f"{source}: unreadable gzip file ({exc})") from exc
+    return raw
 
 
 def _netgenerate_args(spec: NetworkSpec, out: str) -> list[str]:
@@ -134,10 +180,7 @@ def build_network(spec: NetworkSpec, cache_dir: str | Path) -> Path:
     if target.is_file():
         return target
     if spec.kind == "file":
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=cache_dir)
-        os.close(fd)
-        shutil.copyfile(spec.source, tmp)
-        os.replace(tmp, target)
+        _store(_read_network(spec.source), target)
         return target
     fd, tmp = tempfile.mkstemp(prefix=f".{spec.name}.", suffix=".net.xml", dir=cache_dir)
     os.close(fd)
@@ -148,7 +191,7 @@ def build_network(spec: NetworkSpec, cache_dir: str | Path) -> Path:
             lines = (proc.stderr or proc.stdout).strip().splitlines()
             raise NetworkError(f"netgenerate failed for {spec.name}: "
                                f"{lines[-1] if lines else 'exit ' + str(proc.returncode)}")
-        os.replace(tmp, target)
+        _store(Path(tmp).read_bytes(), target)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
