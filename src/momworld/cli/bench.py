@@ -13,6 +13,20 @@ bench_app = typer.Typer(name="bench", help="Latency benchmarks (one JSON line ea
                         no_args_is_help=True)
 
 
+def _check_device(device: str) -> None:
+    """cpu, cuda or cuda:K of a visible GPU; anything else is a usage error."""
+    from momworld.cli.main import UsageError
+
+    kind, _, index = device.partition(":")
+    if kind not in ("cpu", "cuda") or (index and not index.isdigit()) or (kind == "cpu" and index):
+        raise UsageError(f"--device {device!r}: choose cpu, cuda or cuda:K")
+    if kind == "cuda" and not torch.cuda.is_available():
+        raise UsageError(f"--device {device}: CUDA is not available on this machine")
+    if kind == "cuda" and index and int(index) >= torch.cuda.device_count():
+        raise UsageError(f"--device {device}: this machine has {torch.cuda.device_count()} "
+                         "CUDA device(s)")
+
+
 @bench_app.command("planner")
 def planner(
     preset: str = typer.Option("navsim", help="config preset"),
@@ -32,8 +46,7 @@ def planner(
 
     if threads > 0:
         torch.set_num_threads(threads)
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise UsageError(f"--device {device}: CUDA is not available on this machine")
+    _check_device(device)
     overrides = list(set_) + ([f"model.scorer.num_candidates={candidates}"] if candidates else [])
     try:
         cfg = preset_config(preset, overrides)

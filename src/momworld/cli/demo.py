@@ -27,6 +27,7 @@ def demo_command(
     from rich.console import Console
 
     from momworld.cli.main import UsageError
+    from momworld.cli.paths import check_output_dir
     from momworld.data.sumo.generate import GenerateError
     from momworld.training.demo import BUDGETS, run_demo
     from momworld.training.run import TrainError
@@ -34,6 +35,7 @@ def demo_command(
     name = "quick" if quick else budget
     if name not in BUDGETS:
         raise UsageError(f"--budget: unknown budget {name!r}; choose one of {', '.join(BUDGETS)}")
+    check_output_dir(out)
     console = Console()
     console.print(f"[bold]momworld demo[/] (budget {name}) -> {out}")
     try:

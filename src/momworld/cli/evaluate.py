@@ -41,7 +41,9 @@ def eval_command(
     from rich.console import Console
 
     from momworld.cli.main import UsageError
+    from momworld.cli.paths import check_output_dir
 
+    check_output_dir(out)  # before the evaluation, not after it
     console = Console()
     try:
         if ablations:

@@ -9,6 +9,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from momworld.cli.main import UsageError
+from momworld.cli.paths import check_finite, check_output_dir, removed_if_refused
 
 __all__ = ["register"]
 
@@ -19,6 +20,41 @@ def _shard(text: str) -> tuple[int, int]:
     except ValueError:
         raise UsageError(f"--shard: expected i/n such as 0/4, got {text!r}") from None
     return index, count
+
+
+def _check_nets(nets: list[Path]) -> list[str]:
+    """sha256 of every --net file, each checked to be a readable file."""
+    import hashlib
+
+    hashes = []
+    for path in nets:
+        if not path.is_file():
+            raise UsageError(f"--net {path}: no such file")
+        try:
+            hashes.append(hashlib.sha256(path.read_bytes()).hexdigest())
+        except OSError as exc:
+            raise UsageError(f"--net {path}: cannot read ({exc.strerror})") from None
+    return hashes
+
+
+def _check_same_arguments(config, hashes: list[str]) -> None:
+    """Refuse a folder made with other arguments before anything is written into it."""
+    from momworld.data.manifest import MANIFEST_NAME, ManifestError, read_manifest
+
+    index, count = config.shard
+    own = config.out if count == 1 else config.out / "shards" / f"shard-{index}-of-{count}"
+    wanted = config.arguments(hashes)
+    for folder in dict.fromkeys((config.out, own)):
+        if not (folder / MANIFEST_NAME).is_file():
+            continue
+        try:
+            stored = read_manifest(folder).arguments
+        except ManifestError as exc:
+            raise UsageError(str(exc)) from None
+        if stored != wanted:
+            diff = sorted(k for k in wanted if stored.get(k) != wanted[k])
+            raise UsageError(f"{config.out} holds scenes made with other arguments "
+                             f"({', '.join(diff) or 'unknown'} differ): use another --out")
 
 
 def generate_command(
@@ -44,6 +80,10 @@ def generate_command(
     """Simulate driving scenes with SUMO (the ego is SUMO's expert driver), logged at 10 Hz."""
     from momworld.data.sumo.generate import GenerateConfig, GenerateError, generate
 
+    for value, option in ((seconds, "--seconds"), (density, "--density"), (warmup, "--warmup")):
+        check_finite(value, option)
+    check_output_dir(out)
+    hashes = _check_nets(net)
     try:
         config = GenerateConfig(
             out=out, scenes=scenes, seconds=seconds, seed=seed, workers=workers,
@@ -53,10 +93,12 @@ def generate_command(
             pedestrians=pedestrians, warmup=warmup, sumo_args=tuple(sumo_arg))
     except GenerateError as exc:
         raise UsageError(str(exc)) from None
+    _check_same_arguments(config, hashes)
     console = Console(stderr=True)
     columns = (TextColumn("generating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TextColumn("{task.fields[frames]} frames"))
-    with Progress(*columns, console=console, transient=True) as progress:
+    with removed_if_refused(out) as state, \
+            Progress(*columns, console=console, transient=True) as progress:
         bar = progress.add_task("scenes", total=None, frames=0)
         frames = [0]
 
@@ -65,9 +107,12 @@ def generate_command(
                 frames[0] += result.entry.frames
             progress.update(bar, advance=1, frames=frames[0])
 
+        def on_plan(count: int) -> None:
+            state["started"] = True  # from here on, finished scenes are kept on failure
+            progress.update(bar, total=count)
+
         try:
-            summary = generate(config, on_scene=on_scene,
-                               on_plan=lambda n: progress.update(bar, total=n))
+            summary = generate(config, on_scene=on_scene, on_plan=on_plan)
         except GenerateError as exc:
             raise UsageError(str(exc)) from None
     typer.echo(summary.line())

@@ -11,6 +11,7 @@ import sys
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 __all__ = ["UsageError", "app", "main"]
 
@@ -53,23 +54,34 @@ def _register_all() -> None:
 _register_all()
 
 
+def _typer_error_line(exc: typer.TyperException) -> str:
+    """typer's (vendored click's) usage error as one line: the message and where help is."""
+    message = " ".join(exc.format_message().split())
+    ctx = getattr(exc, "ctx", None)
+    if ctx is not None and getattr(ctx, "command_path", None):
+        message += f" (see `{ctx.command_path} --help`)"
+    return message
+
+
 def main() -> None:
-    err = Console(stderr=True, soft_wrap=True)  # one line, however long the path
+    """Run the app; a user's mistake ends in one line and exit status 2, never a traceback.
+
+    Errors that are not a user's mistake are not caught: their traceback is the report."""
+    err = Console(stderr=True, soft_wrap=True, highlight=False)  # one line, however long
     try:
         app(standalone_mode=False)
     except UsageError as exc:
-        err.print(f"[bold red]error:[/] {exc}")
+        err.print(f"[bold red]error:[/] {escape(str(exc))}")
         sys.exit(2)
-    except (typer.Exit, SystemExit) as exc:
-        code = getattr(exc, "exit_code", getattr(exc, "code", 0))
-        sys.exit(code or 0)
     except typer.Abort:
         err.print("aborted")
         sys.exit(130)
-    except Exception as exc:  # click usage errors
-        import click
-
-        if isinstance(exc, click.ClickException):
-            exc.show()
-            sys.exit(exc.exit_code)
-        raise
+    except KeyboardInterrupt:
+        err.print("interrupted")
+        sys.exit(130)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except typer.TyperException as exc:  # bad option value, missing argument, no such option
+        if exc.format_message().strip():  # (empty when the help was shown for no arguments)
+            err.print(f"[bold red]error:[/] {escape(_typer_error_line(exc))}")
+        sys.exit(exc.exit_code)

@@ -41,6 +41,9 @@ def targets_command(
     if workers < 1 or shard_size < 1:
         raise UsageError("--workers and --shard-size must be >= 1")
     dataset = open_dataset(data, preset, "train")
+    from momworld.cli.paths import check_output_dir
+
+    check_output_dir(data / "targets", "targets cache in DATA")
     try:
         table = load_vocabulary(vocab, dataset.config.num_waypoints)
     except VocabError as exc:

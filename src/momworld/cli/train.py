@@ -36,7 +36,10 @@ def train_command(
     from rich.console import Console
 
     from momworld.cli.main import UsageError
+    from momworld.cli.paths import check_output_dir
     from momworld.training.run import TrainError, TrainRequest, train
+
+    check_output_dir(out)
 
     request = TrainRequest(data=data, out=out, preset=preset, vocab=vocab,
                            overrides=tuple(overrides), epochs=epochs, max_steps=max_steps,

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from momworld.cli.main import UsageError
+from momworld.cli.paths import check_finite, check_output_file
 
 __all__ = ["register"]
 
@@ -26,6 +27,11 @@ def scene_command(
     from momworld.data.scene_io import SceneFileError, load_scene
     from momworld.viz.scene import render_scene
 
+    check_finite(time, "--time")
+    check_finite(radius, "--radius")
+    if radius <= 0:
+        raise UsageError(f"--radius {radius}: must be positive")
+    check_output_file(out)
     try:
         manifest = read_manifest(folder)
     except ManifestError as exc:

@@ -61,6 +61,11 @@ def vocab_command(
     """Cluster the training split's ego futures into a trajectory vocabulary."""
     from momworld.data.vocab import VocabError, ego_futures, fit_vocabulary, save_vocabulary
 
+    from momworld.cli.paths import check_output_file
+
+    if size < 1:
+        raise UsageError(f"--size {size}: a vocabulary needs at least 1 entry")
+    check_output_file(out)  # before k-means, not after it
     console = Console(stderr=True)
     start = time.perf_counter()
     dataset = open_dataset(data, preset, "train")

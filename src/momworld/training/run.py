@@ -220,9 +220,9 @@ def train(request: TrainRequest) -> TrainResult:
     """Train (or continue, with `resume`) one run; raises TrainError for a user's mistake."""
     from momworld.model.planner import MomWorld
 
+    accelerator = resolve_accelerator(request.accelerator)  # before the run folder is made
     prep = _prepare(request)
     config, out = prep.config, Path(request.out)
-    accelerator = resolve_accelerator(request.accelerator)
     L.seed_everything(config.train.seed, workers=True, verbose=False)
     model = MomWorld(config, torch.from_numpy(prep.vocab))
     meta = {"preset": prep.record.preset, "config": prep.record.config,
