@@ -149,9 +149,8 @@ def log_scene(sumo_map: SumoMap, request: SceneRequest):
                 if not recorder.record():
                     break
                 libsumo.simulationStep()
-            planned = recorder.remaining_route()
         except (libsumo.TraCIException, libsumo.FatalTraCIError) as exc:
             raise SceneError(f"{request.scene_id}: SUMO error ({exc})") from exc
         finally:
             libsumo.close()
-    return recorder.to_scene(request, STEP_LENGTH, edges, planned)
+    return recorder.to_scene(request, STEP_LENGTH, edges)

@@ -18,7 +18,7 @@ from momworld.data.sumo.conversions import (agent_type_from_vclass, front_to_cen
                                             light_states_from_string, sumo_angle_to_heading)
 from momworld.data.sumo.kinematics import ego_motion, trailing_pose, trailing_pose_runs
 from momworld.data.sumo.mapping import SumoMap
-from momworld.data.sumo.routing import dedupe_consecutive, extend_route, route_commands
+from momworld.data.sumo.routing import planned_route_elements, route_commands
 
 __all__ = ["Recorder"]
 
@@ -130,15 +130,6 @@ class Recorder:
             row[conns[ok]] = light_states_from_string(state, links[ok])
         return row
 
-    def remaining_route(self) -> list[str]:
-        """Edges of the ego's route after its current one ([] once it has arrived)."""
-        import libsumo
-
-        if self.ego_id not in libsumo.vehicle.getIDList():
-            return []
-        route = list(libsumo.vehicle.getRoute(self.ego_id))
-        return route[libsumo.vehicle.getRouteIndex(self.ego_id) + 1:]
-
     def _ego_track(self, dt: float) -> tuple[EgoTrack, np.ndarray]:
         rows = np.array([r[:4] for r in self.ego_rows], np.float64)  # (T, 4)
         sumo_heading = sumo_angle_to_heading(rows[:, 2])
@@ -172,19 +163,30 @@ class Recorder:
         return AgentTracks(states, valid, types, list(self.columns))
 
     def _route(self, planned_edges: list[str]) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """The planned route from the ego's edge at the first logged step on (planned edges
+        only, never the lanes it drives later), and per step the index of the ego's element
+        in it (-1: off the route) and its metres from that element's start."""
         seg, offset = self.sumo_map.segment_to_element, self.sumo_map.segment_offset
         lanes = [seg.get(r[4], "") for r in self.ego_rows]
         positions = np.array([r[5] + offset.get(r[4], 0.0) for r in self.ego_rows])
-        route, step_element = dedupe_consecutive(lanes)
-        full, _ = dedupe_consecutive(extend_route(route, planned_edges, self.sumo_map))
-        full = route + full[len(route):] if full[:len(route)] == route else route
-        return full, step_element, positions
+        first = lanes[0] if lanes else ""
+        conns = self.sumo_map.map.connector_index
+        if first in conns:  # starting inside a junction: from the connector's incoming edge
+            first = self.sumo_map.map.connectors[conns[first]].incoming
+        lane_of = self.sumo_map.map.lane_index
+        first_edge = self.sumo_map.map.lanes[lane_of[first]].edge_id if first in lane_of else ""
+        start = planned_edges.index(first_edge) if first_edge in planned_edges else 0
+        route = planned_route_elements(planned_edges[start:], self.sumo_map, first)
+        where = {r: j for j, r in enumerate(route)}
+        step_element = np.array([where.get(ln, -1) for ln in lanes], np.int64)
+        return route, step_element, positions
 
-    def to_scene(self, request, dt: float, ego_edges: list[str], planned: list[str]) -> Scene:
-        """The log as a validated `Scene` (global frame, box centres, radians)."""
+    def to_scene(self, request, dt: float, ego_edges: list[str]) -> Scene:
+        """The log as a validated `Scene` (global frame, box centres, radians); ego_edges:
+        the ego's planned edge sequence (its navigation route)."""
         ego, _ = self._ego_track(dt)
         num_steps = ego.num_steps
-        route, step_element, positions = self._route(planned)
+        route, step_element, positions = self._route(ego_edges)
         commands = route_commands(route, step_element, positions, self.sumo_map.map)
         agents = self._agent_tracks(num_steps)
         extra = {"warmup": request.warmup, "prefill": request.traffic.prefill,

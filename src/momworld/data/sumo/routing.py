@@ -1,19 +1,26 @@
-"""The ego's route (lanes and connectors it drives) and its per-step navigation command.
+"""The ego's planned route (lanes and connectors of its navigation edges) and its per-step
+navigation command.
+
+The route (`planned_route_elements`) comes from the planned edge sequence alone, stage by stage
+(`momworld.data.route`): every car lane of each route edge, then every connector from it into
+the next route edge. It never looks at where the ego drives later, so "on route" never marks
+the lane the ego will change into.
 
 Command rule (route command, `route_commands`): at each step, look along the route from the
 ego's position; the nearest connector ahead (or the one it is in) whose turn is LEFT, RIGHT or
 UTURN and whose start lies within `lookahead` metres gives LEFT (LEFT, UTURN) or RIGHT; no turn
-within `lookahead` gives STRAIGHT; a step off the route gives UNKNOWN. Distances along the route
-count an edge once when the ego changes lanes on it.
+within `lookahead` gives STRAIGHT; a step off the route gives UNKNOWN. "Ahead" means a later
+stage of the route (or the element the ego is on); only the current step is read.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from momworld.data.route import element_starts, route_stages
 from momworld.data.schema import Command, MapData, TurnDirection
 
-__all__ = ["DEFAULT_LOOKAHEAD", "dedupe_consecutive", "element_starts", "extend_route",
+__all__ = ["DEFAULT_LOOKAHEAD", "dedupe_consecutive", "element_starts", "planned_route_elements",
            "route_commands"]
 
 DEFAULT_LOOKAHEAD = 40.0
@@ -33,22 +40,6 @@ def dedupe_consecutive(items: list[str]) -> tuple[list[str], np.ndarray]:
     return out, index
 
 
-def _polyline_length(points: np.ndarray) -> float:
-    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
-
-
-def element_starts(route: list[str], map_data: MapData) -> np.ndarray:
-    """(R,) along-route distance at the start of each route element; an element on the same
-    edge as the one before it (a lane change) starts where that one started."""
-    lanes = {x.id: x for x in map_data.lanes} | {c.id: c for c in map_data.connectors}
-    starts = np.zeros(len(route))
-    for j in range(1, len(route)):
-        prev, cur = lanes[route[j - 1]], lanes[route[j]]
-        same_edge = prev.edge_id == cur.edge_id and prev.edge_id != ""
-        starts[j] = starts[j - 1] + (0.0 if same_edge else _polyline_length(prev.centerline))
-    return starts
-
-
 def route_commands(route: list[str], step_element: np.ndarray, step_position: np.ndarray,
                    map_data: MapData, lookahead: float = DEFAULT_LOOKAHEAD) -> np.ndarray:
     """(T,) int64 `Command` of each step.
@@ -63,7 +54,10 @@ def route_commands(route: list[str], step_element: np.ndarray, step_position: np
     s = starts[np.maximum(step_element, 0)] + step_position  # (T,)
     turning = np.isin(turn, [int(TurnDirection.LEFT), int(TurnDirection.RIGHT),
                              int(TurnDirection.UTURN)])
-    ahead = np.arange(len(route))[None, :] >= step_element[:, None]  # (T, R)
+    stage = route_stages(route, map_data)  # (R,)
+    cur = np.maximum(step_element, 0)
+    ahead = ((stage[None, :] > stage[cur][:, None])
+             | (np.arange(len(route))[None, :] == cur[:, None]))  # (T, R)
     near = starts[None, :] - s[:, None] <= lookahead  # (T, R)
     candidate = ahead & near & turning[None, :]
     first = np.where(candidate.any(axis=1), candidate.argmax(axis=1), -1)  # (T,)
@@ -75,31 +69,38 @@ def route_commands(route: list[str], step_element: np.ndarray, step_position: np
     return out
 
 
-def extend_route(route: list[str], planned_edges: list[str], sumo_map, max_extra: int = 12
-                 ) -> list[str]:
-    """Append the lanes and connectors of the ego's remaining planned edges (after the log
-    ended), following the network's connections from the last driven lane."""
-    if not route or not planned_edges:
-        return list(route)
-    net, seg = sumo_map.net, sumo_map.segment_to_element
-    known = sumo_map.map.connector_index
-    out = list(route)
-    last = out[-1]
-    lane_id = sumo_map.map.connectors[known[last]].outgoing if last in known else last
-    if last in known:
-        out.append(lane_id)
-    for edge_id in planned_edges[:max_extra]:
-        lane = net.getLane(lane_id)
-        if lane.getEdge().getID() == edge_id:
-            continue
-        options = [c for ln in lane.getEdge().getLanes() for c in ln.getOutgoing()
-                   if c.getTo().getID() == edge_id and c.getViaLaneID() in seg]
-        own = [c for c in options if c.getFromLane().getID() == lane_id]
-        if not options:
+def _edge_lanes(edge_id: str, sumo_map, lanes: dict) -> list[str]:
+    """Car lanes of an edge that the map holds (`lanes`: its lane index), rightmost first."""
+    try:
+        edge = sumo_map.net.getEdge(edge_id)
+    except KeyError:
+        raise ValueError(f"route edge {edge_id!r} is not in network {sumo_map.map.name}") \
+            from None
+    return [ln.getID() for ln in edge.getLanes() if ln.getID() in lanes]
+
+
+def planned_route_elements(planned_edges: list[str], sumo_map,
+                           start_lane: str | None = None) -> list[str]:
+    """The route of a planned edge sequence (start edge .. destination edge), stage by stage:
+    each edge's car lanes, then the connectors from its lanes into the next edge's lanes
+    (`momworld.data.route`). start_lane (a lane of the first edge, e.g. where the ego
+    starts) goes first in its stage, so `route_path` starts on it. Raises ValueError for an
+    edge the network does not have."""
+    seg, known = sumo_map.segment_to_element, sumo_map.map.connector_index
+    map_lanes = sumo_map.map.lane_index
+    out: list[str] = []
+    edges = [e for e in planned_edges if e]
+    for k, edge_id in enumerate(edges):
+        lanes = _edge_lanes(edge_id, sumo_map, map_lanes)
+        if k == 0 and start_lane in lanes:
+            lanes = [start_lane] + [ln for ln in lanes if ln != start_lane]
+        out += lanes
+        if k + 1 == len(edges):
             break
-        conn = (own or options)[0]
-        if conn.getFromLane().getID() != lane_id:
-            out.append(conn.getFromLane().getID())
-        out += [seg[conn.getViaLaneID()], conn.getToLane().getID()]
-        lane_id = conn.getToLane().getID()
-    return [r for r in out if r in known or r in sumo_map.map.lane_index]
+        nxt = edges[k + 1]
+        for lane_id in lanes:
+            for conn in sumo_map.net.getLane(lane_id).getOutgoing():
+                element = seg.get(conn.getViaLaneID(), "")
+                if conn.getTo().getID() == nxt and element in known and element not in out:
+                    out.append(element)
+    return out

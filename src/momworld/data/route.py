@@ -1,0 +1,91 @@
+"""The planned route as the planner may see it: stages of lanes and connectors.
+
+`Scene.route` lists the lanes and connectors of the navigation route (from the destination,
+never from where the ego happened to drive) in driving order, stage by stage: the lanes of one
+road edge (any of them may be driven: a lane change stays on the route), then the connectors
+from that edge into the next, then the next edge's lanes, and so on. Elements of one stage
+start at the same along-route distance. A route of single elements (one lane or connector per
+stage, plus lane changes) is the special case where every stage but a lane change has one
+element.
+
+Glossary: R route elements.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from momworld.data.schema import MapData
+
+__all__ = ["element_starts", "route_path", "route_stages"]
+
+
+def _elements(map_data: MapData) -> dict:
+    return {x.id: x for x in map_data.lanes} | {c.id: c for c in map_data.connectors}
+
+
+def _edge_of(lane_id: str, elements: dict) -> str:
+    lane = elements.get(lane_id)
+    return lane.edge_id if lane is not None and lane.edge_id else lane_id
+
+
+def _stage_key(element_id: str, elements: dict, connectors: dict) -> tuple:
+    """Lanes share a stage by road edge; connectors by (incoming edge, outgoing edge)."""
+    if element_id in connectors:
+        c = connectors[element_id]
+        return ("connector", _edge_of(c.incoming, elements), _edge_of(c.outgoing, elements))
+    return ("lane", _edge_of(element_id, elements))
+
+
+def route_stages(route: list[str], map_data: MapData) -> np.ndarray:
+    """(R,) int64 stage index of each element: a new stage starts where the stage key (the
+    lane's edge, or the connector's pair of edges) differs from the element before it."""
+    elements = _elements(map_data)
+    connectors = {c.id: c for c in map_data.connectors}
+    keys = [_stage_key(r, elements, connectors) for r in route]
+    new = np.array([j == 0 or keys[j] != keys[j - 1] for j in range(len(route))], bool)
+    return np.cumsum(new).astype(np.int64) - 1
+
+
+def _polyline_length(points: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
+def element_starts(route: list[str], map_data: MapData) -> np.ndarray:
+    """(R,) along-route distance at the start of each element. Elements of one stage start
+    together; a stage is as long as the mean centreline length of its elements."""
+    if not route:
+        return np.zeros(0)
+    elements = _elements(map_data)
+    stage = route_stages(route, map_data)
+    length = np.array([_polyline_length(elements[r].centerline) for r in route])
+    stage_length = np.bincount(stage, length) / np.bincount(stage)  # (S,)
+    stage_start = np.concatenate([[0.0], np.cumsum(stage_length)[:-1]])
+    return stage_start[stage]
+
+
+def route_path(route: list[str], map_data: MapData) -> list[str]:
+    """One drivable chain through the route's stages (for a route centreline): the first lane
+    of the first stage, then at each junction the connector leaving the current lane (else
+    the stage's first connector, reached by a lane change onto its incoming lane), then the
+    lane that connector leads to."""
+    if not route:
+        return []
+    connectors = {c.id: c for c in map_data.connectors}
+    stage = route_stages(route, map_data)
+    groups = [[r for r, s in zip(route, stage) if s == k] for k in range(int(stage[-1]) + 1)]
+    in_route = set(route)
+    path: list[str] = []
+    for group in groups:
+        last = path[-1] if path else None
+        if group[0] in connectors:
+            own = [c for c in group if connectors[c].incoming == last]
+            pick = (own or group)[0]
+            incoming = connectors[pick].incoming
+            if last is not None and incoming != last and incoming in in_route:
+                path.append(incoming)  # a lane change before the junction
+            path.append(pick)
+        else:
+            want = connectors[last].outgoing if last in connectors else None
+            path.append(want if want in group else group[0])
+    return path
