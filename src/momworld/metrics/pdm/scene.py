@@ -5,6 +5,8 @@ Logged poses are box centres (the schema's convention), so the origin is the ego
 plans are box-centre poses in this frame, and so are the tracker's simulated poses
 (`tracker.py`). Other agents are replayed from the log (non-reactive), interpolated to 10 Hz over the scoring horizon. Map geometry is kept as shapely
 polygons (prepared for vectorised point queries) plus numpy bounds for cheap prefilters.
+Every outline (lane, connector, junction) is repaired into a valid polygon before use: real
+networks hold self-intersecting junction shapes and slivers that GEOS refuses to union.
 
 On-route lanes: the route's lanes and connectors plus every lane sharing an `edge_id` with a route
 lane (the lanes of the same road, the "roadblock"), so a lane change is still on route.
@@ -21,11 +23,12 @@ from momworld.data.geometry import pose_to_local, to_local, vector_to_local, wra
 from momworld.data.route import route_path
 from momworld.data.schema import AgentIndex, EgoIndex, LightState, Scene
 
-__all__ = ["EgoStart", "PDMScene", "build_pdm_scene", "sample_ego", "SIM_DT"]
+__all__ = ["EgoStart", "PDMScene", "build_pdm_scene", "sample_ego", "SIM_DT", "valid_polygon"]
 
 SIM_DT = 0.1  # the scorer's simulation step (10 Hz)
 PAST_SECONDS = 1.5  # history used by history comfort (HC)
 PREVIOUS_PLAN_SECONDS = 0.5  # extended comfort (EC) compares with the plan made this long ago
+UNION_GRID = 1e-3  # metres: precision of the fallback drivable-area union
 
 
 @dataclass(frozen=True)
@@ -119,10 +122,25 @@ def _ego_start(state: np.ndarray) -> EgoStart:
     return EgoStart(speed, accel, float(state[EgoIndex.YAW_RATE]))
 
 
-def _polygon(lane) -> shapely.Polygon:
-    ring = np.concatenate([lane.left_boundary, lane.right_boundary[::-1]], 0)
+def valid_polygon(ring: np.ndarray) -> shapely.Geometry:
+    """A valid (Multi)Polygon covering the (P, 2) ring's area; empty if it encloses none.
+
+    A self-intersecting ring (a bow tie, a spike) is split by `make_valid` into its polygonal
+    parts; lines and points that the repair leaves (degenerate slivers) are dropped."""
+    ring = np.asarray(ring, dtype=np.float64).reshape(-1, 2)
+    ring = ring[np.isfinite(ring).all(1)]
+    if len(np.unique(ring, axis=0)) < 3:
+        return shapely.Polygon()
     poly = shapely.Polygon(ring)
-    return poly if poly.is_valid else shapely.make_valid(poly).buffer(0)
+    if poly.is_valid:
+        return poly
+    parts = shapely.get_parts(shapely.make_valid(poly))
+    areas = [g for g in parts if isinstance(g, (shapely.Polygon, shapely.MultiPolygon))]
+    return shapely.union_all(areas) if areas else shapely.Polygon()
+
+
+def _polygon(lane) -> shapely.Geometry:
+    return valid_polygon(np.concatenate([lane.left_boundary, lane.right_boundary[::-1]], 0))
 
 
 def _agents(scene: Scene, t: int, times: np.ndarray, origin: np.ndarray):
@@ -160,7 +178,12 @@ def _local_lane(lane, origin):
 
 
 def _prepared_union(polys: list) -> object:
-    geom = shapely.union_all(polys) if polys else shapely.Polygon()
+    """Union of valid polygons; on a GEOS robustness failure (nearly coincident edges), the
+    union snapped to a 1 mm grid."""
+    try:
+        geom = shapely.union_all(polys) if polys else shapely.Polygon()
+    except shapely.errors.GEOSException:
+        geom = shapely.union_all(polys, grid_size=UNION_GRID)
     shapely.prepare(geom)
     return geom
 
@@ -190,7 +213,7 @@ def build_pdm_scene(scene: Scene, t: int, horizon: float = 4.0) -> PDMScene:
     local_conns = [_local_lane(c, origin) for c in m.connectors]
     lane_polys = [_polygon(ln) for ln in local_lanes]
     conn_polys = [_polygon(c) for c in local_conns]
-    junction_polys = [shapely.Polygon(to_local(j.polygon, origin)) for j in m.junctions]
+    junction_polys = [valid_polygon(to_local(j.polygon, origin)) for j in m.junctions]
     on_route, route_conn_idx, route_line = _route_geometry(scene, origin)
     route_ids = {ln.id for ln in on_route}
     route_polys = [p for ln, p in zip(m.lanes, lane_polys) if ln.id in route_ids]
