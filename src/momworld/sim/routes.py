@@ -126,6 +126,7 @@ def save_route_set(route_set: RouteSet, path: str | Path) -> Path:
         with os.fdopen(fd, "w") as fh:
             json.dump(data, fh, indent=1)
             fh.write("\n")
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
