@@ -17,6 +17,7 @@ from momworld.data.batch import (
 from momworld.data.collate import Sample, collate
 from momworld.data.config import DataConfig
 from momworld.data.dataset import MomWorldDataset
+from momworld.data.errors import DataError
 from momworld.data.presets import HORIZON_PRESETS, data_config
 from momworld.data.sampling import DatasetError
 from momworld.data.schema import (
@@ -38,7 +39,7 @@ from momworld.data.schema import (
 )
 
 __all__ = [
-    "DatasetError", "HORIZON_PRESETS", "MomWorldDataset", "Sample", "collate", "data_config",
+    "DataError", "DatasetError", "HORIZON_PRESETS", "MomWorldDataset", "Sample", "collate", "data_config",
     "AgentIndex", "AgentTracks", "AgentType", "Batch", "BatchError", "Command", "DataConfig",
     "EgoIndex", "EgoStatusIndex", "EgoTrack", "FutureAgentIndex", "FutureEgoIndex", "Junction",
     "Lane", "LaneConnector", "LightState", "MapAttrIndex", "MapData", "Observation",

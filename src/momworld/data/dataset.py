@@ -5,7 +5,9 @@ t and the history frame one planning interval earlier, with the temporal-validit
 Eq. app_temporal_fallback), the targets (expert trajectory, future observations for the
 future-query targets, future ego and slot-agent states, GT boxes for the metrics) and where it
 came from. Samples are ordered scene by scene; scenes are loaded lazily into a small cache that
-each DataLoader worker holds for itself.
+each DataLoader worker holds for itself. Every scene file is checked against the manifest's
+sha256 (`momworld.data.integrity`) when the dataset is made, before any work, and again when it
+is loaded if it changed on disk since.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from torch.utils.data import Dataset
 from momworld.data.collate import Sample, SampleInputs, SampleMetaArrays, SampleTargets
 from momworld.data.config import DataConfig
 from momworld.data.features import encode_observations
+from momworld.data.integrity import verified_bytes, verify_scene_file
 from momworld.data.manifest import SceneEntry, read_manifest
 from momworld.data.map_features import MapArrays, build_map_arrays
 from momworld.data.sampling import (
@@ -34,7 +37,7 @@ from momworld.data.sampling import (
     scene_local_order,
     split_networks,
 )
-from momworld.data.scene_io import load_scene
+from momworld.data.scene_io import scene_from_bytes
 from momworld.data.schema import EgoIndex, Scene
 from momworld.data.targets import eval_boxes, future_agents, future_ego, heading_change, trajectory
 
@@ -114,6 +117,7 @@ class MomWorldDataset(Dataset):
         self._steps: list[_Steps] = []
         samples = []
         for scene_index, entry in enumerate(self.entries):
+            verify_scene_file(self.folder / entry.file, entry.sha256)  # before any work
             dt, times = read_scene_header(self.folder / entry.file)
             steps = _Steps.of(config, dt)
             self._steps.append(steps)
@@ -171,7 +175,8 @@ class MomWorldDataset(Dataset):
             self._cache.move_to_end(scene_index)
             return hit
         entry = self.entries[scene_index]
-        scene = load_scene(self.folder / entry.file)
+        path = self.folder / entry.file
+        scene = scene_from_bytes(verified_bytes(path, entry.sha256), path)
         if scene.num_steps != entry.frames:
             raise DatasetError(f"{self.folder / entry.file}: {scene.num_steps} frames, the "
                                f"manifest says {entry.frames}; regenerate the data folder")

@@ -6,6 +6,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from momworld.data.errors import DataError
 from momworld.data.scene_io import FORMAT_VERSION, atomic_write_bytes
 
 __all__ = ["MANIFEST_NAME", "Manifest", "ManifestError", "SceneEntry", "read_manifest",
@@ -14,7 +15,7 @@ __all__ = ["MANIFEST_NAME", "Manifest", "ManifestError", "SceneEntry", "read_man
 MANIFEST_NAME = "manifest.json"
 
 
-class ManifestError(ValueError):
+class ManifestError(DataError):
     """A data folder has no manifest, a broken one, or one of another format version."""
 
 

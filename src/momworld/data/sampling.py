@@ -7,9 +7,13 @@ without them the steps are taken to be exactly `metadata.dt` apart.
 from __future__ import annotations
 
 import json
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
+
+from momworld.data.errors import REPAIR_HINT, DatasetError
 
 __all__ = [
     "STEP_TIMES_KEY",
@@ -26,10 +30,6 @@ __all__ = [
 STEP_TIMES_KEY = "step_times"
 # a step counts as regular when its duration is within this fraction of dt
 _TOLERANCE = 0.25
-
-
-class DatasetError(ValueError):
-    """A data folder cannot make the requested samples (split, horizons, scene files)."""
 
 
 def interval_steps(seconds: float, dt: float, name: str) -> int:
@@ -101,9 +101,8 @@ def read_scene_header(path: str | Path) -> tuple[float, np.ndarray | None]:
         md = meta["metadata"]
         dt = float(md["dt"])
         times = md.get("extra", {}).get(STEP_TIMES_KEY)
-    except (OSError, KeyError, ValueError, EOFError) as exc:
-        raise DatasetError(f"{path}: not a readable scene file ({exc}); regenerate it with "
-                           "`momworld generate`") from exc
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise DatasetError(f"{path}: not a readable scene file ({exc}); {REPAIR_HINT}") from exc
     return dt, None if times is None else np.asarray(times, np.float64)
 
 

@@ -12,10 +12,12 @@ import json
 import os
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
+from momworld.data.errors import REPAIR_HINT, DatasetError
 from momworld.data.schema import (
     AgentTracks,
     EgoTrack,
@@ -29,14 +31,14 @@ from momworld.data.schema import (
 )
 
 __all__ = ["FORMAT_VERSION", "SceneFileError", "atomic_write_bytes", "load_scene", "save_scene",
-           "scene_to_bytes"]
+           "scene_from_bytes", "scene_to_bytes"]
 
 FORMAT_VERSION = 1
 _FIXED_TIME = (1980, 1, 1, 0, 0, 0)
 
 
-class SceneFileError(ValueError):
-    """A scene file is missing, truncated or of another format version."""
+class SceneFileError(DatasetError):
+    """A scene file is missing, truncated, corrupt, changed or of another format version."""
 
 
 def _pack(polylines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -154,37 +156,51 @@ def load_scene(path: str | Path) -> Scene:
     """Read a scene written by `save_scene`; raises `SceneFileError` naming the file."""
     path = Path(path)
     if not path.is_file():
-        raise SceneFileError(f"{path}: no such scene file")
+        raise SceneFileError(f"{path}: no such scene file; {REPAIR_HINT}")
     try:
-        with np.load(path, allow_pickle=False) as npz:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise SceneFileError(f"{path}: cannot be read ({exc})") from exc
+    return scene_from_bytes(data, path)
+
+
+def scene_from_bytes(data: bytes, name: str | Path = "scene") -> Scene:
+    """Parse the bytes of a scene file; `name` (its path) is named in a `SceneFileError`."""
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             z = {key: npz[key] for key in npz.files}  # read each entry once, not per lane
-            meta = json.loads(bytes(z["meta_json"]).decode())
-            version = meta.get("format_version")
-            if version != FORMAT_VERSION:
-                raise SceneFileError(f"{path}: format version {version}, this momworld reads "
-                                     f"version {FORMAT_VERSION}")
-            lanes = _lanes(z, "lane", meta["lane_ids"], meta["lane_edges"])
-            connectors = _lanes(
-                z, "conn", meta["conn_ids"], meta["conn_edges"], LaneConnector,
-                lambda i: dict(incoming=meta["conn_incoming"][i],
-                               outgoing=meta["conn_outgoing"][i],
-                               turn=TurnDirection(int(z["conn_turn"][i])),
-                               junction_id=meta["conn_junction"][i]))
-            polys = _unpack(z["junction_polygon"], z["junction_polygon_offsets"])
-            junctions = [Junction(j, p) for j, p in zip(meta["junction_ids"], polys)]
-            md = meta["metadata"]
-            return Scene(
-                metadata=SceneMetadata(md["scene_id"], md["network"], int(md["seed"]),
-                                       float(md["dt"]), md["source"], md["extra"]),
-                ego=EgoTrack(z["ego_states"], *meta["ego_size"]),
-                agents=AgentTracks(z["agent_states"], z["agent_valid"], z["agent_types"],
-                                   meta["agent_ids"]),
-                map=MapData(lanes, connectors, junctions, meta["map_name"]),
-                light_states=z["light_states"],
-                route=meta["route"],
-                commands=z["commands"],
-            )
+        meta = json.loads(bytes(z["meta_json"]).decode())
+        version = meta.get("format_version")
+        if version != FORMAT_VERSION:
+            raise SceneFileError(f"{name}: format version {version}, this momworld reads "
+                                 f"version {FORMAT_VERSION}")
+        return _scene(z, meta)
     except SceneFileError:
         raise
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise SceneFileError(f"{path}: not a readable scene file ({exc})") from exc
+    except (OSError, KeyError, ValueError, TypeError, IndexError, EOFError, zipfile.BadZipFile,
+            zlib.error) as exc:
+        raise SceneFileError(f"{name}: truncated or corrupt scene file "
+                             f"({type(exc).__name__}: {exc}); {REPAIR_HINT}") from exc
+
+
+def _scene(z: dict[str, np.ndarray], meta: dict) -> Scene:
+    lanes = _lanes(z, "lane", meta["lane_ids"], meta["lane_edges"])
+    connectors = _lanes(
+        z, "conn", meta["conn_ids"], meta["conn_edges"], LaneConnector,
+        lambda i: dict(incoming=meta["conn_incoming"][i], outgoing=meta["conn_outgoing"][i],
+                       turn=TurnDirection(int(z["conn_turn"][i])),
+                       junction_id=meta["conn_junction"][i]))
+    polys = _unpack(z["junction_polygon"], z["junction_polygon_offsets"])
+    junctions = [Junction(j, p) for j, p in zip(meta["junction_ids"], polys)]
+    md = meta["metadata"]
+    return Scene(
+        metadata=SceneMetadata(md["scene_id"], md["network"], int(md["seed"]), float(md["dt"]),
+                               md["source"], md["extra"]),
+        ego=EgoTrack(z["ego_states"], *meta["ego_size"]),
+        agents=AgentTracks(z["agent_states"], z["agent_valid"], z["agent_types"],
+                           meta["agent_ids"]),
+        map=MapData(lanes, connectors, junctions, meta["map_name"]),
+        light_states=z["light_states"],
+        route=meta["route"],
+        commands=z["commands"],
+    )

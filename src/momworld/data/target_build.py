@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from momworld.data.config import DataConfig
+from momworld.data.errors import DataError
+from momworld.data.integrity import restore_verified_state, verified_state
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.data.schema import Scene
 from momworld.data.target_cache import (
@@ -88,18 +90,27 @@ _WORKER: dict = {}
 
 
 def _init_worker(folder: Path, config: DataConfig, split: str, vocab: np.ndarray,
-                 scorer: Scorer) -> None:
+                 scorer: Scorer, verified: dict) -> None:
+    """A worker process: its dataset is made on its first shard, so that a damaged scene file
+    fails that shard's future with a clean error instead of breaking the pool."""
     from threadpoolctl import threadpool_limits
 
-    from momworld.data.dataset import MomWorldDataset
-
     threadpool_limits(1)  # one BLAS thread per worker process: the workers are the parallelism
-    _WORKER.update(dataset=MomWorldDataset(folder, config, split), vocab=vocab, scorer=scorer)
+    restore_verified_state(verified)  # the parent has hashed the scene files already
+    _WORKER.update(dataset=None, open=(folder, config, split), vocab=vocab, scorer=scorer)
+
+
+def _worker_dataset():
+    if _WORKER["dataset"] is None:
+        from momworld.data.dataset import MomWorldDataset
+
+        _WORKER["dataset"] = MomWorldDataset(*_WORKER["open"])
+    return _WORKER["dataset"]
 
 
 def _compute_shard(out: Path, spec: CacheSpec, shard: int) -> tuple[int, int, float]:
     """Compute and write one shard (in a worker, or in-process); returns (shard, samples, s)."""
-    dataset, vocab, scorer = _WORKER["dataset"], _WORKER["vocab"], _WORKER["scorer"]
+    dataset, vocab, scorer = _worker_dataset(), _WORKER["vocab"], _WORKER["scorer"]
     start, stop = spec.shard_range(shard)
     tick = time.perf_counter()
     interval = dataset.config.waypoint_interval
@@ -141,6 +152,28 @@ def _prepare(dataset, vocab: np.ndarray, shard_size: int) -> tuple[Path, CacheSp
     return out, spec
 
 
+def _run_shards(dataset, vocab: np.ndarray, scorer: Scorer, out: Path, spec: CacheSpec,
+                todo: list[int], workers: int) -> Iterator[int]:
+    """Compute the shards `todo`, in-process or in `workers` processes; yields each one's
+    sample count as it finishes. On an error the shards not yet started are cancelled."""
+    if workers <= 1 or len(todo) <= 1:
+        _WORKER.update(dataset=dataset, vocab=vocab, scorer=scorer)
+        for k in todo:
+            yield _compute_shard(out, spec, k)[1]
+        return
+    init = (dataset.folder, dataset.config, dataset.split, vocab, scorer, verified_state())
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx,
+                             initializer=_init_worker, initargs=init) as pool:
+        futures = [pool.submit(_compute_shard, out, spec, k) for k in todo]
+        try:
+            for fut in as_completed(futures):
+                yield fut.result()[1]
+        finally:
+            for fut in futures:
+                fut.cancel()
+
+
 def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
                        shard: tuple[int, int] = (0, 1), shard_size: int = 32,
                        scorer: Scorer = pdm_subscores,
@@ -164,20 +197,15 @@ def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
     todo = [k for k in mine if k not in done]
     total = sum(spec.shard_range(k)[1] - spec.shard_range(k)[0] for k in todo)
     tick, computed = time.perf_counter(), 0
-    init = (dataset.folder, dataset.config, dataset.split, vocab, scorer)
-    if workers <= 1 or len(todo) <= 1:
-        _WORKER.update(dataset=dataset, vocab=vocab, scorer=scorer)
-        for k in todo:
-            computed += _compute_shard(out, spec, k)[1]
+    try:
+        for samples in _run_shards(dataset, vocab, scorer, out, spec, todo, workers):
+            computed += samples
             if progress:
                 progress(computed, total)
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx,
-                                 initializer=_init_worker, initargs=init) as pool:
-            for fut in as_completed([pool.submit(_compute_shard, out, spec, k) for k in todo]):
-                computed += fut.result()[1]
-                if progress:
-                    progress(computed, total)
+    except DataError as exc:  # a scene file damaged or changed during the run
+        if isinstance(exc, TargetCacheError):
+            raise
+        raise TargetCacheError(f"{exc} (finished shards are kept: rerun `momworld targets` "
+                               "after the repair to finish)") from exc
     return BuildReport(out, computed, len(todo), len(mine) - len(todo),
                        time.perf_counter() - tick, len(vocab))

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from momworld.data.errors import DataError
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.data.vocab import validate_vocabulary, vocabulary_digest
 
@@ -46,7 +47,7 @@ _CONFIG_FIELDS = ("num_waypoints", "waypoint_interval", "rollout_steps", "rollou
                   "sample_interval", "val_fraction")
 
 
-class TargetCacheError(ValueError):
+class TargetCacheError(DataError):
     """A target cache is missing, unfinished, or does not match the vocabulary or samples."""
 
 

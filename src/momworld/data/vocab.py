@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from momworld.data.errors import DataError
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.data.targets import trajectory
 
@@ -32,7 +33,7 @@ __all__ = [
 ]
 
 
-class VocabError(ValueError):
+class VocabError(DataError):
     """A vocabulary cannot be built, or a vocabulary file is unusable."""
 
 
