@@ -14,7 +14,7 @@ from safetensors.torch import load_file, save
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.model.validation import ModelInputError
 
-__all__ = ["CheckpointError", "config_path", "load_model", "save_model"]
+__all__ = ["CheckpointError", "checkpoint_of", "config_path", "load_model", "load_weights", "save_model"]
 
 
 class CheckpointError(ModelInputError):
@@ -23,6 +23,27 @@ class CheckpointError(ModelInputError):
 
 def config_path(path: str | Path) -> Path:
     return Path(path).with_suffix(".json")
+
+
+def checkpoint_of(path: str | Path) -> Path:
+    """The checkpoint file of `path`: a `.safetensors` file itself, or for a run folder its
+    `checkpoints/best.safetensors`, else `checkpoints/last.safetensors`."""
+    path = Path(path)
+    if path.is_dir():
+        for name in ("best", "last"):
+            candidate = path / "checkpoints" / f"{name}.safetensors"
+            if candidate.is_file():
+                return candidate
+        raise CheckpointError(f"{path}: no checkpoints/best.safetensors or last.safetensors "
+                              "(train one with `momworld train`)")
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    return path
+
+
+def load_weights(path: str | Path, map_location: str | torch.device = "cpu"):
+    """The trained model of a run folder or a `.safetensors` checkpoint, in eval mode."""
+    return load_model(checkpoint_of(path), map_location=map_location).eval()
 
 
 def save_model(model, path: str | Path) -> None:

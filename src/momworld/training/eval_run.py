@@ -8,27 +8,12 @@ from pathlib import Path
 from momworld.data.dataset import MomWorldDataset
 from momworld.data.manifest import read_manifest
 from momworld.data.scene_io import atomic_write_bytes
-from momworld.model.planner import MomWorld
+from momworld.model.io import load_weights
 from momworld.training.baselines import ConstantVelocityPlanner, ModelPlanner, PDMClosedPlanner
 from momworld.training.evaluate import evaluate_planners
 from momworld.training.report import eval_markdown, eval_summary
 
 __all__ = ["evaluate_checkpoint", "load_weights"]
-
-
-def load_weights(path: Path) -> MomWorld:
-    """A `.safetensors` checkpoint, or a run folder (its best, else last, checkpoint)."""
-    path = Path(path)
-    if path.is_dir():
-        for name in ("best", "last"):
-            candidate = path / "checkpoints" / f"{name}.safetensors"
-            if candidate.is_file():
-                return MomWorld.load(candidate).eval()
-        raise FileNotFoundError(f"{path}: no checkpoints/best.safetensors or last.safetensors "
-                                "(train one with `momworld train`)")
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such checkpoint")
-    return MomWorld.load(path).eval()
 
 
 def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Path,
