@@ -23,6 +23,7 @@ import numpy as np
 
 from momworld.data.geometry import wrap_angle
 from momworld.metrics.pdm.boxes import PACIFICA
+from momworld.metrics.pdm.conventions import Convention
 from momworld.metrics.pdm.scene import SIM_DT, EgoStart
 
 __all__ = ["Rollout", "TrackerConfig", "fit_profiles", "interpolate_plans", "simulate",
@@ -45,14 +46,21 @@ class TrackerConfig:
     accel_time_constant: float = 0.2
     steering_time_constant: float = 0.05
     wheelbase: float = PACIFICA.wheelbase
+    convention: str = "momworld"  # "navsim": navsim's tracker, quirks included (tracker_navsim)
+
+    def __post_init__(self):
+        Convention.parse(self.convention)
 
 
 @dataclass
 class Rollout:
     """Simulated ego states, S = H + 1 states including the current one.
 
-    poses: (N, S, 3) box-centre x, y, heading in the ego frame at t; speed, accel, steering,
-    yaw_rate: (N, S).
+    poses: (N, S, 3) x, y, heading of the reference point (box centre, or rear axle under that
+    convention) in the ego frame at t; speed, accel (longitudinal, after the command lag),
+    steering, yaw_rate: (N, S); yaw_accel (N, S): (yaw_rate_k - yaw_rate_{k-1}) / dt, 0 at the
+    current state; lat_accel (N, S): the state's lateral acceleration field, 0 for simulated
+    states (no lateral slip), the logged value at the current state (navsim's ACCELERATION_Y).
     """
 
     poses: np.ndarray
@@ -60,14 +68,26 @@ class Rollout:
     accel: np.ndarray
     steering: np.ndarray
     yaw_rate: np.ndarray
+    yaw_accel: np.ndarray | None = None
+    lat_accel: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.yaw_accel is None:
+            self.yaw_accel = np.zeros_like(self.yaw_rate)
+            self.yaw_accel[:, 1:] = np.diff(self.yaw_rate, axis=1) / SIM_DT
+        if self.lat_accel is None:
+            self.lat_accel = np.zeros_like(self.speed)
 
 
-def interpolate_plans(plans: np.ndarray, interval: float, steps: int, dt: float = SIM_DT
-                      ) -> np.ndarray:
+def interpolate_plans(plans: np.ndarray, interval: float, steps: int, dt: float = SIM_DT,
+                      start_pose: np.ndarray | None = None) -> np.ndarray:
     """Plans (N, T, 3) sampled at `interval` s starting at `interval` -> (N, steps+1, 3) at `dt`,
-    with the current pose (0, 0, 0) prepended; linear in x, y and unwrapped heading."""
+    with the current pose (`start_pose`, default (0, 0, 0)) prepended; linear in x, y and
+    unwrapped heading."""
     n, t_len, _ = plans.shape
-    full = np.concatenate([np.zeros((n, 1, 3)), plans.astype(np.float64)], 1)  # (N, T+1, 3)
+    first = np.zeros((n, 1, 3)) if start_pose is None else np.tile(np.asarray(start_pose, float),
+                                                                   (n, 1, 1))
+    full = np.concatenate([first, plans.astype(np.float64)], 1)  # (N, T+1, 3)
     full[..., 2] = np.unwrap(full[..., 2], axis=1)
     f = np.arange(steps + 1) * dt / interval
     i0 = np.minimum(np.floor(f + 1e-9).astype(int), t_len - 1)
@@ -185,8 +205,19 @@ def _lateral_command(e_lat: np.ndarray, e_head: np.ndarray, steer: np.ndarray,
     return -num / den
 
 
-def simulate(ref: np.ndarray, start: EgoStart, cfg: TrackerConfig = TrackerConfig()) -> Rollout:
-    """Track reference poses (N, S, 3) at `cfg.dt` from the ego state `start` at (0, 0, 0)."""
+def simulate(ref: np.ndarray, start: EgoStart, cfg: TrackerConfig = TrackerConfig(),
+             start_pose: np.ndarray | None = None) -> Rollout:
+    """Track reference poses (N, S, 3) at `cfg.dt` from the ego state `start` at `start_pose`
+    (3,) (default (0, 0, 0)), with the tracker of `cfg.convention`."""
+    if Convention.parse(cfg.convention) is Convention.NAVSIM:
+        from momworld.metrics.pdm.tracker_navsim import navsim_simulate
+
+        return navsim_simulate(ref, start, cfg, start_pose)
+    if start_pose is not None:
+        shift = np.asarray(start_pose, float)
+        rollout = simulate(_to_frame(ref, shift), start, cfg)
+        rollout.poses = _from_frame(rollout.poses, shift)
+        return rollout
     n_cand, s_len, _ = ref.shape
     v_ref, k_ref = fit_profiles(ref, cfg)
     horizon = cfg.tracking_horizon
@@ -225,7 +256,24 @@ def simulate(ref: np.ndarray, start: EgoStart, cfg: TrackerConfig = TrackerConfi
     return Rollout(poses, speeds, accels, steers, yaw)
 
 
+def _to_frame(poses: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """Poses (..., 3) expressed in the frame whose origin is the pose `origin` (3,)."""
+    c, s = np.cos(origin[2]), np.sin(origin[2])
+    dx, dy = poses[..., 0] - origin[0], poses[..., 1] - origin[1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, poses[..., 2] - origin[2]], -1)
+
+
+def _from_frame(poses: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    c, s = np.cos(origin[2]), np.sin(origin[2])
+    x, y = poses[..., 0], poses[..., 1]
+    return np.stack([origin[0] + c * x - s * y, origin[1] + s * x + c * y,
+                     poses[..., 2] + origin[2]], -1)
+
+
 def track_plans(plans: np.ndarray, interval: float, steps: int, start: EgoStart,
-                cfg: TrackerConfig = TrackerConfig()) -> Rollout:
-    """Interpolate plans (N, T, 3) to 10 Hz over `steps` and simulate them."""
-    return simulate(interpolate_plans(plans, interval, steps, cfg.dt), start, cfg)
+                cfg: TrackerConfig = TrackerConfig(), start_pose: np.ndarray | None = None
+                ) -> Rollout:
+    """Interpolate plans (N, T, 3) to 10 Hz over `steps` and simulate them. The plans start at
+    `start_pose` (3,) (default the origin; the rear axle's pose under that convention)."""
+    ref = interpolate_plans(plans, interval, steps, cfg.dt, start_pose)
+    return simulate(ref, start, cfg, start_pose)

@@ -1,0 +1,148 @@
+"""The navsim-exact LQR tracker and kinematic bicycle (`TrackerConfig.convention = "navsim"`).
+
+Reproduces navsim's `batch_lqr.py`, `batch_lqr_utils.py` and `batch_kinematic_bicycle.py`
+(identical in navsim main and the v1.1 tag), quirks included; `tracker.py` keeps momworld's
+corrected variant. What differs from it:
+- velocity fit: navsim's `_make_banded_difference_matrix` writes its +1 band and then overwrites
+  it with the -1 band, so the 'jerk' penalty is lambda (sum_{i<M-3} a_i^2 + (a_{M-2} - a_{M-3})^2),
+  a penalty on accelerations (nuplan-devkit's original is a true difference matrix);
+- curvature fit: initial-curvature ridge 1e-10 (momworld 1e-6);
+- the longitudinal target is the fitted speed at min(k + 10, 39) (the profile has 40 entries);
+- the lateral LQR linearises around v_j = v + j dt a_cmd (current speed plus the acceleration
+  command), not the reference speed profile; the zero-input heading and steering errors are
+  wrapped; the stopping controller (reference and speed <= 0.2 m/s) commands a zero steering rate;
+- the bicycle integrates the heading with the steering angle before this step's update, wraps
+  the heading, does not clip the ideal steering angle and does not clamp the speed at 0;
+- the initial state has steering angle 0 and yaw rate 0 (navsim builds it from the ego status
+  with `tire_steering_angle=0.0` and no angular velocity), whatever `EgoStart.yaw_rate` says.
+The fits solve the same normal equations as navsim (which uses `pinv`), batched in closed form.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from momworld.metrics.pdm.tracker import (Rollout, TrackerConfig, _integration_matrix,
+                                          _solve_tridiagonal)
+
+__all__ = ["navsim_banded_matrix", "navsim_fit_profiles", "navsim_simulate"]
+
+NAVSIM_INITIAL_CURVATURE_PENALTY = 1e-10
+
+
+def navsim_banded_matrix(rows: int) -> np.ndarray:
+    """(rows, rows + 1): navsim's banded 'difference' matrix, -1 on the diagonal and a single +1
+    at the bottom-right corner (its +1 band is overwritten by the -1 band)."""
+    out = np.zeros((rows, rows + 1))
+    out[:, :-1] = -np.eye(rows)
+    out[-1, -1] = 1.0
+    return out
+
+
+def navsim_fit_profiles(ref: np.ndarray, cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Fitted speed and curvature (N, S-1) of reference poses (N, S, 3), as navsim's
+    `get_velocity_curvature_profiles_with_derivatives_from_poses`.
+
+    Velocity: z = [v0, a_0..a_{S-3}] minimises dt^2 |M z - v_fd|^2 + lambda_j |R a|^2 with R the
+    banded matrix above; its normal matrix does not depend on the headings, so one solve serves
+    every candidate. Curvature: kappa minimises |v dt kappa - dtheta|^2 + lambda_k |D kappa / dt|^2
+    + 1e-10 kappa_0^2 (navsim's least squares in curvature rates, written in curvatures).
+    """
+    dt, n = cfg.dt, ref.shape[1] - 1
+    d = np.diff(ref[..., :2], axis=1)  # (N, n, 2)
+    h = ref[:, :-1, 2]
+    v_fd = (d[..., 0] * np.cos(h) + d[..., 1] * np.sin(h)) / dt  # (N, n)
+    a = _integration_matrix(n, dt)
+    band = np.concatenate([np.zeros((n - 2, 1)), navsim_banded_matrix(n - 2)], 1)  # (n-2, n)
+    normal = dt ** 2 * (a.T @ a) + cfg.jerk_penalty * (band.T @ band)
+    solve_v = np.linalg.solve(normal, dt ** 2 * a.T)  # (n, n)
+    z = v_fd @ solve_v.T  # (N, n)
+    speed = z @ a.T  # (N, n): v_0..v_{n-1}
+
+    dtheta = np.arctan2(np.sin(np.diff(ref[..., 2], axis=1)), np.cos(np.diff(ref[..., 2], axis=1)))
+    vdt = speed * dt
+    c = cfg.curvature_rate_penalty / dt ** 2
+    degree = np.full(n, 2.0)
+    degree[[0, -1]] = 1.0
+    diag = vdt ** 2 + c * degree
+    diag[:, 0] += NAVSIM_INITIAL_CURVATURE_PENALTY
+    kappa = _solve_tridiagonal(diag, -c, vdt * dtheta)  # (N, n)
+    return speed, kappa
+
+
+def _lateral_rate(e: tuple[np.ndarray, ...], v: np.ndarray, accel_cmd: np.ndarray,
+                  kappa: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
+    """navsim's one-shot lateral LQR (N,): lateral state e = (e_lat, e_head, steer), dynamics
+    linearised around v_j = v + j dt a_cmd and the curvatures kappa (N, H) over the horizon."""
+    dt, wb = cfg.dt, cfg.wheelbase
+    f_lat, f_head, f_steer = e
+    b_lat = b_head = np.zeros_like(v)
+    b_steer = np.zeros_like(v)
+    speed_gain = np.pad(np.cumsum(np.repeat((accel_cmd * dt)[:, None], cfg.tracking_horizon,
+                                            1), 1), ((0, 0), (1, 0)))  # (N, H+1)
+    for j in range(cfg.tracking_horizon):
+        vd = (v + speed_gain[:, j]) * dt
+        f_lat, f_head = f_lat + vd * f_head, f_head + vd / wb * f_steer - vd * kappa[:, j]
+        b_lat, b_head = b_lat + vd * b_head, b_head + vd / wb * b_steer
+        b_steer = b_steer + dt
+    f_head, f_steer = np.arctan2(np.sin(f_head), np.cos(f_head)), np.arctan2(np.sin(f_steer),
+                                                                             np.cos(f_steer))
+    q = cfg.q_lateral
+    den = q[0] * b_lat * b_lat + q[1] * b_head * b_head + q[2] * b_steer * b_steer
+    tail = q[0] * b_lat * f_lat + q[1] * b_head * f_head + q[2] * b_steer * f_steer
+    return -1.0 / (den + cfg.r_lateral) * tail
+
+
+def _principal_value(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+def navsim_simulate(ref: np.ndarray, start, cfg: TrackerConfig,
+                    start_pose: np.ndarray | None = None) -> Rollout:
+    """Track reference poses (N, S, 3) from `start` (an `EgoStart`) at `start_pose` (3,)
+    (default the origin), navsim's tracker and bicycle step by step, vectorised over N."""
+    n_cand, s_len, _ = ref.shape
+    v_prof, k_prof = navsim_fit_profiles(ref, cfg)  # (N, S-1)
+    last, horizon, dt = v_prof.shape[1] - 1, cfg.tracking_horizon, cfg.dt
+    pose = np.tile(np.zeros(3) if start_pose is None else np.asarray(start_pose, float),
+                   (n_cand, 1))
+    v, acc = np.full(n_cand, float(start.speed)), np.full(n_cand, float(start.accel))
+    steer, yaw = np.zeros(n_cand), np.zeros(n_cand)
+    out = {f: np.zeros((n_cand, s_len)) for f in ("speed", "accel", "steering", "yaw_rate",
+                                                  "yaw_accel")}
+    poses = np.zeros((n_cand, s_len, 3))
+    poses[:, 0], out["speed"][:, 0], out["accel"][:, 0] = pose, v, acc
+    alpha_a = dt / (dt + cfg.accel_time_constant)
+    alpha_s = dt / (dt + cfg.steering_time_constant)
+    span = horizon * dt
+    for k in range(s_len - 1):
+        target = v_prof[:, min(k + horizon, last)]
+        stopping = (target <= cfg.stopping_speed) & (v <= cfg.stopping_speed)
+        accel_cmd = np.where(stopping, -cfg.stopping_gain * (v - target),
+                             -1.0 / (span * cfg.q_longitudinal * span + cfg.r_longitudinal)
+                             * span * cfg.q_longitudinal * (v - target))
+        dx, dy = pose[:, 0] - ref[:, k, 0], pose[:, 1] - ref[:, k, 1]
+        c, s = np.cos(ref[:, k, 2]), np.sin(ref[:, k, 2])
+        e_head = np.arctan2(np.sin(pose[:, 2] - ref[:, k, 2]), np.cos(pose[:, 2] - ref[:, k, 2]))
+        kappa = k_prof[:, np.minimum(k + np.arange(horizon), last)]  # (N, H)
+        rate = _lateral_rate((-dx * s + dy * c, e_head, steer), v, accel_cmd, kappa, cfg)
+        rate = np.where(stopping, 0.0, rate)
+        acc = alpha_a * (accel_cmd - acc) + acc
+        new_steer = alpha_s * (dt * rate + steer - steer) + steer
+        steer_rate = (new_steer - steer) / dt
+        heading_rate = v * np.tan(steer) / cfg.wheelbase
+        pose = np.stack([pose[:, 0] + v * np.cos(pose[:, 2]) * dt,
+                         pose[:, 1] + v * np.sin(pose[:, 2]) * dt,
+                         _principal_value(pose[:, 2] + heading_rate * dt)], 1)
+        v = v + acc * dt
+        steer = np.clip(steer + steer_rate * dt, -cfg.max_steering, cfg.max_steering)
+        new_yaw = v * np.tan(steer) / cfg.wheelbase
+        out["yaw_accel"][:, k + 1] = (new_yaw - yaw) / dt
+        yaw = new_yaw
+        poses[:, k + 1] = pose
+        for name, value in (("speed", v), ("accel", acc), ("steering", steer), ("yaw_rate", yaw)):
+            out[name][:, k + 1] = value
+    lat = np.zeros((n_cand, s_len))
+    lat[:, 0] = getattr(start, "lat_accel", 0.0)
+    return Rollout(poses, out["speed"], out["accel"], out["steering"], out["yaw_rate"],
+                   yaw_accel=out["yaw_accel"], lat_accel=lat)
