@@ -1,0 +1,326 @@
+"""Infractions of a driven route, found at every simulation step with the project's geometry.
+
+Each check is a pure function of a `DriveLog` (and its prepared `DriveGeometry`) returning
+`Event`s; `detect_infractions` runs them all. Rules:
+
+- Collisions (vehicle / pedestrian / layout): the ego box overlaps an agent box; an agent counts
+  once, at its first contact. At-fault rule (nuPlan's, checked in this order at that step): ego
+  stopped -> not at fault (being hit while standing); agent stopped or static -> at fault; agent
+  behind the ego (bearing from the ego heading beyond 150 deg) -> not at fault (rear-ended);
+  the ego's front edge touches it -> at fault; otherwise a lateral contact, at fault only while
+  the ego straddles two lanes or is off the drivable area. Bicycles count as vehicles (CARLA),
+  static objects as layout; `other_type` keeps the agent type.
+- Off road: a corner of the ego box farther than `off_road_tolerance` from the drivable area
+  (nuPlan's drivable-area compliance), one event per excursion.
+- Red light: the ego's front (less `red_light_margin`) enters a connector whose light is red
+  at that step, coming from that connector's incoming lane or along the route.
+- Wrong way: the centre lies only in lanes whose direction opposes the ego's motion, for more
+  than `wrong_way_distance` metres in one excursion.
+- Off route: the centre on no route element (`DriveLog.ego_element == -1`) for at least
+  `off_route_seconds`.
+- Blocked: less than `blocked_distance` of route progress within `blocked_seconds`.
+- Speeding: faster than the most permissive speed limit of the elements under the ego, one
+  event per excursion (detail: the largest excess).
+A drive the simulation ended as off-road / off-route / blocked always has that event (at the
+last step if the checks found none earlier).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from enum import Enum
+
+import numpy as np
+import shapely
+
+from momworld.data.geometry import wrap_angle
+from momworld.data.schema import AgentIndex, AgentType, LightState
+from momworld.metrics.pdm.boxes import box_overlap
+from momworld.sim.drive_log import DriveLog, Termination
+from momworld.sim.log_geometry import DriveGeometry, drive_geometry
+
+__all__ = ["Event", "EventKind", "InfractionConfig", "blocked_events", "collision_events",
+           "detect_infractions", "off_road_events", "off_route_distance", "off_route_events",
+           "red_light_events",
+           "speeding_events", "speeding_stats", "ttc_violations", "wrong_way_events"]
+
+
+class EventKind(str, Enum):
+    COLLISION_VEHICLE = "collision_vehicle"
+    COLLISION_PEDESTRIAN = "collision_pedestrian"
+    COLLISION_LAYOUT = "collision_layout"
+    OFF_ROAD = "off_road"
+    RED_LIGHT = "red_light"
+    WRONG_WAY = "wrong_way"
+    OFF_ROUTE = "off_route"
+    BLOCKED = "blocked"
+    SPEEDING = "speeding"
+
+
+COLLISIONS = (EventKind.COLLISION_VEHICLE, EventKind.COLLISION_PEDESTRIAN,
+              EventKind.COLLISION_LAYOUT)
+
+
+@dataclass(frozen=True)
+class Event:
+    """One infraction: kind, the step and time (s) it began, the other party (agent id,
+    connector id, ...), whether the ego is at fault, and a short description."""
+
+    kind: EventKind
+    step: int
+    time: float
+    other: str = ""
+    at_fault: bool = True
+    detail: str = ""
+    other_type: str = ""
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["kind"] = self.kind.value
+        return out
+
+
+@dataclass(frozen=True)
+class InfractionConfig:
+    stopped_speed: float = 0.05        # m/s: at or below, a vehicle is stopped (nuPlan)
+    behind_angle_deg: float = 150.0    # bearing beyond which an agent is behind the ego
+    off_road_tolerance: float = 0.3    # m outside the drivable area tolerated (nuPlan)
+    red_light_margin: float = 0.3      # m the front may pass the stop line on red
+    wrong_way_distance: float = 2.0    # m driven against the lane before it counts (nuPlan)
+    off_route_seconds: float = 1.0
+    blocked_seconds: float = 60.0
+    blocked_distance: float = 0.5      # m of progress within the window that still count
+    speeding_tolerance: float = 0.0    # m/s over the limit before an event is raised
+
+
+DEFAULT_CONFIG = InfractionConfig()
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) of each run of True in a (S,) mask."""
+    padded = np.r_[False, mask.astype(bool), False]
+    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
+    return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
+
+
+def _event(log: DriveLog, kind: EventKind, step: int, **kw) -> Event:
+    return Event(kind, int(step), round(float(step * log.scene.dt), 6), **kw)
+
+
+def _first_contacts(log: DriveLog, geo: DriveGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, agents) of each agent's first overlap with the ego box."""
+    agents = log.scene.agents
+    st = agents.states  # (S, A, 7)
+    if st.shape[1] == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    ego_half = np.array([log.scene.ego.length, log.scene.ego.width]) / 2.0
+    half = st[..., [AgentIndex.LENGTH, AgentIndex.WIDTH]] / 2.0  # (S, A, 2)
+    reach = np.hypot(*ego_half) + np.hypot(half[..., 0], half[..., 1])
+    d = st[..., :2] - geo.poses[:, None, :2]
+    s, a = np.nonzero(agents.valid & ((d * d).sum(-1) <= reach ** 2))
+    hit = box_overlap(geo.poses[s, :2], geo.poses[s, 2], ego_half,
+                      st[s, a, :2], st[s, a, AgentIndex.HEADING], half[s, a])
+    s, a = s[hit], a[hit]
+    order = np.lexsort((s, a))
+    s, a = s[order], a[order]
+    first = np.r_[True, a[1:] != a[:-1]] if a.size else np.zeros(0, bool)
+    return s[first], a[first]
+
+
+def _straddles_or_off(geo: DriveGeometry, step: int, cfg: InfractionConfig) -> bool:
+    corners = geo.corners[step]
+    off = not shapely.intersects_xy(geo.drivable_buffered(cfg.off_road_tolerance),
+                                    corners[:, 0], corners[:, 1]).all()
+    lanes = [p for p, conn in zip(geo.polygons, geo.is_connector) if not conn]
+    held = sum(bool(shapely.intersects_xy(p, corners[:, 0], corners[:, 1]).any())
+               for p in lanes if not p.is_empty)
+    return off or held > 1
+
+
+def _classify(log: DriveLog, geo: DriveGeometry, step: int, agent: int,
+              cfg: InfractionConfig) -> tuple[bool, str]:
+    st = log.scene.agents.states[step, agent]
+    kind = AgentType(int(log.scene.agents.types[agent]))
+    if geo.speed[step] <= cfg.stopped_speed:
+        return False, "stopped ego"
+    if kind == AgentType.STATIC or np.hypot(st[AgentIndex.VX], st[AgentIndex.VY]) \
+            <= cfg.stopped_speed:
+        return True, "stopped agent"
+    bearing = np.arctan2(st[AgentIndex.Y] - geo.poses[step, 1], st[AgentIndex.X] - geo.poses[step, 0])
+    if abs(wrap_angle(bearing - geo.poses[step, 2])) > np.deg2rad(cfg.behind_angle_deg):
+        return False, "hit from behind"
+    fl, fr = geo.corners[step, 0], geo.corners[step, 1]
+    front_centre, front_half = (fl + fr) / 2.0, np.array([0.0, log.scene.ego.width / 2.0])
+    if bool(box_overlap(front_centre[None], geo.poses[step:step + 1, 2], front_half,
+                        st[None, :2], st[None, AgentIndex.HEADING],
+                        st[None, [AgentIndex.LENGTH, AgentIndex.WIDTH]] / 2.0)[0]):
+        return True, "front"
+    if _straddles_or_off(geo, step, cfg):
+        return True, "lateral while straddling lanes or off road"
+    return False, "lateral"
+
+
+def collision_events(log: DriveLog, geo: DriveGeometry | None = None,
+                     cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
+    """One event per agent the ego touched (see the module docstring for the fault rule)."""
+    geo = geo or drive_geometry(log.scene)
+    events = []
+    for step, agent in zip(*_first_contacts(log, geo)):
+        kind = AgentType(int(log.scene.agents.types[agent]))
+        ek = {AgentType.PEDESTRIAN: EventKind.COLLISION_PEDESTRIAN,
+              AgentType.STATIC: EventKind.COLLISION_LAYOUT}.get(kind, EventKind.COLLISION_VEHICLE)
+        at_fault, why = _classify(log, geo, int(step), int(agent), cfg)
+        events.append(_event(log, ek, step, other=log.scene.agents.ids[agent],
+                             at_fault=at_fault, detail=why, other_type=kind.name.lower()))
+    return events
+
+
+def off_road_events(log: DriveLog, geo: DriveGeometry | None = None,
+                    cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
+    geo = geo or drive_geometry(log.scene)
+    area = geo.drivable_buffered(cfg.off_road_tolerance)
+    c = geo.corners.reshape(-1, 2)
+    on = shapely.intersects_xy(area, c[:, 0], c[:, 1]).reshape(-1, 4).all(-1)  # (S,)
+    events = [_event(log, EventKind.OFF_ROAD, s, detail=f"{(e - s) * log.scene.dt:.1f} s off")
+              for s, e in _runs(~on)]
+    return _ensure_terminal(log, events, EventKind.OFF_ROAD, Termination.OFF_ROAD)
+
+
+def _ensure_terminal(log: DriveLog, events: list[Event], kind: EventKind,
+                     termination: Termination) -> list[Event]:
+    if log.termination == termination and not events:
+        events.append(_event(log, kind, log.scene.num_steps - 1,
+                             detail=f"drive ended: {log.reason or termination.value}"))
+    return events
+
+
+def red_light_events(log: DriveLog, geo: DriveGeometry | None = None,
+                     cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
+    """The ego's front entering a connector on red (see the module docstring)."""
+    geo = geo or drive_geometry(log.scene)
+    scene, events = log.scene, []
+    red = scene.light_states == int(LightState.RED)  # (S, C)
+    heading = np.stack([np.cos(geo.poses[:, 2]), np.sin(geo.poses[:, 2])], -1)
+    probe = geo.front - cfg.red_light_margin * heading  # (S, 2)
+    lanes = scene.map.lane_index
+    n_lanes = len(scene.map.lanes)
+    for c in np.flatnonzero(red.any(0)):
+        conn = scene.map.connectors[c]
+        poly = geo.polygons[n_lanes + c]
+        inside = shapely.intersects_xy(poly, probe[:, 0], probe[:, 1])  # (S,)
+        entries = np.flatnonzero(inside[1:] & ~inside[:-1]) + 1
+        incoming = geo.occupancy.get(lanes.get(conn.incoming, -1), (np.zeros(0, int), None))[0]
+        for s in entries:
+            approach = s in incoming or (s - 1) in incoming or conn.id in scene.route
+            if red[s, c] and approach:
+                events.append(_event(log, EventKind.RED_LIGHT, s, other=conn.id,
+                                     detail=f"entered at {geo.speed[s]:.1f} m/s"))
+    return sorted(events, key=lambda e: e.step)
+
+
+def wrong_way_events(log: DriveLog, geo: DriveGeometry | None = None,
+                     cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
+    geo = geo or drive_geometry(log.scene)
+    along = geo.best_along()  # (S,)
+    against = np.nan_to_num(-along, nan=0.0) > 0.0
+    events = []
+    for s, e in _runs(against):
+        dist = float(-along[s:e].sum() * log.scene.dt)
+        if dist > cfg.wrong_way_distance:
+            events.append(_event(log, EventKind.WRONG_WAY, s, detail=f"{dist:.1f} m against"))
+    return events
+
+
+def off_route_events(log: DriveLog, geo: DriveGeometry | None = None,
+                     cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
+    min_steps = max(int(round(cfg.off_route_seconds / log.scene.dt)), 1)
+    events = [_event(log, EventKind.OFF_ROUTE, s, detail=f"{(e - s) * log.scene.dt:.1f} s off")
+              for s, e in _runs(log.ego_element < 0) if e - s >= min_steps]
+    return _ensure_terminal(log, events, EventKind.OFF_ROUTE, Termination.OFF_ROUTE)
+
+
+def off_route_distance(log: DriveLog, geo: DriveGeometry | None = None,
+                       cfg: InfractionConfig = DEFAULT_CONFIG) -> float:
+    """Metres driven off the route in excursions of at least `off_route_seconds`."""
+    geo = geo or drive_geometry(log.scene)
+    step_len = np.r_[np.linalg.norm(np.diff(geo.poses[:, :2], axis=0), axis=1), 0.0]
+    min_steps = max(int(round(cfg.off_route_seconds / log.scene.dt)), 1)
+    return float(sum(step_len[s:e].sum() for s, e in _runs(log.ego_element < 0)
+                     if e - s >= min_steps))
+
+
+def blocked_events(log: DriveLog, geo: DriveGeometry | None = None,
+                   cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
+    window = int(round(cfg.blocked_seconds / log.scene.dt))
+    p = log.progress
+    stuck = np.zeros(len(p), bool)
+    if len(p) > window:
+        stuck[window:] = p[window:] - p[:-window] < cfg.blocked_distance
+    events = [_event(log, EventKind.BLOCKED, s, detail=f"no progress for {cfg.blocked_seconds:.0f} s")
+              for s, _ in _runs(stuck)]
+    return _ensure_terminal(log, events, EventKind.BLOCKED, Termination.BLOCKED)
+
+
+def speeding_events(log: DriveLog, geo: DriveGeometry | None = None,
+                    cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
+    geo = geo or drive_geometry(log.scene)
+    over = np.nan_to_num(geo.speed - geo.step_limits(), nan=0.0)
+    return [_event(log, EventKind.SPEEDING, s,
+                   detail=f"up to {over[s:e].max():.2f} m/s over for {(e - s) * log.scene.dt:.1f} s")
+            for s, e in _runs(over > cfg.speeding_tolerance)]
+
+
+def speeding_stats(log: DriveLog, geo: DriveGeometry | None = None) -> dict[str, float]:
+    """Share of time over the limit (percent), mean and largest excess (m/s) while over, and
+    the (S,) excess series (`over`, zero where not speeding)."""
+    geo = geo or drive_geometry(log.scene)
+    over = np.maximum(np.nan_to_num(geo.speed - geo.step_limits(), nan=0.0), 0.0)
+    fast = over > 0
+    return {"time_over_percent": 100.0 * float(fast.mean()) if over.size else 0.0,
+            "mean_excess": float(over[fast].mean()) if fast.any() else 0.0,
+            "max_excess": float(over.max()) if over.size else 0.0, "over": over}
+
+
+def ttc_violations(log: DriveLog, geo: DriveGeometry | None = None,
+                   times: tuple[float, ...] = (0.3, 0.6, 0.9), min_speed: float = 5e-3,
+                   cfg: InfractionConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """(S,) bool: ego and agents moved on at constant velocity for each of `times` seconds
+    overlap (time to collision under ~0.95 s), counting agents ahead of the ego that it is not
+    touching already, while the ego moves (nuPlan's TTC within bound)."""
+    geo = geo or drive_geometry(log.scene)
+    st, valid = log.scene.agents.states, log.scene.agents.valid
+    out = np.zeros(geo.num_steps, bool)
+    if st.shape[1] == 0:
+        return out
+    ego_half = np.array([log.scene.ego.length, log.scene.ego.width]) / 2.0
+    half = st[..., [AgentIndex.LENGTH, AgentIndex.WIDTH]] / 2.0
+    rel = st[..., :2] - geo.poses[:, None, :2]  # (S, A, 2)
+    bearing = np.arctan2(rel[..., 1], rel[..., 0]) - geo.poses[:, None, 2]
+    ahead = np.abs(wrap_angle(bearing)) <= np.deg2rad(cfg.behind_angle_deg)
+    now = box_overlap(geo.poses[:, None, :2], geo.poses[:, None, 2], ego_half,
+                      st[..., :2], st[..., AgentIndex.HEADING], half)
+    moving = geo.speed > min_speed
+    s, a = np.nonzero(valid & ahead & ~now & moving[:, None])
+    reach = np.hypot(*ego_half) + np.hypot(half[s, a, 0], half[s, a, 1])
+    vel_rel = st[s, a, AgentIndex.VX:AgentIndex.VY + 1] - geo.velocity[s]
+    for t in times:
+        d = rel[s, a] + vel_rel * t
+        near = (d * d).sum(-1) <= reach ** 2
+        hit = box_overlap(geo.poses[s[near], :2] + geo.velocity[s[near]] * t,
+                          geo.poses[s[near], 2], ego_half,
+                          st[s[near], a[near], :2] + st[s[near], a[near], 3:5] * t,
+                          st[s[near], a[near], AgentIndex.HEADING], half[s[near], a[near]])
+        out[s[near][hit]] = True
+    return out
+
+
+CHECKS = (collision_events, off_road_events, red_light_events, wrong_way_events,
+          off_route_events, blocked_events, speeding_events)
+
+
+def detect_infractions(log: DriveLog, geo: DriveGeometry | None = None,
+                       cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
+    """Every event of every check, ordered by step."""
+    geo = geo or drive_geometry(log.scene)
+    events = [e for check in CHECKS for e in check(log, geo, cfg)]
+    return sorted(events, key=lambda e: (e.step, e.kind.value, e.other))

@@ -1,0 +1,182 @@
+"""Infraction checks on scripted drives along the synthetic straight road."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drive_factories import agent, constant_speed, drive_log, stop_at
+from momworld.data.schema import AgentType
+from momworld.sim.drive_log import Termination
+from momworld.sim.infractions import (EventKind, InfractionConfig, collision_events,
+                                      detect_infractions, off_road_events, off_route_distance,
+                                      off_route_events, red_light_events, speeding_stats,
+                                      ttc_violations, wrong_way_events)
+
+
+def kinds(events):
+    return [e.kind for e in events]
+
+
+def test_clean_drive_has_no_infraction():
+    log = drive_log(constant_speed(10.0, 30.0))
+    assert detect_infractions(log) == []
+    assert not ttc_violations(log).any()
+
+
+def test_always_stopped_is_blocked_after_the_window():
+    log = drive_log(constant_speed(0.0, 70.0), termination=Termination.BLOCKED)
+    events = detect_infractions(log)
+    assert kinds(events) == [EventKind.BLOCKED]
+    assert events[0].time == pytest.approx(60.0)
+
+
+def test_blocked_termination_without_a_window_still_records_it():
+    log = drive_log(constant_speed(0.0, 10.0), termination=Termination.BLOCKED, reason="stuck")
+    events = detect_infractions(log)
+    assert kinds(events) == [EventKind.BLOCKED] and events[0].step == log.scene.num_steps - 1
+
+
+def test_steering_off_the_road():
+    xy = constant_speed(8.0, 10.0)
+    xy[:, 1] = np.clip((xy[:, 0] - 20.0) * 0.5, 0.0, None)  # veers left of lane 0
+    events = off_road_events(drive_log(xy))
+    assert kinds(events) == [EventKind.OFF_ROAD]
+    # the first step with a corner beyond the lane edge (y = 1.75) plus the tolerance
+    log = drive_log(xy)
+    corner_y = xy[:, 1] + 0.95 + 2.3 * np.sin(log.scene.ego.states[:, 2])
+    assert events[0].step >= int(np.argmax(corner_y > 1.75 + 0.3)) - 3
+    assert events[0].step <= int(np.argmax(corner_y > 1.75 + 0.3)) + 1
+
+
+def test_off_road_termination_is_recorded_once():
+    log = drive_log(constant_speed(8.0, 5.0), termination=Termination.OFF_ROAD)
+    assert kinds(off_road_events(log)) == [EventKind.OFF_ROAD]
+
+
+def test_rear_ended_while_stopped_is_not_at_fault():
+    ego = constant_speed(0.0, 10.0, x0=50.0)
+    other = constant_speed(8.0, 10.0, x0=20.0)  # catches up from behind
+    events = collision_events(drive_log(ego, [agent(other)]))
+    assert len(events) == 1
+    assert events[0].kind == EventKind.COLLISION_VEHICLE and not events[0].at_fault
+    assert events[0].detail == "stopped ego"
+
+
+def test_hit_from_behind_while_moving_is_not_at_fault():
+    ego = constant_speed(3.0, 10.0, x0=50.0)
+    other = constant_speed(9.0, 10.0, x0=30.0)
+    (event,) = collision_events(drive_log(ego, [agent(other)]))
+    assert not event.at_fault and event.detail == "hit from behind"
+
+
+def test_rear_ending_a_stopped_car_is_at_fault_and_counted_once():
+    ego = constant_speed(10.0, 10.0)
+    parked = constant_speed(0.0, 10.0, x0=60.0)
+    events = collision_events(drive_log(ego, [agent(parked)]))
+    assert len(events) == 1  # overlapping for many steps, one collision
+    e = events[0]
+    assert e.at_fault and e.detail == "stopped agent" and e.other == "agent0"
+    # first contact: ego front (x + 2.3) reaches the parked car's rear (60 - 2.25)
+    assert e.step == int(np.ceil((60.0 - 2.25 - 2.3) / 1.0 - 1e-9))
+
+
+def test_front_hit_on_a_slower_car_is_at_fault():
+    ego = constant_speed(10.0, 10.0)
+    slow = constant_speed(2.0, 10.0, x0=40.0)
+    (event,) = collision_events(drive_log(ego, [agent(slow)]))
+    assert event.at_fault and event.detail == "front"
+
+
+def test_lateral_contact_fault_depends_on_straddling():
+    ego = constant_speed(6.0, 6.0, x0=10.0)
+    side = constant_speed(6.0, 6.0, x0=10.0, y=-3.5)
+    side[:, 1] = np.linspace(-3.5, -1.2, len(side))  # drifts into the ego from the right
+    (event,) = collision_events(drive_log(ego, [agent(side)]))
+    assert event.detail == "lateral" and not event.at_fault
+    ego_straddling = constant_speed(6.0, 6.0, x0=10.0, y=-1.9)
+    side2 = constant_speed(6.0, 6.0, x0=10.0, y=-5.5)
+    side2[:, 1] = np.linspace(-5.5, -3.4, len(side2))
+    (event,) = collision_events(drive_log(ego_straddling, [agent(side2)]))
+    assert event.at_fault and "straddling" in event.detail
+
+
+def test_collision_kinds_by_agent_type():
+    ego = constant_speed(10.0, 10.0)
+    ped = agent(constant_speed(0.0, 10.0, x0=30.0), AgentType.PEDESTRIAN, 0.6, 0.6)
+    cone = agent(constant_speed(0.0, 10.0, x0=60.0), AgentType.STATIC, 0.5, 0.5)
+    bike = agent(constant_speed(1.0, 10.0, x0=80.0), AgentType.BICYCLE, 1.8, 0.6)
+    events = collision_events(drive_log(ego, [ped, cone, bike]))
+    assert kinds(events) == [EventKind.COLLISION_PEDESTRIAN, EventKind.COLLISION_LAYOUT,
+                             EventKind.COLLISION_VEHICLE]
+    assert [e.other_type for e in events] == ["pedestrian", "static", "bicycle"]
+
+
+def test_running_a_red_light():
+    log = drive_log(constant_speed(10.0, 20.0), red=True)
+    events = red_light_events(log)
+    assert kinds(events) == [EventKind.RED_LIGHT] and events[0].other == "j_0"
+    # the front (x + 2.3) less the 0.3 m margin crosses the stop line at x = 150
+    assert events[0].step == 148
+
+
+def test_stopping_at_the_red_light_is_clean():
+    log = drive_log(stop_at(147.5, 10.0, 30.0), red=True)
+    assert red_light_events(log) == []
+    assert detect_infractions(log) == []
+
+
+def test_green_light_is_clean_and_lights_of_other_lanes_do_not_count():
+    assert red_light_events(drive_log(constant_speed(10.0, 20.0))) == []
+    log = drive_log(constant_speed(10.0, 20.0), red=True)
+    log.scene.light_states[:, 0] = 0  # only the connector of lane 1 stays red
+    assert red_light_events(log) == []
+
+
+def test_wrong_way():
+    back = constant_speed(-5.0, 2.0, x0=100.0)  # 10 m against lane 0
+    events = wrong_way_events(drive_log(back, route_length=10.0))
+    assert kinds(events) == [EventKind.WRONG_WAY]
+    short = constant_speed(-5.0, 0.3, x0=100.0)  # 1.5 m: under the 2 m tolerance
+    assert wrong_way_events(drive_log(short, route_length=10.0)) == []
+
+
+def test_off_route_in_the_other_lane():
+    xy = constant_speed(8.0, 10.0)
+    xy[:, 1] = -3.5 * np.clip((xy[:, 0] - 20.0) / 20.0, 0.0, 1.0)  # into lane 1 (off route)
+    log = drive_log(xy)
+    events = off_route_events(log)
+    assert kinds(events) == [EventKind.OFF_ROUTE]
+    first = int(np.argmax(xy[:, 1] < -1.75))  # the centre leaves lane 0
+    assert events[0].step == first
+    driven = np.linalg.norm(np.diff(xy[first:], axis=0), axis=1).sum()
+    assert off_route_distance(log) == pytest.approx(driven, abs=1e-6)
+    assert off_road_events(log) == []
+    brief = InfractionConfig(off_route_seconds=100.0)
+    assert off_route_events(log, cfg=brief) == []
+
+
+def test_speeding():
+    log = drive_log(constant_speed(20.0, 5.0))  # 5 m/s over the 15 m/s limit throughout
+    events = [e for e in detect_infractions(log) if e.kind == EventKind.SPEEDING]
+    assert len(events) == 1
+    stats = speeding_stats(log)
+    assert stats["time_over_percent"] == pytest.approx(100.0)
+    assert stats["max_excess"] == pytest.approx(5.0, abs=1e-6)
+    assert speeding_stats(drive_log(constant_speed(10.0, 5.0)))["time_over_percent"] == 0.0
+
+
+def test_ttc_before_hitting_a_parked_car():
+    ego = constant_speed(10.0, 10.0)
+    parked = constant_speed(0.0, 10.0, x0=60.0)
+    ttc = ttc_violations(drive_log(ego, [agent(parked)]))
+    # within 0.9 s of contact (step 53) the projected boxes overlap; never earlier than that
+    assert ttc[47:53].all() and not ttc[:44].any()
+
+
+def test_events_are_deterministic_and_serialisable():
+    ego = constant_speed(10.0, 20.0)
+    log = drive_log(ego, [agent(constant_speed(0.0, 20.0, x0=60.0))], red=True)
+    first, second = detect_infractions(log), detect_infractions(log)
+    assert first == second
+    assert all(isinstance(e.to_dict()["kind"], str) for e in first)
