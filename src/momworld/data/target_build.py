@@ -28,15 +28,16 @@ from momworld.data.integrity import restore_verified_state, verified_state
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.data.schema import Scene
 from momworld.data.target_cache import (
+    SAMPLE_FIELDS,
     SCORE_SCALE,
     SPEC_NAME,
     CacheSpec,
     TargetCacheError,
     cache_folder,
-    finished_shards,
     shard_paths,
     write_array,
 )
+from momworld.data.target_shards import shard_problem, stale_shard_files
 from momworld.data.targets import trajectory
 from momworld.data.vocab import validate_vocabulary
 
@@ -73,6 +74,7 @@ class BuildReport:
     shards_skipped: int
     seconds: float
     candidates: int
+    shards_stale: int = 0  # finished before, but of changed scenes or damaged: recomputed
 
     @property
     def samples_per_second(self) -> float:
@@ -80,8 +82,10 @@ class BuildReport:
 
     def summary(self) -> str:
         rate = self.samples_per_second
+        stale = f", {self.shards_stale} stale or damaged, recomputed" if self.shards_stale \
+            else ""
         return (f"targets: {self.samples} samples in {self.shards_done} shards "
-                f"({self.shards_skipped} already finished, skipped), {self.candidates} "
+                f"({self.shards_skipped} already finished, skipped{stale}), {self.candidates} "
                 f"candidates each, {self.seconds:.1f} s: {rate:.2f} samples/s, "
                 f"{rate * self.candidates:.0f} candidates/s -> {self.folder}")
 
@@ -132,22 +136,32 @@ def _compute_shard(out: Path, spec: CacheSpec, shard: int) -> tuple[int, int, fl
     write_array(paths["imitation"], imitation)
     seconds = time.perf_counter() - tick
     atomic_write_bytes(paths["done"], json.dumps(
-        {"start": start, "stop": stop, "seconds": round(seconds, 3)}).encode())
+        {"start": start, "stop": stop, "seconds": round(seconds, 3),
+         "samples_sha256": spec.shard_keys[shard]}).encode())
     return shard, stop - start, seconds
 
 
 def _prepare(dataset, vocab: np.ndarray, shard_size: int) -> tuple[Path, CacheSpec]:
+    """The cache folder and its description, (re)written when the samples changed (a cache of
+    an older format is rebuilt); the shards that no longer exist are removed."""
     vocab = validate_vocabulary(vocab, dataset.config.num_waypoints)
     out = cache_folder(dataset.folder, vocab)
     spec = CacheSpec.for_dataset(dataset, vocab, shard_size)
+    old = None
     if (out / SPEC_NAME).is_file():
-        old = CacheSpec.read(out)
-        diff = old.differences(spec)
+        try:
+            old = CacheSpec.read(out)
+        except TargetCacheError:  # another format: every shard's key is checked anyway
+            old = None
+    if old is not None:
+        diff = [k for k in old.differences(spec) if k not in SAMPLE_FIELDS]
         if diff:
             raise TargetCacheError(
                 f"{out}: an existing cache for this vocabulary was built with other "
                 f"{', '.join(diff)}; remove that folder to rebuild, or use its settings")
-    else:
+    if old != spec:
+        for path in stale_shard_files(out, spec.num_shards):
+            path.unlink()
         atomic_write_bytes(out / SPEC_NAME, spec.to_json().encode())
     return out, spec
 
@@ -192,9 +206,10 @@ def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
                                f"{dataset.config.waypoint_interval} s cover {covered:g} s; PDM "
                                f"scoring needs {PDM_HORIZON:g} s (use a 4 s or longer preset)")
     out, spec = _prepare(dataset, vocab, shard_size)
-    done = finished_shards(out, spec)
     mine = [k for k in range(spec.num_shards) if k % parts == part]
-    todo = [k for k in mine if k not in done]
+    problems = {k: shard_problem(out, spec, k) for k in mine}
+    todo = [k for k in mine if problems[k] is not None]
+    stale = sum(problems[k] != "unfinished" for k in todo)
     total = sum(spec.shard_range(k)[1] - spec.shard_range(k)[0] for k in todo)
     tick, computed = time.perf_counter(), 0
     try:
@@ -208,4 +223,4 @@ def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
         raise TargetCacheError(f"{exc} (finished shards are kept: rerun `momworld targets` "
                                "after the repair to finish)") from exc
     return BuildReport(out, computed, len(todo), len(mine) - len(todo),
-                       time.perf_counter() - tick, len(vocab))
+                       time.perf_counter() - tick, len(vocab), stale)

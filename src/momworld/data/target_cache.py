@@ -3,12 +3,14 @@
 Layout, beside the data: `DATA/targets/<vocabulary sha256[:12]>/`
 - `cache.json`: format version, the full vocabulary sha256 and shape, the sample-defining data
   config, the split, the number of samples and a sha256 of their keys (scene file hash, log
-  step), the shard size.
+  step), the shard size, and one key per shard (`momworld.data.target_shards`).
 - per shard k (samples [k * shard_size, (k + 1) * shard_size) of the split, in dataset order):
   `shard-KKKKK.scores.npy` (S_k, N, 7) uint8 sub-scores in `SubScore` order, value x 254
   (so 0, 0.5 and 1 are exact; EP to 1/254); `shard-KKKKK.imitation.npy` (S_k, N) float16
   imitation distances sum_k ||vocab_i[k] - gt[k]||^2 (m^2) over the 0.5 s waypoints;
-  `shard-KKKKK.done.json`, written last: a shard without it is unfinished and is recomputed.
+  `shard-KKKKK.done.json`, written last, holding the shard's key: a shard without it, with
+  another key (its scenes changed) or with a damaged array is recomputed by `momworld targets`
+  and refused by the reader.
 Every file is written to a temporary name and renamed.
 
 Glossary: S samples, N vocabulary entries, T waypoints.
@@ -26,6 +28,7 @@ import numpy as np
 
 from momworld.data.errors import DataError
 from momworld.data.scene_io import atomic_write_bytes
+from momworld.data.target_shards import shard_paths, shard_problem
 from momworld.data.vocab import validate_vocabulary, vocabulary_digest
 
 __all__ = [
@@ -37,14 +40,18 @@ __all__ = [
     "cache_folder",
     "finished_shards",
     "sample_keys_digest",
+    "shard_paths",
     "write_array",
 ]
 
-CACHE_FORMAT_VERSION = 1
+CACHE_FORMAT_VERSION = 2  # 2: a key per shard
 SCORE_SCALE = 254
 SPEC_NAME = "cache.json"
 _CONFIG_FIELDS = ("num_waypoints", "waypoint_interval", "rollout_steps", "rollout_interval",
                   "sample_interval", "val_fraction")
+# fields that follow the data folder's samples: when only these change, `momworld targets`
+# keeps the shards whose keys still match and recomputes the others
+SAMPLE_FIELDS = ("num_samples", "samples_sha256", "shard_keys")
 
 
 class TargetCacheError(DataError):
@@ -56,13 +63,28 @@ def cache_folder(data_folder: str | Path, vocab: np.ndarray) -> Path:
     return Path(data_folder) / "targets" / vocabulary_digest(vocab)[:12]
 
 
+def _sample_key(dataset, index: int) -> bytes:
+    scene_index, t = dataset.sample_key(index)
+    return f"{dataset.entries[scene_index].sha256}:{t};".encode()
+
+
 def sample_keys_digest(dataset) -> str:
     """sha256 over the samples' (scene file sha256, log step), in dataset order."""
     h = hashlib.sha256()
     for i in range(len(dataset)):
-        scene_index, t = dataset.sample_key(i)
-        h.update(f"{dataset.entries[scene_index].sha256}:{t};".encode())
+        h.update(_sample_key(dataset, i))
     return h.hexdigest()
+
+
+def shard_keys(dataset, shard_size: int, context: str) -> tuple[str, ...]:
+    """Per shard: sha256 over `context` (vocabulary and data config) and its samples' keys."""
+    keys = []
+    for start in range(0, len(dataset), shard_size):
+        h = hashlib.sha256(context.encode())
+        for i in range(start, min(start + shard_size, len(dataset))):
+            h.update(_sample_key(dataset, i))
+        keys.append(h.hexdigest())
+    return tuple(keys)
 
 
 @dataclass(frozen=True)
@@ -76,6 +98,7 @@ class CacheSpec:
     num_samples: int
     samples_sha256: str
     shard_size: int
+    shard_keys: tuple[str, ...] = ()
     format_version: int = CACHE_FORMAT_VERSION
 
     @property
@@ -91,8 +114,11 @@ class CacheSpec:
         if shard_size < 1:
             raise TargetCacheError(f"shard size must be >= 1, got {shard_size}")
         cfg = {name: getattr(dataset.config, name) for name in _CONFIG_FIELDS}
-        return cls(vocabulary_digest(vocab), tuple(int(x) for x in vocab.shape), cfg,
-                   dataset.split, len(dataset), sample_keys_digest(dataset), shard_size)
+        digest = vocabulary_digest(vocab)
+        context = json.dumps([digest, cfg, dataset.split], sort_keys=True)
+        return cls(digest, tuple(int(x) for x in vocab.shape), cfg, dataset.split, len(dataset),
+                   sample_keys_digest(dataset), shard_size,
+                   shard_keys(dataset, shard_size, context))
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1, sort_keys=True) + "\n"
@@ -104,10 +130,12 @@ class CacheSpec:
             raw = json.loads(path.read_text())
             if raw.get("format_version") != CACHE_FORMAT_VERSION:
                 raise TargetCacheError(f"{path}: format version {raw.get('format_version')}, "
-                                       f"this momworld reads {CACHE_FORMAT_VERSION}; rebuild it")
+                                       f"this momworld reads {CACHE_FORMAT_VERSION}; rerun "
+                                       "`momworld targets` to rebuild it")
             raw["vocab_shape"] = tuple(raw["vocab_shape"])
+            raw["shard_keys"] = tuple(raw["shard_keys"])
             return cls(**raw)
-        except (OSError, json.JSONDecodeError, TypeError, KeyError) as exc:
+        except (OSError, json.JSONDecodeError, TypeError, KeyError, AttributeError) as exc:
             raise TargetCacheError(f"{path}: unreadable target cache description ({exc})") from exc
 
     def differences(self, other: CacheSpec) -> list[str]:
@@ -115,20 +143,9 @@ class CacheSpec:
         return [k for k, v in asdict(self).items() if asdict(other)[k] != v]
 
 
-def shard_paths(folder: Path, shard: int) -> dict[str, Path]:
-    stem = f"shard-{shard:05d}"
-    return {part: folder / f"{stem}.{part}.{ext}"
-            for part, ext in (("scores", "npy"), ("imitation", "npy"), ("done", "json"))}
-
-
 def finished_shards(folder: Path, spec: CacheSpec) -> set[int]:
-    """Shards whose done marker exists and whose arrays are all there."""
-    done = set()
-    for k in range(spec.num_shards):
-        paths = shard_paths(folder, k)
-        if all(p.is_file() for p in paths.values()):
-            done.add(k)
-    return done
+    """Shards that are finished, computed for the current samples, and intact."""
+    return {k for k in range(spec.num_shards) if shard_problem(folder, spec, k) is None}
 
 
 def write_array(path: Path, array: np.ndarray) -> None:
@@ -163,20 +180,37 @@ class TargetCache:
             raise TargetCacheError(f"{self.folder}: built for vocabulary "
                                    f"{self.spec.vocab_sha256[:12]}, not {digest[:12]} "
                                    f"(shape {tuple(vocab.shape)}); rebuild the target cache")
-        missing = sorted(set(range(self.spec.num_shards)) - finished_shards(self.folder, self.spec))
-        if missing:
-            raise TargetCacheError(f"{self.folder}: unfinished, {len(missing)} of "
-                                   f"{self.spec.num_shards} shards missing (first: {missing[0]}); "
-                                   "rerun `momworld targets` to finish it")
+        self._check_shards()
         if dataset is not None:
             self.check_dataset(dataset)
         self._arrays: dict[tuple[int, str], np.ndarray] = {}
 
+    def _check_shards(self) -> None:
+        problems = {k: shard_problem(self.folder, self.spec, k)
+                    for k in range(self.spec.num_shards)}
+        bad = sorted(k for k, problem in problems.items() if problem is not None)
+        if not bad:
+            return
+        damaged = [k for k in bad if problems[k] != "unfinished"]
+        first = f"first: {damaged[0] if damaged else bad[0]}"
+        if damaged:
+            first += f", {problems[damaged[0]]}"
+        raise TargetCacheError(
+            f"{self.folder}: unfinished, {len(bad)} of {self.spec.num_shards} shards missing "
+            f"or unusable ({first}); rerun `momworld targets` to compute them")
+
     def check_dataset(self, dataset) -> None:
         """Raise unless `dataset` enumerates exactly the samples the cache was built for."""
-        if len(dataset) != self.spec.num_samples or sample_keys_digest(dataset) != \
+        if len(dataset) == self.spec.num_samples and sample_keys_digest(dataset) == \
                 self.spec.samples_sha256:
+            return
+        config = {name: getattr(dataset.config, name) for name in _CONFIG_FIELDS}
+        if config == self.spec.data_config and dataset.split == self.spec.split:
             raise TargetCacheError(
+                f"{self.folder}: built for {self.spec.num_samples} {self.spec.split} samples of "
+                "other scene files (the data folder's scenes changed since); rerun `momworld "
+                "targets` to recompute the shards of the changed scenes")
+        raise TargetCacheError(
                 f"{self.folder}: built for {self.spec.num_samples} {self.spec.split} samples "
                 f"of another sample list (data config {self.spec.data_config}); this dataset "
                 f"has {len(dataset)} {dataset.split} samples; rebuild with the same --preset")
@@ -190,7 +224,12 @@ class TargetCache:
         shard, row = divmod(int(index), self.spec.shard_size)
         key = (shard, part)
         if key not in self._arrays:
-            self._arrays[key] = np.load(shard_paths(self.folder, shard)[part], mmap_mode="r")
+            path = shard_paths(self.folder, shard)[part]
+            try:
+                self._arrays[key] = np.load(path, mmap_mode="r")
+            except (OSError, ValueError) as exc:  # changed on disk since the cache was opened
+                raise TargetCacheError(f"{path}: unreadable target shard ({exc}); rerun "
+                                       "`momworld targets` to recompute it") from exc
         return self._arrays[key][row]
 
     def __call__(self, index: int) -> np.ndarray:
