@@ -69,7 +69,7 @@ def main() -> None:
     Errors that are not a user's mistake are not caught: their traceback is the report."""
     err = Console(stderr=True, soft_wrap=True, highlight=False)  # one line, however long
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)  # typer returns Exit's code (130 for Ctrl-C) here
     except UsageError as exc:
         err.print(f"[bold red]error:[/] {escape(str(exc))}")
         sys.exit(2)
@@ -85,3 +85,7 @@ def main() -> None:
         if exc.format_message().strip():  # (empty when the help was shown for no arguments)
             err.print(f"[bold red]error:[/] {escape(_typer_error_line(exc))}")
         sys.exit(exc.exit_code)
+    if isinstance(code, int) and code != 0:
+        if code == 130:
+            err.print("interrupted")
+        sys.exit(code)
