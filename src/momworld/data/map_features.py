@@ -1,6 +1,7 @@
 """Map polylines around the ego: precomputed once per scene, selected per frame.
 
-Every lane and connector centreline is stored once, flat, with the arc length of each vertex.
+Every lane and connector centreline is simplified (Douglas-Peucker within `SIMPLIFY_TOLERANCE`)
+and stored once, flat, with the arc length of each vertex.
 Per frame, the polylines whose centreline comes within the map radius are kept nearest first
 (exact point-to-segment distance), clipped to the part inside the radius (from where the
 centreline first enters the circle to where it last leaves it, found exactly per segment) and
@@ -15,12 +16,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
 from momworld.data.batch import MapAttrIndex
 from momworld.data.geometry import rotate
-from momworld.data.schema import Scene
+from momworld.data.schema import MapData, Scene
 
-__all__ = ["MapArrays", "MapFeatures", "build_map_arrays", "select_polylines"]
+__all__ = ["SIMPLIFY_TOLERANCE", "MapArrays", "MapFeatures", "build_map_arrays",
+           "build_map_arrays_of", "select_polylines", "simplify_polylines"]
+
+# metres a centreline may deviate when simplified on the way in (far below what P resampled
+# points per polyline resolve); a densely sampled long lane otherwise costs every frame
+SIMPLIFY_TOLERANCE = 0.05
 
 
 @dataclass
@@ -67,17 +74,40 @@ class MapFeatures:
     index: np.ndarray
 
 
+def simplify_polylines(lines: list[np.ndarray],
+                       tolerance: float = SIMPLIFY_TOLERANCE) -> list[np.ndarray]:
+    """Each (P, 2) polyline without the vertices that `tolerance` metres of deviation can do
+    without (Douglas-Peucker); the end points are always kept."""
+    if tolerance <= 0 or not lines:
+        return [np.asarray(x, np.float64) for x in lines]
+    geoms = shapely.simplify([shapely.LineString(np.asarray(x, np.float64)) for x in lines],
+                             tolerance, preserve_topology=False)
+    out = []
+    for line, geom in zip(lines, geoms):
+        pts = shapely.get_coordinates(geom)
+        out.append(pts if len(pts) >= 2 else np.asarray(line, np.float64)[[0, -1]])
+    return out
+
+
 def build_map_arrays(scene: Scene) -> MapArrays:
     """Precompute the scene's polylines (once per scene)."""
-    lines = list(scene.map.lanes) + list(scene.map.connectors)
-    num_lanes, route = len(scene.map.lanes), set(scene.route)
+    return build_map_arrays_of(scene.map, scene.route)
+
+
+def build_map_arrays_of(map_data: MapData, route: list[str],
+                        tolerance: float = SIMPLIFY_TOLERANCE) -> MapArrays:
+    """Precompute the polylines of a map with a planned route (ON_ROUTE marks the route's
+    lanes and connectors), each simplified within `tolerance` metres."""
+    lines = list(map_data.lanes) + list(map_data.connectors)
+    num_lanes, route = len(map_data.lanes), set(route)
     if not lines:
         empty = np.zeros((0,))
         return MapArrays(np.zeros((0, 2)), empty, np.zeros(1, np.int64), np.zeros((0, 2)),
                          empty, np.zeros((0, len(MapAttrIndex))), np.zeros(0, np.int64), [])
-    counts = np.array([len(x.centerline) for x in lines])
+    shapes = simplify_polylines([x.centerline for x in lines], tolerance)
+    counts = np.array([len(x) for x in shapes])
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    points = np.concatenate([x.centerline for x in lines]).astype(np.float64)  # (N, 2)
+    points = np.concatenate(shapes).astype(np.float64)  # (N, 2)
     step = np.hypot(*np.diff(points, axis=0).T)  # (N-1,) includes jumps between polylines
     step[offsets[1:-1] - 1] = 0.0
     cum = np.concatenate([[0.0], np.cumsum(step)])

@@ -17,7 +17,7 @@ import numpy as np
 
 from momworld.data.schema import MapData
 
-__all__ = ["element_starts", "route_path", "route_stages"]
+__all__ = ["element_starts", "locate_on_route", "route_path", "route_stages"]
 
 
 def _elements(map_data: MapData) -> dict:
@@ -89,3 +89,32 @@ def route_path(route: list[str], map_data: MapData) -> list[str]:
             want = connectors[last].outgoing if last in connectors else None
             path.append(want if want in group else group[0])
     return path
+
+
+def locate_on_route(route: list[str], map_data: MapData, xy: np.ndarray,
+                    margin: float = 0.5) -> tuple[int, float]:
+    """The route element a point (2,) (global frame) is on and its metres from that
+    element's start: the element whose centreline is nearest, if within half its width plus
+    `margin`; (-1, 0.0) when the point is on no route element."""
+    if not route:
+        return -1, 0.0
+    elements = _elements(map_data)
+    lines = [elements[r].centerline for r in route]
+    counts = np.array([len(x) - 1 for x in lines])  # segments per element
+    pts = np.concatenate(lines)
+    last = np.cumsum([len(x) for x in lines]) - 1
+    a = np.delete(pts, last, axis=0)  # (G, 2) segment starts
+    b = np.delete(np.roll(pts, -1, axis=0), last, axis=0)  # (G, 2) segment ends
+    d = b - a
+    u = np.clip(((xy - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-12), 0.0, 1.0)
+    dist = np.hypot(*(a + u[:, None] * d - xy).T)  # (G,)
+    owner = np.repeat(np.arange(len(route)), counts)
+    seg_len = np.hypot(*d.T)
+    before = np.cumsum(seg_len) - seg_len  # (G,) arc at each segment start, all elements
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    arc = before - before[first][owner] + u * seg_len
+    best = int(np.argmin(dist))
+    element = int(owner[best])
+    if dist[best] > 0.5 * elements[route[element]].width + margin:
+        return -1, 0.0
+    return element, float(arc[best])
