@@ -22,6 +22,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from momworld.data.collate import Sample, SampleInputs, SampleMetaArrays, SampleTargets
+from momworld.data.completeness import warn_if_partial
 from momworld.data.config import DataConfig
 from momworld.data.features import encode_observations
 from momworld.data.integrity import verified_bytes, verify_scene_file
@@ -103,6 +104,7 @@ class MomWorldDataset(Dataset):
         self._memo: dict[int, Sample] = {}
         manifest = read_manifest(self.folder)
         self.manifest = manifest
+        self.completeness = warn_if_partial(self.folder, manifest)  # one line if partial
         self.train_networks, self.val_networks = split_networks(manifest.networks,
                                                                 config.val_fraction)
         if split == "val" and not self.val_networks:
