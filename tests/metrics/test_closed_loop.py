@@ -29,3 +29,17 @@ def test_efficiency_and_comfort():
 def test_bad_record():
     with pytest.raises(ValueError, match="completion"):
         RouteRecord(120.0)
+
+
+def test_route_completion_and_infractions_per_km():
+    from momworld.metrics.closed_loop import infractions_per_km, route_completion
+
+    routes = [RouteRecord(100.0, infractions={Infraction.RED_LIGHT: 1}, driven_km=0.5),
+              RouteRecord(50.0, infractions={Infraction.RED_LIGHT: 2,
+                                             Infraction.COLLISION_VEHICLE: 1}, driven_km=1.0)]
+    assert route_completion(routes) == pytest.approx(75.0)
+    per_km = infractions_per_km(routes)
+    assert per_km[Infraction.RED_LIGHT] == pytest.approx(2.0)
+    assert per_km[Infraction.COLLISION_VEHICLE] == pytest.approx(1 / 1.5)
+    assert per_km[Infraction.STOP_SIGN] == 0.0
+    assert np.isnan(infractions_per_km([RouteRecord(0.0)])[Infraction.RED_LIGHT])

@@ -10,7 +10,8 @@ from enum import Enum
 import numpy as np
 
 __all__ = ["INFRACTION_PENALTIES", "Infraction", "RouteRecord", "ability_scores", "comfort",
-           "driving_score", "efficiency", "route_score", "success_rate"]
+           "driving_score", "efficiency", "infractions_per_km", "route_completion",
+           "route_score", "success_rate"]
 
 
 class Infraction(str, Enum):
@@ -39,7 +40,7 @@ class RouteRecord:
     ego_speed, traffic_speed: (K,) m/s at K checkpoints (ego and mean nearby traffic);
     comfortable: (M,) bool per segment (acceleration, yaw rate and jerk within bounds);
     abilities: the abilities this route tests (merging, overtaking, emergency_braking,
-    giving_way, traffic_signs).
+    giving_way, traffic_signs); driven_km: kilometres the ego drove (for infractions per km).
     """
 
     completion: float
@@ -49,6 +50,7 @@ class RouteRecord:
     traffic_speed: np.ndarray = field(default_factory=lambda: np.zeros(0))
     comfortable: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     abilities: frozenset[str] = frozenset()
+    driven_km: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.completion <= 100.0:
@@ -70,6 +72,22 @@ def route_score(r: RouteRecord) -> float:
 def driving_score(routes: Sequence[RouteRecord]) -> float:
     """Mean over routes of route completion x infraction penalties (percent)."""
     return float(np.mean([route_score(r) for r in routes])) if routes else float("nan")
+
+
+def route_completion(routes: Sequence[RouteRecord]) -> float:
+    """Mean route completion (percent)."""
+    return float(np.mean([r.completion for r in routes])) if routes else float("nan")
+
+
+def infractions_per_km(routes: Sequence[RouteRecord]) -> dict[Infraction, float]:
+    """Count of each infraction over all routes divided by the kilometres driven (NaN when
+    nothing was driven)."""
+    km = float(sum(r.driven_km for r in routes))
+    out = {}
+    for kind in Infraction:
+        n = sum(r.infractions.get(kind, 0) for r in routes)
+        out[kind] = n / km if km > 0 else float("nan")
+    return out
 
 
 def success_rate(routes: Sequence[RouteRecord]) -> float:

@@ -1,8 +1,13 @@
 """Closed-loop driving in SUMO: routes, the simulation loop, infractions and driving scores."""
 
 from momworld.sim.drive_log import DriveLog, Termination
+from momworld.sim.infractions import Event, EventKind, InfractionConfig, detect_infractions
+from momworld.sim.route_gen import build_default_route_set, make_routes, route_tags
 from momworld.sim.routes import (DEFAULT_ROUTE_SET, Route, RouteError, RouteSet, load_route_set,
                                  validate_route, validate_route_set)
+from momworld.sim.scores import DriveScore, Estimate, NuPlanScore, score_drive, summarise
 
-__all__ = ["DEFAULT_ROUTE_SET", "DriveLog", "Route", "RouteError", "RouteSet", "Termination",
-           "load_route_set", "validate_route", "validate_route_set"]
+__all__ = ["DEFAULT_ROUTE_SET", "DriveLog", "DriveScore", "Estimate", "Event", "EventKind",
+           "InfractionConfig", "NuPlanScore", "Route", "RouteError", "RouteSet", "Termination",
+           "build_default_route_set", "detect_infractions", "load_route_set", "make_routes",
+           "route_tags", "score_drive", "summarise", "validate_route", "validate_route_set"]

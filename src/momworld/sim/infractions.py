@@ -146,7 +146,8 @@ def _classify(log: DriveLog, geo: DriveGeometry, step: int, agent: int,
     if kind == AgentType.STATIC or np.hypot(st[AgentIndex.VX], st[AgentIndex.VY]) \
             <= cfg.stopped_speed:
         return True, "stopped agent"
-    bearing = np.arctan2(st[AgentIndex.Y] - geo.poses[step, 1], st[AgentIndex.X] - geo.poses[step, 0])
+    rel = st[[AgentIndex.X, AgentIndex.Y]] - geo.poses[step, :2]
+    bearing = np.arctan2(rel[1], rel[0])
     if abs(wrap_angle(bearing - geo.poses[step, 2])) > np.deg2rad(cfg.behind_angle_deg):
         return False, "hit from behind"
     fl, fr = geo.corners[step, 0], geo.corners[step, 1]
@@ -256,8 +257,8 @@ def blocked_events(log: DriveLog, geo: DriveGeometry | None = None,
     stuck = np.zeros(len(p), bool)
     if len(p) > window:
         stuck[window:] = p[window:] - p[:-window] < cfg.blocked_distance
-    events = [_event(log, EventKind.BLOCKED, s, detail=f"no progress for {cfg.blocked_seconds:.0f} s")
-              for s, _ in _runs(stuck)]
+    why = f"no progress for {cfg.blocked_seconds:.0f} s"
+    events = [_event(log, EventKind.BLOCKED, s, detail=why) for s, _ in _runs(stuck)]
     return _ensure_terminal(log, events, EventKind.BLOCKED, Termination.BLOCKED)
 
 
@@ -265,8 +266,9 @@ def speeding_events(log: DriveLog, geo: DriveGeometry | None = None,
                     cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
     geo = geo or drive_geometry(log.scene)
     over = np.nan_to_num(geo.speed - geo.step_limits(), nan=0.0)
+    dt = log.scene.dt
     return [_event(log, EventKind.SPEEDING, s,
-                   detail=f"up to {over[s:e].max():.2f} m/s over for {(e - s) * log.scene.dt:.1f} s")
+                   detail=f"up to {over[s:e].max():.2f} m/s over for {(e - s) * dt:.1f} s")
             for s, e in _runs(over > cfg.speeding_tolerance)]
 
 

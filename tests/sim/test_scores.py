@@ -1,0 +1,156 @@
+"""Bench2Drive and nuPlan closed-loop scores of scripted drives, and bootstrap intervals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drive_factories import agent, constant_speed, drive_log, stop_at
+from momworld.metrics.closed_loop import (Infraction, ability_scores, comfort, driving_score,
+                                          efficiency, infractions_per_km, route_completion,
+                                          success_rate)
+from momworld.sim.drive_log import Termination
+from momworld.sim.scores import (MAX_OVERSPEED, bootstrap, bootstrap_ratio, score_drive,
+                                 summarise)
+
+
+def test_clean_drive_scores_100():
+    s = score_drive(drive_log(constant_speed(10.0, 30.0)))
+    assert s.completion == pytest.approx(100.0) and s.driving_score == pytest.approx(100.0)
+    assert s.success and s.infractions == {} and s.penalty == 1.0
+    assert s.nuplan.score == pytest.approx(100.0)
+    assert s.driven_km == pytest.approx(0.299)
+
+
+def test_always_stopping_planner_scores_zero():
+    log = drive_log(constant_speed(0.0, 70.0), route_length=300.0,
+                    termination=Termination.BLOCKED)
+    s = score_drive(log)
+    assert s.completion == 0.0 and s.driving_score == 0.0 and not s.success
+    assert s.infractions == {Infraction.SCENARIO_TIMEOUT.value: 1}
+    assert s.penalty == pytest.approx(0.7)
+    assert s.nuplan.making_progress == 0.0 and s.nuplan.score == 0.0
+
+
+def test_red_light_runner_is_penalised_by_bench2drive_only():
+    s = score_drive(drive_log(constant_speed(10.0, 30.0), red=True))
+    assert s.infractions == {Infraction.RED_LIGHT.value: 1}
+    assert s.driving_score == pytest.approx(70.0) and not s.success
+    assert s.nuplan.score == pytest.approx(100.0)  # nuPlan's CLS has no red-light term
+
+
+def test_at_fault_rear_end_against_being_rear_ended():
+    parked = agent(constant_speed(0.0, 10.0, x0=60.0))
+    at_fault = score_drive(drive_log(constant_speed(10.0, 10.0), [parked], route_length=100.0))
+    assert at_fault.completion == pytest.approx(99.0)
+    assert at_fault.driving_score == pytest.approx(99.0 * 0.6)
+    assert at_fault.nuplan.no_at_fault_collisions == 0.0 and at_fault.nuplan.score == 0.0
+
+    ego = stop_at(50.0, 10.0, 20.0)  # stops at x = 50 and is hit from behind
+    t = np.arange(len(ego)) * 0.1
+    follower = np.stack([np.minimum(-20.0 + 6.0 * t, 47.0), np.zeros_like(t)], -1)
+    hit = score_drive(drive_log(ego, [agent(follower)], route_length=100.0))
+    (event,) = [e for e in hit.events if e["kind"] == "collision_vehicle"]
+    assert not event["at_fault"]
+    assert hit.infractions == {} and hit.driving_score == pytest.approx(hit.completion)
+    assert hit.nuplan.no_at_fault_collisions == 1.0
+
+
+def test_off_road_costs_the_layout_penalty_and_the_drivable_multiplier():
+    xy = constant_speed(8.0, 10.0)
+    xy[:, 1] = np.clip((xy[:, 0] - 20.0) * 0.5, 0.0, None)
+    s = score_drive(drive_log(xy, route_length=200.0, termination=Termination.OFF_ROAD))
+    assert s.infractions == {Infraction.COLLISION_LAYOUT.value: 1}
+    assert s.driving_score == pytest.approx((s.completion - s.off_route) * 0.65)
+    assert s.nuplan.drivable_area_compliance == 0.0 and s.nuplan.score == 0.0
+
+
+def test_speed_limit_compliance_by_hand():
+    s = score_drive(drive_log(constant_speed(16.0, 10.0)))  # 1 m/s over the 15 m/s limit
+    loss = 1.0 * 10.0 / (MAX_OVERSPEED * 9.9)  # excess integrated over 100 steps / (2.23 x 9.9 s)
+    assert s.nuplan.speed_limit == pytest.approx(1.0 - loss)
+    assert s.nuplan.score == pytest.approx(100.0 * (5 + 5 + 4 * (1.0 - loss) + 2) / 16)
+    assert s.driving_score == pytest.approx(100.0)  # Bench2Drive does not score speeding
+
+
+@pytest.mark.parametrize("speed, expected", [(5.0, 0.5), (8.0, 0.0), (1.5, 1.0)])
+def test_driving_direction_compliance(speed, expected):
+    # metres backwards within 1 s (11 steps of 0.1 s): 5.5 -> 0.5, 8.8 -> 0, 1.65 -> 1
+    s = score_drive(drive_log(constant_speed(-speed, 2.0, x0=100.0), route_length=50.0))
+    assert s.nuplan.driving_direction_compliance == expected
+
+
+def test_efficiency_against_nearby_traffic():
+    ego = constant_speed(5.0, 6.0)
+    other = agent(constant_speed(10.0, 6.0, y=-3.5))
+    s = score_drive(drive_log(ego, [other]))
+    assert s.to_dict()["efficiency"] == pytest.approx(50.0)
+
+
+def test_hard_braking_is_uncomfortable():
+    s = score_drive(drive_log(stop_at(60.0, 14.0, 12.0, decel=8.0), route_length=60.0))
+    assert s.nuplan.comfort == 0.0 and s.to_dict()["comfort"] < 100.0
+    smooth = score_drive(drive_log(stop_at(60.0, 10.0, 12.0, decel=1.5), route_length=60.0))
+    assert smooth.nuplan.comfort == 1.0
+
+
+def _mixed_scores():
+    parked = agent(constant_speed(0.0, 10.0, x0=60.0))
+    logs = [drive_log(constant_speed(10.0, 30.0)),
+            drive_log(constant_speed(10.0, 30.0), red=True),
+            drive_log(constant_speed(10.0, 10.0), [parked], route_length=100.0),
+            drive_log(constant_speed(0.0, 70.0), route_length=300.0,
+                      termination=Termination.BLOCKED)]
+    tags = [("junction_straight",), ("traffic_light", "junction_straight"), (), ("give_way",)]
+    return [score_drive(log, t) for log, t in zip(logs, tags)]
+
+
+def test_summary_matches_the_closed_loop_functions():
+    scores = _mixed_scores()
+    recs = [s.record for s in scores]
+    summary = summarise(scores, samples=200, seed=3)
+    assert summary["driving_score"].mean == pytest.approx(driving_score(recs))
+    assert summary["driving_score"].mean == pytest.approx((100 + 70 + 99 * 0.6 + 0) / 4)
+    assert summary["route_completion"].mean == pytest.approx(route_completion(recs))
+    assert summary["success_rate"].mean == pytest.approx(success_rate(recs)) == 25.0
+    assert summary["comfort"].mean == pytest.approx(comfort(recs))
+    assert np.isnan(efficiency(recs)) and np.isnan(summary["efficiency"].mean)
+    per_km = infractions_per_km(recs)
+    assert summary["per_km.red_light"].mean == pytest.approx(per_km[Infraction.RED_LIGHT])
+    assert summary["infractions_per_km"].mean == pytest.approx(sum(per_km.values()))
+    abilities = ability_scores(recs)
+    assert summary["ability.junction_straight"].mean == abilities["junction_straight"] == 50.0
+    assert summary["ability.give_way"].mean == 0.0
+    assert summary["nuplan_score"].mean == pytest.approx(np.mean([s.nuplan.score for s in scores]))
+    for est in summary.values():
+        if np.isfinite(est.mean):
+            assert est.lo - 1e-9 <= est.mean <= est.hi + 1e-9
+        assert est.n <= 4
+
+
+def test_bootstrap_is_seeded_and_covers_the_mean():
+    rng = np.random.default_rng(0)
+    values = rng.normal(50.0, 10.0, 40)
+    a = bootstrap_ratio(values, np.ones(40), samples=500, seed=1)
+    assert a == bootstrap_ratio(values, np.ones(40), samples=500, seed=1)
+    assert a != bootstrap_ratio(values, np.ones(40), samples=500, seed=2)
+    assert a.lo < values.mean() < a.hi and a.mean == pytest.approx(values.mean())
+    # the interval is about +-1.96 standard errors wide
+    half = 1.96 * values.std(ddof=1) / np.sqrt(40)
+    assert (a.hi - a.lo) / 2 == pytest.approx(half, rel=0.2)
+    generic = bootstrap(list(values), np.mean, samples=500, seed=1)
+    assert generic.lo == pytest.approx(a.lo) and generic.hi == pytest.approx(a.hi)
+    single = bootstrap_ratio(np.array([3.0]), np.ones(1))
+    assert single.lo == single.hi == single.mean == 3.0 and single.n == 1
+
+
+def test_scores_are_deterministic_and_serialisable():
+    import json
+
+    first = [s.to_dict() for s in _mixed_scores()]
+    second = [s.to_dict() for s in _mixed_scores()]
+    assert json.dumps(first, allow_nan=False) == json.dumps(second, allow_nan=False)
+    a = {k: v.to_dict() for k, v in summarise(_mixed_scores(), samples=100).items()}
+    b = {k: v.to_dict() for k, v in summarise(_mixed_scores(), samples=100).items()}
+    assert json.dumps(a, allow_nan=False) == json.dumps(b, allow_nan=False)
+    assert a["efficiency"]["mean"] is None  # no moving traffic: no efficiency, not NaN
