@@ -45,8 +45,9 @@ def test_l2_both_conventions_match_hand_computation():
     assert res.l2_at(1.0, "stp3") == pytest.approx(1.0)
     assert res.l2_at(2.0, "stp3") == pytest.approx(1.75)
     s = res.summary()
-    assert s["l2_uniad_avg"] == pytest.approx(2.0)
-    assert s["l2_stp3_avg"] == pytest.approx(1.375)
+    assert s["l2_uniad_avg_shown"] == pytest.approx(2.0)
+    assert s["l2_stp3_avg_shown"] == pytest.approx(1.375)
+    assert s["l2_stp3_avg_evaluator"] == pytest.approx(1.375)  # 1-3 s: only 1 and 2 s here
     np.testing.assert_allclose(res.l2, [[1, 2, 3, 4], [1, 0, 1, 2]], atol=1e-12)
 
 
@@ -108,9 +109,12 @@ def test_collision_touching_counts_and_gt_collisions_are_excluded():
     res = evaluate_open_loop(pred, gt, boxes, mask, **_meta(3))
     np.testing.assert_array_equal(res.collided, [[True, False], [False, False], [True, True]])
     np.testing.assert_array_equal(res.counted, [[True, True], [True, True], [True, False]])
-    # per-step rates: 2/3 and 0/2
-    assert res.collision_at(1.0, "uniad") == pytest.approx(0.0)
-    assert res.collision_at(1.0, "stp3") == pytest.approx(100.0 / 3.0)
+    # momworld rate (GT-clear samples): 2/3 and 0/2; sparsedrive rate (all samples): 2/3, 0/3
+    assert res.collision_at(1.0, "uniad", "momworld") == pytest.approx(0.0)
+    assert res.collision_at(1.0, "stp3", "momworld") == pytest.approx(100.0 / 3.0)
+    assert res.collision_at(0.5, "uniad") == pytest.approx(200.0 / 3.0)
+    assert res.collision_at(1.0, "stp3", "sparsedrive") == pytest.approx(100.0 / 3.0)
+    assert res.obj_col_at(1.0, "uniad") == pytest.approx(100.0 / 3.0)  # sample 2's GT at 1 s
 
 
 def test_sat_agrees_with_shapely_on_random_boxes():
@@ -158,7 +162,9 @@ def test_subset_by_command_and_table_labels():
     assert res.tpc_horizons == (4.0, 5.0, 6.0)
     text = open_loop_markdown(res, "val")
     for label in ("L2 (m), stp3 prefix-mean", "L2 (m), uniad at T", "Collision (%), stp3",
-                  "TPC (m), aligned", "TPC (m), legacy", "Avg (1-6 s)", "Avg (4-6 s)"):
+                  "sparsedrive rate", "momworld rate", "obj_col", "point_col",
+                  "TPC (m), aligned", "TPC (m), legacy", "Avg 1-6 s (shown)",
+                  "Avg 4-6 s (shown)", "Avg 1-3 s (evaluator)"):
         assert label in text
 
 

@@ -59,7 +59,12 @@ def test_through_evaluator_at_horizons():
         assert res.tpc_at(h, "legacy") > 1.0
     s = res.summary()
     assert set(k for k in s if k.startswith("tpc_aligned")) == {
-        "tpc_aligned_4s", "tpc_aligned_5s", "tpc_aligned_6s", "tpc_aligned_avg"}
+        *(f"tpc_aligned_{h}s" for h in range(1, 7)), "tpc_aligned_avg_evaluator",
+        "tpc_aligned_avg_shown"}
+    assert s["tpc_legacy_avg_shown"] == pytest.approx(np.mean([s[f"tpc_legacy_{h}s"]
+                                                               for h in (4, 5, 6)]))
+    assert s["tpc_legacy_avg_evaluator"] == pytest.approx(np.mean([s[f"tpc_legacy_{h}s"]
+                                                                   for h in (1, 2, 3)]))
 
 
 def test_scene_reset_gaps_and_order():
@@ -74,6 +79,7 @@ def test_scene_reset_gaps_and_order():
     np.testing.assert_array_equal(has, [0, 1, 1, 1, 0, 1, 1, 1])  # both scenes reset
     legacy = legacy_tpc_distances(plans)
     assert np.isfinite(legacy[4]).all()  # legacy runs straight across the boundary
+    np.testing.assert_allclose(legacy[4], np.linalg.norm(plans[4] - plans[3], axis=-1))
     # a gap (a missing frame) means no predecessor: skipped, not compared over 1 s
     keep = np.array([1, 1, 0, 1, 1, 1, 1, 1], bool)
     gapped = aligned_tpc_distances(plans[keep], scenes[keep], times[keep], poses[keep], TICKS)

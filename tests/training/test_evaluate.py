@@ -66,12 +66,17 @@ def test_pdms_composes_its_submetrics(setup):
 def test_tables_label_every_convention(setup):
     _, _, result = setup
     md = eval_markdown(result)
-    for label in ("convention **stp3**", "convention **uniad**", "TPC aligned", "TPC legacy",
+    for label in ("**stp3** = ", "**uniad** = ", "**sparsedrive** = ", "**momworld** = ",
+                  "**evaluator** = ", "**shown** = ", "L2 6s (stp3)", "Col 6s (stp3, sparsedrive)",
+                  "Col 6s (stp3, momworld)", "obj_col 6s", "TPC 6s (aligned)", "TPC 6s (legacy)",
+                  "Avg 1-3 s (evaluator", "Avg 1-6 s (shown", "TPC Avg 4-6 s (shown",
                   "PDMS", "EPDMS", "Turning subset", "Constant velocity", "PDM-Closed"):
         assert label in md
     summary = eval_summary(result)
     cv = summary["methods"]["Constant velocity"]
-    assert cv["open_loop"]["l2_stp3_avg"] == pytest.approx(0.0, abs=1e-4)
+    assert cv["open_loop"]["l2_stp3_avg_shown"] == pytest.approx(0.0, abs=1e-4)
+    assert set(summary["open_loop_conventions"]) >= {"stp3", "uniad", "sparsedrive", "momworld",
+                                                     "evaluator", "shown", "aligned", "legacy"}
     assert 0.0 <= cv["pdm_v1"]["pdms"] <= 1.0
     assert "CPU" in cv["device"]
 

@@ -4,10 +4,18 @@ Everything is evaluated at the 2 Hz protocol steps (0.5 s, 1.0 s, ...): a trajec
 finer interval (e.g. 10 Hz) is first reduced to the waypoints at those times. Per-sample values
 are kept so that subsets (turning, a scene type) can be taken with `OpenLoopResult.subset`.
 
-Two conventions for a value "at horizon T" (both always computed, and labelled):
-- "stp3": the mean of the per-step values over the steps 0.5 s .. T (a prefix mean);
-- "uniad": the per-step value at exactly T.
-"Avg" is the mean of the shown horizons' values; `OpenLoopResult.horizons` says which.
+Every number is named by its conventions (all are always computed; `metrics.tables` labels
+them with the peer source each reproduces):
+- a value "at horizon T" (`CONVENTIONS`): "stp3", the mean of the per-step values over the
+  steps 0.5 s .. T (a prefix mean, what SparseDrive / MomAD print); "uniad", the per-step value
+  at exactly T;
+- the collision rate (`COLLISION_RATES`): "sparsedrive" (SparseDrive `planning_eval.py`, MomAD
+  `planning_eval_roboAD_6s.py`): predicted box collisions at steps where the GT ego box is clear,
+  divided by ALL evaluated samples, ego yaw by their LiDAR-frame rule (`ego_box.YAW_RULES`);
+  "momworld": the same hits divided by the samples whose GT is clear at that step, forward yaw;
+- an average over horizons (`AVERAGES`): "evaluator", the mean of the 1, 2 and 3 s values (the
+  "avg" the SparseDrive / MomAD evaluators print, even at 6 s); "shown", the mean of all shown
+  horizons (1-6 s for L2 / collision at 6 s, 4-6 s for TPC: the paper's 6 s tables).
 
 Glossary: B samples, T waypoints at the input interval, K waypoints at 2 Hz, E GT boxes.
 """
@@ -20,10 +28,13 @@ import numpy as np
 
 from momworld.data.geometry import box_corners
 from momworld.data.commands import endpoint_commands
-from momworld.metrics.ego_box import EGO_LENGTH, EGO_WIDTH, boxes_overlap, ego_box_corners
+from momworld.metrics.ego_box import (EGO_LENGTH, EGO_WIDTH, boxes_overlap, ego_box_corners,
+                                      point_in_any_box)
 from momworld.metrics.tpc import aligned_tpc_distances, legacy_tpc_distances, tpc_at_horizon
 
 __all__ = [
+    "AVERAGES",
+    "COLLISION_RATES",
     "CONVENTIONS",
     "PROTOCOL_STEP",
     "TPC_CONVENTIONS",
@@ -36,7 +47,11 @@ __all__ = [
 
 PROTOCOL_STEP = 0.5  # seconds between the protocol's waypoints (2 Hz)
 CONVENTIONS = ("stp3", "uniad")
+COLLISION_RATES = ("sparsedrive", "momworld")
+AVERAGES = ("evaluator", "shown")
 TPC_CONVENTIONS = ("aligned", "legacy")
+EVALUATOR_AVG_HORIZONS = (1.0, 2.0, 3.0)  # the evaluators' value[1], value[3], value[5]
+_YAW_OF_RATE = {"sparsedrive": "lidar", "momworld": "forward"}
 
 
 def _array(x, dtype=np.float64) -> np.ndarray:
@@ -68,14 +83,16 @@ def horizon_command(gt_xy: np.ndarray, step_times: np.ndarray, horizon: float = 
     return endpoint_commands(np.asarray(gt_xy)[:, :k])
 
 
-def collision_per_step(xy: np.ndarray, boxes: np.ndarray, boxes_mask: np.ndarray) -> np.ndarray:
+def collision_per_step(xy: np.ndarray, boxes: np.ndarray, boxes_mask: np.ndarray,
+                       yaw_rule: str = "forward") -> np.ndarray:
     """Whether the open-loop ego box at each waypoint touches any valid GT box then.
 
     xy: (B, K, 2) trajectory (ego frame at t); boxes: (B, K, E, 5) x, y, heading, length,
-    width; boxes_mask: (B, K, E) bool. Returns (B, K) bool. Vectorised over (B, K, E): a
-    bounding-circle test keeps the pairs that can touch, the separating-axis test decides them.
+    width; boxes_mask: (B, K, E) bool; yaw_rule: `ego_box.YAW_RULES`. Returns (B, K) bool.
+    Vectorised over (B, K, E): a bounding-circle test keeps the pairs that can touch, the
+    separating-axis test decides them.
     """
-    ego = ego_box_corners(xy)  # (B, K, 4, 2)
+    ego = ego_box_corners(xy, yaw_rule)  # (B, K, 4, 2)
     centre = ego.mean(-2)  # (B, K, 2)
     reach = np.hypot(EGO_LENGTH, EGO_WIDTH) / 2 + np.hypot(boxes[..., 3], boxes[..., 4]) / 2
     dist = np.linalg.norm(boxes[..., :2] - centre[:, :, None], axis=-1)  # (B, K, E)
@@ -95,18 +112,20 @@ def _box_corners5(boxes: np.ndarray) -> np.ndarray:
 class OpenLoopResult:
     """Per-sample open-loop values at the K protocol steps.
 
-    step_times:  (K,) seconds after t of each step (0.5, 1.0, ...).
-    horizons:    the reported horizons (whole seconds, 1 .. min(6, last step)).
-    valid:       (B,) bool, the sample's whole future exists (it is evaluated).
-    l2:          (B, K) Euclidean distance between predicted and GT (x, y).
-    collided:    (B, K) bool, the predicted ego box touches a GT box at that step.
-    counted:     (B, K) bool, the step counts for the collision rate (valid sample and the GT
-                 trajectory itself does not collide there).
-    tpc_aligned: (B, K) per-waypoint aligned TPC distance (NaN where none), see `tpc`.
-    tpc_legacy:  (B, K) per-waypoint legacy TPC distance (NaN where none).
-    command:     (B,) int64 nuScenes-style `Command` from the GT endpoint (for turning subsets).
-    L2 and collision cover the valid samples only; TPC needs no ground truth and covers every
-    sample that has a comparison.
+    step_times:        (K,) seconds after t of each step (0.5, 1.0, ...).
+    horizons:          the reported horizons (whole seconds, 1 .. min(6, last step)).
+    valid:             (B,) bool, the sample's whole future exists (it is evaluated).
+    l2:                (B, K) Euclidean distance between predicted and GT (x, y).
+    collided:          (B, K) bool, the predicted ego box touches a GT box ("forward" yaw).
+    gt_collided:       (B, K) bool, the GT ego trajectory's own box touches one ("forward").
+    collided_lidar:    (B, K) bool, as `collided` with the peers' "lidar" yaw rule.
+    gt_collided_lidar: (B, K) bool, as `gt_collided` with the "lidar" yaw rule.
+    point_hit:         (B, K) bool, the predicted waypoint itself lies in a GT box.
+    tpc_aligned:       (B, K) per-waypoint aligned TPC distance (NaN where none), see `tpc`.
+    tpc_legacy:        (B, K) per-waypoint legacy (MomAD) TPC distance (NaN where none).
+    command:           (B,) int64 nuScenes-style `Command` from the GT endpoint.
+    L2 and collision cover the valid samples only; aligned TPC needs no ground truth and covers
+    every sample that has a comparison; legacy TPC covers the valid samples (as MomAD's).
     """
 
     step_times: np.ndarray
@@ -114,7 +133,10 @@ class OpenLoopResult:
     valid: np.ndarray
     l2: np.ndarray
     collided: np.ndarray
-    counted: np.ndarray
+    gt_collided: np.ndarray
+    collided_lidar: np.ndarray
+    gt_collided_lidar: np.ndarray
+    point_hit: np.ndarray
     tpc_aligned: np.ndarray
     tpc_legacy: np.ndarray
     command: np.ndarray
@@ -124,10 +146,25 @@ class OpenLoopResult:
         return int(self.valid.sum())
 
     @property
+    def counted(self) -> np.ndarray:
+        """(B, K) bool: valid sample and GT clear at that step ("momworld" rate denominator)."""
+        return self.valid[:, None] & ~self.gt_collided
+
+    @property
     def tpc_horizons(self) -> tuple[float, ...]:
         """The paper reports TPC at 4, 5, 6 s; a shorter preset reports all its horizons."""
         long = tuple(h for h in self.horizons if h >= 4.0)
         return long or self.horizons
+
+    def average_horizons(self, average: str, tpc: bool = False) -> tuple[float, ...]:
+        """The horizons an "Avg" covers: "evaluator" (1, 2, 3 s, the SparseDrive / MomAD
+        evaluators' avg, whatever the horizon; fewer if the preset is shorter) or "shown"
+        (`horizons`, or `tpc_horizons` for TPC)."""
+        if average == "evaluator":
+            return tuple(h for h in EVALUATOR_AVG_HORIZONS if h in self.horizons) or self.horizons
+        if average == "shown":
+            return self.tpc_horizons if tpc else self.horizons
+        raise ValueError(f"unknown average {average!r}; use one of {AVERAGES}")
 
     def _steps_upto(self, horizon: float) -> np.ndarray:
         if horizon not in self.horizons and not np.isclose(self.step_times, horizon).any():
@@ -139,11 +176,22 @@ class OpenLoopResult:
         v = self.valid
         return self.l2[v].mean(0) if v.any() else np.full(len(self.step_times), np.nan)
 
-    def _per_step_collision(self) -> np.ndarray:
-        counted = self.counted.sum(0)
-        hits = (self.collided & self.counted).sum(0)
+    def _per_step_rate(self, kind: str, rate: str) -> np.ndarray:
+        """Per-step rate (%) (K,) of "box" (obj_box_col), "obj" (the peers' obj_col: the GT
+        trajectory's own box collides) or "point" (centre-point) collisions."""
+        if rate not in COLLISION_RATES:
+            raise ValueError(f"unknown collision rate {rate!r}; use one of {COLLISION_RATES}")
+        lidar = _YAW_OF_RATE[rate] == "lidar"
+        gt = self.gt_collided_lidar if lidar else self.gt_collided
+        clear = self.valid[:, None] & ~gt  # (B, K)
+        hits = {"box": (self.collided_lidar if lidar else self.collided) & clear,
+                "obj": self.valid[:, None] & gt, "point": self.point_hit & clear}[kind]
+        if rate == "sparsedrive" or kind == "obj":
+            denom = np.full(len(self.step_times), self.valid.sum())
+        else:
+            denom = clear.sum(0)
         with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(counted > 0, 100.0 * hits / np.maximum(counted, 1), np.nan)
+            return np.where(denom > 0, 100.0 * hits.sum(0) / np.maximum(denom, 1), np.nan)
 
     def _at(self, per_step: np.ndarray, horizon: float, convention: str) -> float:
         cols = self._steps_upto(horizon)
@@ -157,10 +205,21 @@ class OpenLoopResult:
         """L2 (m) at `horizon` s in the given convention ("stp3" prefix mean, "uniad" at T)."""
         return self._at(self._per_step_l2(), horizon, convention)
 
-    def collision_at(self, horizon: float, convention: str) -> float:
-        """Collision rate (%) at `horizon` s: 100 x collided / counted, per step, then the
-        convention ("stp3" prefix mean of the per-step rates, "uniad" the rate at T)."""
-        return self._at(self._per_step_collision(), horizon, convention)
+    def collision_at(self, horizon: float, convention: str, rate: str = "sparsedrive") -> float:
+        """Box collision rate (%) at `horizon` s (the peers' obj_box_col): per step, hits at
+        GT-clear steps over the `rate` denominator ("sparsedrive": all evaluated samples, the
+        peers' yaw rule; "momworld": the GT-clear samples, forward yaw), then the convention."""
+        return self._at(self._per_step_rate("box", rate), horizon, convention)
+
+    def obj_col_at(self, horizon: float, convention: str, rate: str = "sparsedrive") -> float:
+        """The peers' `obj_col` (%): the share of evaluated samples whose GT ego box collides
+        at each step (SparseDrive / MomAD add `gt_box_coll` to it), with `rate`'s yaw rule."""
+        return self._at(self._per_step_rate("obj", rate), horizon, convention)
+
+    def point_col_at(self, horizon: float, convention: str, rate: str = "sparsedrive") -> float:
+        """Centre-point collision rate (%): the predicted waypoint inside a GT box at a GT-clear
+        step (ST-P3 / VAD's obj_col on continuous boxes instead of a 0.5 m vehicle raster)."""
+        return self._at(self._per_step_rate("point", rate), horizon, convention)
 
     def tpc_at(self, horizon: float, convention: str) -> float:
         """TPC@T (m): per sample the mean distance over waypoints up to T, then the mean over
@@ -172,16 +231,29 @@ class OpenLoopResult:
         ok = np.isfinite(per_sample)
         return float(per_sample[ok].mean()) if ok.any() else float("nan")
 
+    def average(self, values_at, average: str, tpc: bool = False) -> float:
+        """Mean of `values_at(h)` over `average_horizons(average, tpc)`."""
+        return float(np.mean([values_at(h) for h in self.average_horizons(average, tpc)]))
+
     def summary(self) -> dict[str, float]:
-        """Flat dict: l2_stp3_1s, ..., collision_uniad_avg, tpc_aligned_4s, ..."""
+        """Flat dict whose keys name every convention: l2_stp3_1s, l2_stp3_avg_evaluator,
+        collision_stp3_sparsedrive_1s, obj_col_uniad_momworld_avg_shown, tpc_legacy_4s, ..."""
         out: dict[str, float] = {}
-        for name, fn, hs in (("l2", self.l2_at, self.horizons),
-                             ("collision", self.collision_at, self.horizons),
-                             ("tpc", self.tpc_at, self.tpc_horizons)):
-            for conv in (TPC_CONVENTIONS if name == "tpc" else CONVENTIONS):
-                vals = [fn(h, conv) for h in hs]
-                out.update({f"{name}_{conv}_{h:g}s": v for h, v in zip(hs, vals)})
-                out[f"{name}_{conv}_avg"] = float(np.mean(vals))
+
+        def put(prefix: str, fn, hs, tpc=False):
+            out.update({f"{prefix}_{h:g}s": fn(h) for h in hs})
+            for avg in AVERAGES:
+                out[f"{prefix}_avg_{avg}"] = self.average(fn, avg, tpc)
+
+        for conv in CONVENTIONS:
+            put(f"l2_{conv}", lambda h, c=conv: self.l2_at(h, c), self.horizons)
+            for rate in COLLISION_RATES:
+                for name, fn in (("collision", self.collision_at), ("obj_col", self.obj_col_at),
+                                 ("point_col", self.point_col_at)):
+                    put(f"{name}_{conv}_{rate}", lambda h, c=conv, r=rate, f=fn: f(h, c, r),
+                        self.horizons)
+        for conv in TPC_CONVENTIONS:
+            put(f"tpc_{conv}", lambda h, c=conv: self.tpc_at(h, c), self.horizons, tpc=True)
         out["samples"] = float(self.num_samples)
         return out
 
@@ -225,15 +297,17 @@ def evaluate_open_loop(plans, gt, eval_boxes, eval_boxes_mask, scene_index, time
     if not horizons:
         horizons = (float(step_times[-1]),)
     ticks = int(round(PROTOCOL_STEP / log_dt))
-    counted = valid[:, None] & ~collision_per_step(gt_xy, boxes, boxes_mask)
+    hit = {(who, rule): collision_per_step(xy, boxes, boxes_mask, rule)
+           for who, xy in (("pred", pred_xy), ("gt", gt_xy)) for rule in ("forward", "lidar")}
     return OpenLoopResult(
         step_times=step_times, horizons=horizons, valid=valid,
         l2=np.linalg.norm(pred_xy - gt_xy, axis=-1),
-        collided=collision_per_step(pred_xy, boxes, boxes_mask),
-        counted=counted,
+        collided=hit["pred", "forward"], gt_collided=hit["gt", "forward"],
+        collided_lidar=hit["pred", "lidar"], gt_collided_lidar=hit["gt", "lidar"],
+        point_hit=point_in_any_box(pred_xy, boxes, boxes_mask),
         tpc_aligned=aligned_tpc_distances(pred_xy, _array(scene_index, np.int64),
                                           _array(time_index, np.int64), _array(ego_pose), ticks),
-        tpc_legacy=legacy_tpc_distances(pred_xy),
+        tpc_legacy=legacy_tpc_distances(pred_xy, valid),
         command=horizon_command(gt_xy, step_times),
     )
 

@@ -10,8 +10,11 @@ PROTOCOLS.md section 1 and paper Eq. app_tpc. Plans are (B, K, 2) ego-frame wayp
   "Previous planning step" means the sample of the same scene whose log step is exactly one
   planning step (`step_ticks` log steps = 0.5 s) earlier. A sample without one (the first
   frame of a scene, a gap, a different sampling interval) has no aligned value: NaN.
-- "legacy" (`legacy_tpc_distances`): L2 between the plans of consecutive samples as they come in
-  dataset order: no frame transform, no time shift, no scene reset. The first sample has none.
+- "legacy" (`legacy_tpc_distances`): MomAD's released "Consist" (`planning_eval_roboAD_6s.py`,
+  `compute_Consist`), reproduced exactly: L2 between the plans of consecutive COUNTED samples
+  as they come in dataset order, no frame transform, no time shift, no scene reset. A sample
+  whose GT future is incomplete is skipped (NaN) and does not become the previous plan; the
+  first counted sample is compared with an all-zero plan and counted, so its value is |plan|.
 
 Both return per-waypoint distances (B, K) with NaN where there is no counterpart; TPC@T is the
 mean over the waypoints up to T (`tpc_at_horizon`).
@@ -75,13 +78,20 @@ def aligned_tpc_distances(plans_xy: np.ndarray, scene_index: np.ndarray, time_in
     return out
 
 
-def legacy_tpc_distances(plans_xy: np.ndarray) -> np.ndarray:
-    """Legacy TPC per waypoint (B, K): plain L2 to the previous sample's plan in dataset order
-    (same waypoint index, no transform, no reset); the first row is NaN."""
+def legacy_tpc_distances(plans_xy: np.ndarray, counted: np.ndarray | None = None) -> np.ndarray:
+    """Legacy (MomAD "Consist") TPC per waypoint (B, K): plain L2 to the plan of the previous
+    counted row in dataset order (same waypoint index, no transform, no reset), the first
+    counted row against zeros. counted: (B,) bool (default all), e.g. the complete-GT rows;
+    rows not counted are NaN."""
     plans_xy = np.asarray(plans_xy, dtype=np.float64)
+    counted = np.ones(len(plans_xy), bool) if counted is None else np.asarray(counted, bool)
+    if counted.shape != plans_xy.shape[:1]:
+        raise ValueError(f"counted: expected shape {plans_xy.shape[:1]}, got {counted.shape}")
     out = np.full(plans_xy.shape[:2], np.nan)
-    if len(plans_xy) > 1:
-        out[1:] = np.linalg.norm(plans_xy[1:] - plans_xy[:-1], axis=-1)
+    rows = np.flatnonzero(counted)
+    kept = plans_xy[rows]  # (C, K, 2)
+    previous = np.concatenate([np.zeros_like(kept[:1]), kept[:-1]])  # the row before, zeros first
+    out[rows] = np.linalg.norm(kept - previous, axis=-1)
     return out
 
 

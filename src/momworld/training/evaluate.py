@@ -1,10 +1,12 @@
 """Plan every sample of a split with several planners and score them all the same way.
 
-Open loop: nuScenes-style L2 / collision (stp3 and uniad conventions) and TPC (aligned and
-legacy), `momworld.metrics.open_loop`. Simulated: NAVSIM-style PDMS (v1, no human filter) and
-EPDMS (v2, human filter), `momworld.metrics.pdm`, each plan scored on its own (so the EP
-normaliser is the best of that plan and PDM-Closed, as in NAVSIM). FPS: planning frames per
-second of the planner alone (batched as evaluated), with the device named.
+Open loop: nuScenes-style L2 / collision / obj_col (stp3 and uniad; the sparsedrive and
+momworld collision rates; both averages) and TPC (aligned and legacy = MomAD's Consist, over the
+samples with a complete future in dataset order), `momworld.metrics.open_loop`. Simulated:
+NAVSIM-style PDMS (v1, no human filter) and EPDMS (v2, human filter), `momworld.metrics.pdm`,
+each plan scored on its own (so the EP normaliser is the best of that plan and PDM-Closed, as
+in NAVSIM). FPS: planning frames per second of the planner alone (batched as evaluated), with
+the device named.
 """
 
 from __future__ import annotations

@@ -7,9 +7,7 @@ from __future__ import annotations
 import json
 import math
 
-import numpy as np
-
-from momworld.metrics.tables import CONVENTION_LABELS
+from momworld.metrics.tables import comparison_markdown, conventions_json
 from momworld.training.evaluate import PDM_V1_KEYS, PDM_V2_KEYS, EvalResult, MethodResult
 
 __all__ = ["eval_markdown", "eval_summary", "markdown_table"]
@@ -23,38 +21,6 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines) + "\n"
-
-
-def _open_loop_table(methods: list[MethodResult], convention: str) -> str:
-    hs = methods[0].open_loop.horizons
-    span = f"Avg {hs[0]:g}-{hs[-1]:g} s"
-    header = (["Method"] + [f"L2 {h:g}s" for h in hs] + [f"L2 {span}"]
-              + [f"Col {h:g}s" for h in hs] + [f"Col {span}", "FPS (device)"])
-    rows = []
-    for m in methods:
-        l2 = [m.open_loop.l2_at(h, convention) for h in hs]
-        col = [m.open_loop.collision_at(h, convention) for h in hs]
-        rows.append([m.name] + [_fmt(v) for v in l2] + [_fmt(float(np.mean(l2)))]
-                    + [_fmt(v) for v in col] + [_fmt(float(np.mean(col)))]
-                    + [f"{m.fps:.1f} ({m.device})"])
-    return (f"L2 (m) and collision rate (%), convention **{convention}** "
-            f"({CONVENTION_LABELS[convention]}):\n\n" + markdown_table(header, rows))
-
-
-def _tpc_table(methods: list[MethodResult]) -> str:
-    hs = methods[0].open_loop.tpc_horizons
-    header = ["Method"]
-    for conv in ("aligned", "legacy"):
-        header += [f"TPC {conv} {h:g}s" for h in hs] + [f"TPC {conv} Avg {hs[0]:g}-{hs[-1]:g} s"]
-    rows = []
-    for m in methods:
-        row = [m.name]
-        for conv in ("aligned", "legacy"):
-            vals = [m.open_loop.tpc_at(h, conv) for h in hs]
-            row += [_fmt(v) for v in vals] + [_fmt(float(np.mean(vals)))]
-        rows.append(row)
-    return ("TPC (m): aligned = " + CONVENTION_LABELS["aligned"] + "; legacy = "
-            + CONVENTION_LABELS["legacy"] + ".\n\n" + markdown_table(header, rows))
 
 
 def _pdm_table(methods: list[MethodResult], version: int) -> str:
@@ -74,18 +40,21 @@ def _turning_table(result: EvalResult) -> str:
     mask = result.turning
     if not mask.any():
         return "Turning subset: no validation sample turns by more than 30 degrees.\n"
-    header = ["Method", "samples", "L2 Avg (stp3)", "Col Avg (stp3)", "L2 Avg (uniad)",
-              "Col Avg (uniad)"]
+    header = ["Method", "samples", "L2 Avg (stp3, shown)", "L2 Avg (stp3, evaluator)",
+              "Col Avg (stp3, sparsedrive, shown)", "Col Avg (stp3, sparsedrive, evaluator)",
+              "L2 Avg (uniad, shown)", "Col Avg (uniad, sparsedrive, shown)"]
     rows = []
     for m in result.methods:
         sub = m.open_loop.subset(mask)
-        hs = sub.horizons
-        vals = [float(np.mean([f(h, c) for h in hs])) for c in ("stp3",)
-                for f in (sub.l2_at, sub.collision_at)]
-        vals += [float(np.mean([f(h, "uniad") for h in hs])) for f in (sub.l2_at, sub.collision_at)]
+        cells = [(f, "stp3", a) for f in (sub.l2_at, sub.collision_at)
+                 for a in ("shown", "evaluator")]
+        cells += [(f, "uniad", "shown") for f in (sub.l2_at, sub.collision_at)]
+        vals = [sub.average(lambda h, f=f, c=c: f(h, c), a) for f, c, a in cells]
         rows.append([m.name, str(int(mask.sum()))] + [_fmt(v) for v in vals])
     return ("Turning subset (ego heading change > 30 deg over the horizon, the analogue of "
-            "Turning-nuScenes):\n\n" + markdown_table(header, rows))
+            "Turning-nuScenes); shown = mean of the shown horizons, evaluator = mean of 1, 2, "
+            "3 s; sparsedrive = hits over all evaluated samples:\n\n"
+            + markdown_table(header, rows))
 
 
 def eval_markdown(result: EvalResult, title: str = "Evaluation") -> str:
@@ -94,8 +63,8 @@ def eval_markdown(result: EvalResult, title: str = "Evaluation") -> str:
              f"{result.num_samples} samples of the `{result.split}` split (networks unseen in "
              "training).\n"]
     parts += [f"> {n}\n" for n in result.notes]
-    parts += ["### Open loop (nuScenes style)\n", _open_loop_table(methods, "stp3"),
-              _open_loop_table(methods, "uniad"), "### Consistency\n", _tpc_table(methods)]
+    parts += ["### Open loop (nuScenes style)\n", comparison_markdown(
+        [(m.name, m.open_loop, f"{m.fps:.1f} ({m.device})") for m in methods])]
     if methods[0].pdm_v1 is not None:
         parts += ["### Simulated (NAVSIM style)\n", _pdm_table(methods, 1), _pdm_table(methods, 2)]
     parts += ["### Turning subset\n", _turning_table(result)]
@@ -105,7 +74,8 @@ def eval_markdown(result: EvalResult, title: str = "Evaluation") -> str:
 def eval_summary(result: EvalResult) -> dict:
     """JSON-ready dict: per method the open-loop summary, PDM means, FPS and device."""
     out = {"split": result.split, "samples": result.num_samples, "notes": result.notes,
-           "turning_samples": int(result.turning.sum()), "methods": {}}
+           "turning_samples": int(result.turning.sum()),
+           "open_loop_conventions": conventions_json(), "methods": {}}
     for m in result.methods:
         entry = {"open_loop": m.open_loop.summary(), "fps": m.fps, "device": m.device,
                  "pdm_v1": m.pdm_mean(1), "pdm_v2": m.pdm_mean(2)}
