@@ -37,8 +37,8 @@ def _cells(method) -> list[str]:
     return [f"{l2:.3f}", f"{col:.2f}", f"{tpc:.3f}", *pdm]
 
 
-METRIC_HEADER = ["L2 Avg (m, stp3)", "Col Avg (%, stp3)", "TPC Avg 4-6 s (m, aligned)",
-                 "PDMS", "EPDMS"]
+METRIC_HEADER = ["L2 Avg (m, stp3, shown)", "Col Avg (%, stp3, sparsedrive, shown)",
+                 "TPC Avg 4-6 s (m, aligned)", "PDMS", "EPDMS"]
 
 
 def ablation_markdown(rows, result) -> str:
