@@ -154,3 +154,30 @@ def test_scores_are_deterministic_and_serialisable():
     b = {k: v.to_dict() for k, v in summarise(_mixed_scores(), samples=100).items()}
     assert json.dumps(a, allow_nan=False) == json.dumps(b, allow_nan=False)
     assert a["efficiency"]["mean"] is None  # no moving traffic: no efficiency, not NaN
+
+
+def test_summary_tables_state_the_setting():
+    from rich.console import Console
+
+    from momworld.sim.scores import Estimate
+    from momworld.sim.tables import (TableContext, ability_markdown, format_estimate,
+                                     summary_markdown, summary_rich_table)
+
+    summaries = {"expert": summarise(_mixed_scores(), samples=100),
+                 "constant-velocity": summarise(_mixed_scores()[2:], samples=100)}
+    ctx = TableContext("sumo-routes-v1", "reactive", 2.0, 4)
+    md = summary_markdown(summaries, ctx)
+    assert "route set sumo-routes-v1" in md and "traffic reactive" in md
+    assert "planning 2 Hz" in md and "4 routes" in md and "CLS-R" in md
+    ds = summaries["expert"]["driving_score"]
+    assert f"| expert | {ds.mean:.1f} [{ds.lo:.1f}, {ds.hi:.1f}] |" in md
+    assert "CLS-NR" in summary_markdown(summaries, TableContext("x", "replay", 10, 4))
+    assert md.count("\n| ") == 3  # header + two planners
+    abilities = ability_markdown(summaries, ctx)
+    assert "junction_straight (n=2)" in abilities and "give_way (n=1)" in abilities
+    console = Console(record=True, width=200)
+    console.print(summary_rich_table(summaries, ctx))
+    text = console.export_text()
+    assert "constant-velocity" in text and "sumo-routes-v1" in text
+    assert format_estimate(Estimate(float("nan"), float("nan"), float("nan"), 3)) == "-"
+    assert format_estimate(Estimate(5.0, 5.0, 5.0, 1)) == "5.0"
