@@ -18,7 +18,7 @@ from __future__ import annotations
 import hashlib
 import multiprocessing
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +28,7 @@ import numpy as np
 
 from momworld.data.manifest import (MANIFEST_NAME, Manifest, ManifestError, SceneEntry,
                                     read_manifest, write_manifest)
+from momworld.data.process_guard import worker_pool
 from momworld.data.sumo.logger import SceneRequest
 from momworld.data.sumo.mapping import read_map
 from momworld.data.sumo.networks import (KINDS, NetworkError, NetworkSpec, build_network,
@@ -216,10 +217,11 @@ def _tasks(config: GenerateConfig, specs: list[NetworkSpec], files: list[Path],
 def _run_pool(tasks: list[SceneTask], workers: int,
               on_result: Callable[[TaskResult], None]) -> None:
     """Run tasks in worker processes forked from a clean fork server (which imports the worker
-    module once, and never libsumo's simulation); a SUMO start failure stops the run."""
+    module once, and never libsumo's simulation); a SUMO start failure stops the run. The
+    workers die with this process, and an interruption (Ctrl-C) terminates them at once."""
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(["momworld.data.sumo.worker"])
-    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=context) as pool:
+    with worker_pool(min(workers, len(tasks)), context) as pool:
         pending = {pool.submit(run_task, t): t.request.scene_id for t in tasks}
         try:
             while pending:
