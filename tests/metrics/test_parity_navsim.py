@@ -131,3 +131,130 @@ def test_navsim_tracker_reproduces_navsims_simulation():
         np.testing.assert_allclose(ours[:, STEPS], theirs, atol=1e-9, rtol=0)
     m = simulate(_two_plans(), EgoStart(7.5, 0.4, 0.3), MOMWORLD)
     assert np.abs(m.poses[:, STEPS, 1] - np.asarray(NAVSIM_Y)).max() > 1e-3
+
+
+# --- items 7 and 8: comfort (C of v1.1, HC and EC of main) ------------------------------------
+
+from momworld.metrics.pdm.comfort import ComfortProfiles, consistency_ok  # noqa: E402
+from momworld.metrics.pdm.comfort_navsim import (NavsimStates, ec_features,  # noqa: E402
+                                                 navsim_comfort_signals,
+                                                 navsim_extended_comfort_ok, navsim_history)
+
+
+def _states(n: int) -> NavsimStates:
+    """(1, n) analytic state fields: heading 0.3 sin(0.8 t) + 0.02 t^3, a_x a cubic, a_y 0 but
+    0.6 at the current state, yaw rate and yaw acceleration their own analytic curves."""
+    t = np.arange(n) * 0.1
+    ay = np.zeros(n)
+    ay[0] = 0.6
+    fields = (0.3 * np.sin(0.8 * t) + 0.02 * t ** 3, 0.5 + 0.8 * t - 0.3 * t ** 2 + 0.05 * t ** 3,
+              ay, 0.24 * np.cos(0.8 * t) + 0.06 * t ** 2, -0.192 * np.sin(0.8 * t) + 0.12 * t)
+    return NavsimStates(*(f[None] for f in fields))
+
+
+# navsim's `_extract_ego_*` functions (v1.1 tag on 41 states with its window = S arguments; main
+# on 55 states, the length of an HC series) on `_states`, at the states [0, 1, 7, 20, 33, 39, 40].
+IDX = [0, 1, 7, 20, 33, 39, 40]
+NAVSIM_SIGNALS = {
+    "v1.1": {
+        "lon_accel": [0.6482, 0.68079, 0.87633, 1.3, 1.72367, 1.91921, 1.9518],
+        "jerk": [0.27216971, 0.27430877, 0.28714315, 0.31495098, 0.34275881, 0.35559319,
+                 0.35773225],
+        "lon_jerk": [0.3330668, 0.33271996, 0.33063891, 0.32612997, 0.32162102, 0.31953997,
+                     0.31919313],
+        "yaw_accel": [-0.00023778, -0.00337735, -0.01774708, 0.04853476, 0.30389991, 0.46383007,
+                      0.49108644],
+        "yaw_rate": [0.2404597, 0.23980801, 0.23268468, 0.2336975, 0.44440596, 0.67283969,
+                     0.71649706]},
+    "v2": {
+        "lon_accel": [0.58496226, 0.65562581, 1.00396863, 1.470628, 2.46245167, 3.46650647,
+                      3.68990218],
+        "jerk": [0.45523169, 0.44766294, 0.40225046, 0.217075, 0.490075, 0.787075, 0.847075],
+        "lon_jerk": [0.72021229, 0.68361625, 0.46404004, 0.45343164, 1.32703053, 2.21307997,
+                     2.40229164],
+        "yaw_accel": [-0.00023778, -0.00337735, -0.01774708, 0.04853476, 0.30389991, 0.46386432,
+                      0.49118139],
+        "yaw_rate": [0.2404597, 0.23980801, 0.23268468, 0.2336975, 0.44440596, 0.67420508,
+                     0.72195711]},
+}
+
+
+@pytest.mark.parametrize("version,n", [("v1.1", 41), ("v2", 55)])
+def test_navsim_comfort_signals_reproduce_navsim(version, n):
+    ours = navsim_comfort_signals(_states(n), 0.1, version)
+    for name, theirs in NAVSIM_SIGNALS[version].items():
+        np.testing.assert_allclose(ours[name][0, IDX], theirs, atol=1e-9, rtol=0, err_msg=name)
+
+
+def test_v2_longitudinal_acceleration_is_the_shifted_centre_value():
+    """navsim main reads the centre state's ACCELERATION_X: a_x + 1.461 (yaw_rate^2 +
+    yaw_accel); v1.1 reads the rear-axle a_x. Constant signals pass the filters unchanged."""
+    one = np.ones((1, 41))
+    st = NavsimStates(np.zeros((1, 41)), one, 0 * one, 0.5 * one, 0 * one)
+    assert navsim_comfort_signals(st, 0.1, "v2")["lon_accel"] == pytest.approx(1.36525, abs=1e-9)
+    assert navsim_comfort_signals(st, 0.1, "v1.1")["lon_accel"] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_navsim_window_8_smoothing_leads_by_half_a_step():
+    """navsim's SG window of 8 is even: on a ramp a = 0.5 + 0.8 t the interior states (4..36,
+    where the window fits) read a(t + dt / 2), the 4 first and last (mode 'interp') a(t); the
+    window-15 jerk is the ramp's slope only where its window avoids that seam (11..29)."""
+    t = np.arange(41) * 0.1
+    z = np.zeros((1, 41))
+    st = NavsimStates(z, (0.5 + 0.8 * t)[None], z, z, z)
+    sig = navsim_comfort_signals(st, 0.1, "v2")
+    shifted = np.where((np.arange(41) >= 4) & (np.arange(41) <= 36), 0.5 + 0.8 * (t + 0.05),
+                       0.5 + 0.8 * t)
+    np.testing.assert_allclose(sig["lon_accel"][0], shifted, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(sig["jerk"][0, 11:30], 0.8, atol=1e-9, rtol=0)
+    assert abs(sig["jerk"][0, 0] - 0.8) > 0.05
+
+
+def test_navsim_history_drops_the_last_tenth_and_stores_float32():
+    """HC's past: navsim samples its 2 Hz history at t-1.5 .. t-0.2 (arange(start, end)[:-1]);
+    the EgoStatus accelerations are float32, so the padded a_x is float32(0.1) up to interpolation
+    in float64 (compared at 1e-6: the peer's value is float32)."""
+    keys = np.zeros((4, 7))
+    keys[:, 2] = [0.0, 0.1, 0.2, 0.3]  # heading at t-1.5, t-1, t-0.5, t
+    keys[:, 5] = 0.1
+    past = navsim_history(keys)
+    assert past.heading.shape == (1, 14)
+    np.testing.assert_allclose(past.heading[0], 0.2 * (np.arange(14) * 0.1), atol=1e-12)
+    assert past.heading[0, -1] == pytest.approx(0.26, abs=1e-12)  # t - 0.2 s, not t - 0.1 s
+    assert past.accel_x[0, 0] == float(np.float32(0.1)) != 0.1
+    np.testing.assert_allclose(past.accel_x[0], 0.1, atol=1e-6)
+    assert not past.yaw_rate.any() and not past.yaw_accel.any()
+
+
+# navsim main's `extract_features` on `_states(41)` cut to the 36 overlapping states, at the
+# states [0, 1, 10, 34, 35].
+NAVSIM_EC = {"acceleration": [0.69958435, 0.68205936, 1.06713125, 1.717575, 1.768225],
+             "jerk": [0.45523169, 0.44766294, 0.36281953, 0.41895739, 0.43783221],
+             "yaw_rate": [0.2404597, 0.23980801, 0.22728394, 0.47479595, 0.50518594],
+             "yaw_accel": [-0.00651691, -0.00651691, -0.01740734, 0.30389991, 0.30389991]}
+
+
+def test_navsim_ec_features_reproduce_navsim():
+    ours = ec_features(_states(41).cut(slice(0, 36)), 0.1)
+    for got, (name, theirs) in zip(ours, NAVSIM_EC.items()):
+        np.testing.assert_allclose(got[0, [0, 1, 10, 34, 35]], theirs, atol=1e-9, rtol=0,
+                                   err_msg=name)
+
+
+def test_navsim_ec_cuts_before_filtering_and_compares_magnitudes():
+    """(a) The plan now continuing the plan 0.5 s ago exactly: navsim cuts the overlap first,
+    so both filtered series are identical and every RMS is 0. (b) Braking at 1 m/s^2 before,
+    accelerating at 1 m/s^2 now: |a| is the same, so navsim passes; momworld's signed
+    accelerations differ by 2 m/s^2 > 0.7."""
+    long = _states(46)
+    before, now = long.cut(slice(0, 41)), long.cut(slice(5, 46))
+    f_now = ec_features(now.cut(slice(0, 36)), 0.1)
+    f_before = ec_features(before.cut(slice(5, 41)), 0.1)
+    for a, b in zip(f_now, f_before):
+        np.testing.assert_array_equal(a, b)
+    assert navsim_extended_comfort_ok(now, before, 5, 0.1).all()
+    z, one = np.zeros((1, 41)), np.ones((1, 41))
+    brake, speed_up = NavsimStates(z, -one, z, z, z), NavsimStates(z, one, z, z, z)
+    assert navsim_extended_comfort_ok(speed_up, brake, 5, 0.1).all()
+    prof = lambda a: ComfortProfiles(a * one, z, z, z, z, z)  # noqa: E731
+    assert not consistency_ok(prof(1.0), prof(-1.0), 5).any()

@@ -48,8 +48,11 @@ def test_swerve_over_comfort_bounds_is_c_0():
     t = np.arange(1, 41) * 0.1
     y = 3.0 * np.sin(2 * np.pi * t / 3.0)
     swerve = np.stack([10 * t, y, np.arctan2(np.gradient(y, 0.1), 10.0)], -1)
-    assert _score(scene, swerve).c[0] == 0.0
-    assert _score(scene, straight_plan(10.0)).c[0] == 1.0
+    assert _score(scene, swerve, convention="momworld").c[0] == 0.0  # speed x yaw rate > 4.89
+    assert _score(scene, straight_plan(10.0), convention="momworld").c[0] == 1.0
+    # navsim v1.1 bounds the ACCELERATION_Y field, 0 for every simulated state: the swerve the
+    # tracker can follow (yaw rate < 0.95, yaw acceleration < 1.93) passes.
+    assert _score(scene, swerve, convention="navsim").c[0] == 1.0
 
 
 def test_red_connector_is_tlc_0():

@@ -15,6 +15,7 @@ import numpy as np
 import shapely
 
 from momworld.metrics.pdm.boxes import PACIFICA
+from momworld.metrics.pdm.conventions import DEFAULT_CONVENTION, Convention
 from momworld.metrics.pdm.scene import SIM_DT, PDMScene
 
 __all__ = ["IDMConfig", "closed_reference", "idm_proposals", "pdm_closed_plan"]
@@ -129,26 +130,33 @@ def idm_proposals(scene: PDMScene, cfg: IDMConfig = IDMConfig()) -> np.ndarray:
     return np.stack(out)  # (15, H, 3)
 
 
-def _select(scene: PDMScene) -> tuple[np.ndarray, float, float]:
+def _select(scene: PDMScene, convention: str) -> tuple[np.ndarray, float, float]:
     from momworld.metrics.pdm.scorer import compose, multiplicative, score_raw
 
     proposals = idm_proposals(scene)
-    raw = score_raw(scene, proposals, SIM_DT)
+    raw = score_raw(scene, proposals, SIM_DT, convention=convention)
     best = int(np.argmax(compose(raw).pdms))
     v1, v2 = multiplicative(raw)
     return proposals[best], float(raw.progress[best] * v1[best]), float(raw.progress[best] *
                                                                          v2[best])
 
 
-def closed_reference(scene: PDMScene) -> tuple[float, float]:
-    """PDM-Closed's progress x multiplicative metrics (v1, v2), cached on the scene."""
-    if "closed" not in scene.cache:
-        scene.cache["closed"] = _select(scene)
-    return scene.cache["closed"][1:]
+def _cached(scene: PDMScene, convention: Convention | str) -> tuple[np.ndarray, float, float]:
+    key = f"closed/{Convention.parse(convention).value}"
+    if key not in scene.cache:
+        scene.cache[key] = _select(scene, Convention.parse(convention).value)
+    return scene.cache[key]
 
 
-def pdm_closed_plan(pdm_scene: PDMScene) -> np.ndarray:
+def closed_reference(scene: PDMScene, convention: Convention | str = DEFAULT_CONVENTION
+                     ) -> tuple[float, float]:
+    """PDM-Closed's progress x multiplicative metrics (v1, v2) under `convention` (its
+    proposals simulated and scored with that convention's tracker and metrics), cached."""
+    return _cached(scene, convention)[1:]
+
+
+def pdm_closed_plan(pdm_scene: PDMScene, convention: Convention | str = DEFAULT_CONVENTION
+                    ) -> np.ndarray:
     """The PDM-Closed plan (H, 3) at 10 Hz: box-centre poses in the ego frame at t (the plans'
-    convention of `score_plans`; the current pose excluded)."""
-    closed_reference(pdm_scene)
-    return pdm_scene.cache["closed"][0].copy()
+    convention of `score_plans`; the current pose excluded), chosen under `convention`."""
+    return _cached(pdm_scene, convention)[0].copy()

@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from momworld.metrics.pdm.boxes import PACIFICA, ego_centre, ego_corners
+from momworld.metrics.pdm.conventions import Convention, ReferencePoint
 from momworld.metrics.pdm.mapquery import corners_on_drivable, in_area, straddles_lanes
 from momworld.metrics.pdm.scene import PDMScene
 from momworld.metrics.pdm.tracker import Rollout
 
-__all__ = ["MetricValue", "ScoringContext", "make_context"]
+__all__ = ["MetricValue", "ScoringContext", "centre_poses", "make_context"]
 
 
 @dataclass
@@ -25,9 +26,10 @@ class MetricValue:
 
 @dataclass
 class ScoringContext:
-    """scene; rollout (N, S); centre (N, S, 2) and corners (N, S, 4, 2) of the ego box;
-    on_drivable (N, S) all corners on the drivable area; in_junction (N, S) centre in a
-    junction."""
+    """scene; rollout (N, S) with box-centre poses (the geometry every map and collision check
+    uses); centre (N, S, 2) and corners (N, S, 4, 2) of the ego box; on_drivable (N, S) all
+    corners on the drivable area; in_junction (N, S) centre in a junction; states: the rollout
+    as simulated (its reference point's poses; the comfort metrics read it); convention."""
 
     scene: PDMScene
     rollout: Rollout
@@ -35,6 +37,11 @@ class ScoringContext:
     corners: np.ndarray
     on_drivable: np.ndarray
     in_junction: np.ndarray
+    states: Rollout | None = None
+    convention: Convention = Convention.MOMWORLD
+
+    def __post_init__(self):
+        self.states = self.rollout if self.states is None else self.states
 
     @property
     def num_candidates(self) -> int:
@@ -45,8 +52,25 @@ class ScoringContext:
         return straddles_lanes(self.scene, self.corners[n, k])
 
 
-def make_context(scene: PDMScene, rollout: Rollout) -> ScoringContext:
-    centre = ego_centre(rollout.poses, PACIFICA)
-    corners = ego_corners(rollout.poses, PACIFICA)
-    return ScoringContext(scene, rollout, centre, corners, corners_on_drivable(scene, corners),
-                          in_area(scene.junction_area, centre))
+def centre_poses(poses: np.ndarray, reference_point: ReferencePoint | str) -> np.ndarray:
+    """Box-centre poses (..., 3) of poses (..., 3) of `reference_point`: the centre lies
+    `PACIFICA.centre_offset` (1.461 m) ahead of the rear axle."""
+    if ReferencePoint.parse(reference_point) is ReferencePoint.CENTRE:
+        return poses
+    d = PACIFICA.centre_offset
+    return np.stack([poses[..., 0] + d * np.cos(poses[..., 2]),
+                     poses[..., 1] + d * np.sin(poses[..., 2]), poses[..., 2]], -1)
+
+
+def make_context(scene: PDMScene, rollout: Rollout,
+                 convention: Convention | str = Convention.MOMWORLD,
+                 reference_point: ReferencePoint | str = ReferencePoint.CENTRE) -> ScoringContext:
+    """Context of a simulated rollout whose poses are those of `reference_point`."""
+    geometry = rollout
+    if ReferencePoint.parse(reference_point) is ReferencePoint.REAR_AXLE:
+        geometry = replace(rollout, poses=centre_poses(rollout.poses, reference_point))
+    centre = ego_centre(geometry.poses, PACIFICA)
+    corners = ego_corners(geometry.poses, PACIFICA)
+    return ScoringContext(scene, geometry, centre, corners, corners_on_drivable(scene, corners),
+                          in_area(scene.junction_area, centre), rollout,
+                          Convention.parse(convention))

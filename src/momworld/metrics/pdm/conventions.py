@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from enum import Enum
 
-__all__ = ["Convention", "ReferencePoint", "column_conventions"]
+__all__ = ["DEFAULT_CONVENTION", "Convention", "ReferencePoint", "column_conventions"]
 
 
 class Convention(str, Enum):
@@ -42,6 +42,8 @@ class ReferencePoint(str, Enum):
             names = ", ".join(c.value for c in cls)
             raise ValueError(f"reference point {value!r}: expected one of {names}") from None
 
+
+DEFAULT_CONVENTION = Convention.NAVSIM  # PDMS / EPDMS are compared with published NAVSIM numbers
 
 _V1 = ("pdms", "nc", "dac", "ttc", "c", "ep_v1")
 _V2 = ("epdms", "ddc", "tlc", "lk", "hc", "ec", "ep")

@@ -16,8 +16,8 @@ from momworld.metrics.pdm.closed import closed_reference
 from momworld.metrics.pdm.collision import AHEAD_ANGLE, BEHIND_ANGLE, STOPPED_SPEED, TTC_TIMES
 from momworld.metrics.pdm.context import MetricValue, make_context
 from momworld.metrics.pdm.scene import SIM_DT, PDMScene
-from momworld.metrics.pdm.scorer import PDMResult, RawScores, check_plans, compose
-from momworld.metrics.pdm.tracker import track_plans
+from momworld.metrics.pdm.conventions import DEFAULT_CONVENTION, Convention
+from momworld.metrics.pdm.scorer import PDMResult, RawScores, check_plans, compose, simulate_plans
 
 __all__ = ["reference_score_plans"]
 
@@ -138,10 +138,12 @@ class _Candidate:
         return max(line.project(shapely.Point(self.poses[-1, :2])) - s0, 0.0)
 
 
-def reference_score_plans(scene: PDMScene, plans: np.ndarray, interval: float) -> PDMResult:
-    """Score plans (N, T, 3) candidate by candidate (no previous plan, no human filter)."""
+def reference_score_plans(scene: PDMScene, plans: np.ndarray, interval: float,
+                          convention: Convention | str = DEFAULT_CONVENTION) -> PDMResult:
+    """Score plans (N, T, 3) candidate by candidate (no previous plan, no human filter), box-
+    centre plans, the tracker and comfort metrics of `convention`."""
     plans = check_plans(plans, interval, scene.horizon_steps)
-    rollout = track_plans(plans, interval, scene.horizon_steps, scene.start)
+    rollout = simulate_plans(scene, plans, interval, convention=convention)
     cols: dict[str, list[float]] = {k: [] for k in ("nc", "dac", "ttc", "ddc", "lk", "tlc")}
     progress = []
     for i in range(plans.shape[0]):
@@ -155,9 +157,9 @@ def reference_score_plans(scene: PDMScene, plans: np.ndarray, interval: float) -
         cols["tlc"].append(cand.tlc())
         progress.append(cand.progress())
     n = plans.shape[0]
-    ctx = make_context(scene, rollout)
+    ctx = make_context(scene, rollout, convention)
     metrics = {k: MetricValue(np.asarray(v), np.ones(n, bool)) for k, v in cols.items()}
     metrics |= {"c": sm.comfort(ctx), "hc": sm.history_comfort(ctx),
                 "ec": sm.extended_comfort(ctx, None)}
     raw = RawScores(metrics, np.asarray(progress), rollout)
-    return compose(raw, closed_reference(scene))
+    return compose(raw, closed_reference(scene, convention))

@@ -33,11 +33,13 @@ UNION_GRID = 1e-3  # metres: precision of the fallback drivable-area union
 
 @dataclass(frozen=True)
 class EgoStart:
-    """Ego's dynamic state at the start of a simulation (speed m/s, accel m/s^2, yaw rate rad/s)."""
+    """Ego's dynamic state at the start of a simulation (speed m/s, accel m/s^2, yaw rate rad/s,
+    lateral acceleration m/s^2 in the ego frame)."""
 
     speed: float
     accel: float
     yaw_rate: float
+    lat_accel: float = 0.0
 
 
 @dataclass
@@ -56,6 +58,9 @@ class PDMScene:
     human_plan: (H, 3) logged future box-centre poses (a plan at 10 Hz), or None if the log ends
     before the horizon.
     previous_start: ego state and pose (3,) in the current frame at t - 0.5 s, or None.
+    past_keyframes: (4, 7) logged ego at t - 1.5, t - 1, t - 0.5 and t (NAVSIM's 2 Hz history):
+    x, y, heading in the frame at t, velocity and acceleration (x, y) in each state's own frame;
+    None if the log starts less than 1.5 s before t.
     """
 
     horizon_steps: int
@@ -79,6 +84,7 @@ class PDMScene:
     previous_start: EgoStart | None
     scene_id: str = ""
     cache: dict = field(default_factory=dict, repr=False)
+    past_keyframes: np.ndarray | None = None
 
     @property
     def num_agents(self) -> int:
@@ -119,7 +125,8 @@ def _ego_start(state: np.ndarray) -> EgoStart:
     h = state[EgoIndex.HEADING]
     speed = float(np.hypot(state[EgoIndex.VX], state[EgoIndex.VY]))
     accel = float(np.cos(h) * state[EgoIndex.AX] + np.sin(h) * state[EgoIndex.AY])
-    return EgoStart(speed, accel, float(state[EgoIndex.YAW_RATE]))
+    lat = float(-np.sin(h) * state[EgoIndex.AX] + np.cos(h) * state[EgoIndex.AY])
+    return EgoStart(speed, accel, float(state[EgoIndex.YAW_RATE]), lat)
 
 
 def valid_polygon(ring: np.ndarray) -> shapely.Geometry:
@@ -240,6 +247,7 @@ def build_pdm_scene(scene: Scene, t: int, horizon: float = 4.0) -> PDMScene:
         route_line=route_line, speed_limit=float(limit),
         past_states=_past(scene, t, origin), human_plan=_human(scene, t, times, origin),
         previous_start=_previous(scene, t), scene_id=scene.metadata.scene_id,
+        past_keyframes=_past_keyframes(scene, t, origin),
     )
 
 
@@ -251,6 +259,19 @@ def _past(scene: Scene, t: int, origin: np.ndarray) -> np.ndarray:
     poses = pose_to_local(st[:, :3], origin)
     speed = np.hypot(st[:, EgoIndex.VX], st[:, EgoIndex.VY])
     return np.concatenate([poses, speed[:, None]], -1)
+
+
+def _past_keyframes(scene: Scene, t: int, origin: np.ndarray) -> np.ndarray | None:
+    t0 = t * scene.dt
+    if t0 < PAST_SECONDS - 1e-9:
+        return None
+    st, _ = sample_ego(scene, t0 - np.array([1.5, 1.0, 0.5, 0.0]))
+    h = st[:, EgoIndex.HEADING]
+    c, s = np.cos(h), np.sin(h)
+    own = [st[:, EgoIndex.VX], st[:, EgoIndex.VY], st[:, EgoIndex.AX], st[:, EgoIndex.AY]]
+    local = [c * own[0] + s * own[1], -s * own[0] + c * own[1],
+             c * own[2] + s * own[3], -s * own[2] + c * own[3]]
+    return np.concatenate([pose_to_local(st[:, :3], origin), np.stack(local, -1)], -1)
 
 
 def _human(scene: Scene, t: int, times: np.ndarray, origin: np.ndarray) -> np.ndarray | None:

@@ -3,19 +3,21 @@ EPDMS, vectorised over candidates. PROTOCOLS.md sections 2-3."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from momworld.data.batch import SubScore
 from momworld.metrics.pdm import submetrics as sm
+from momworld.metrics.pdm.boxes import PACIFICA
 from momworld.metrics.pdm.context import MetricValue, make_context
+from momworld.metrics.pdm.conventions import DEFAULT_CONVENTION, Convention, ReferencePoint
 from momworld.metrics.pdm.pdms import apply_human_filter, epdms, pdms
 from momworld.metrics.pdm.scene import SIM_DT, PDMScene
-from momworld.metrics.pdm.tracker import Rollout, track_plans
+from momworld.metrics.pdm.tracker import Rollout, TrackerConfig, track_plans
 
-__all__ = ["PDMResult", "RawScores", "check_plans", "compose", "score_each", "score_plans",
-           "score_raw"]
+__all__ = ["PDMResult", "RawScores", "check_plans", "compose", "from_centre", "score_each",
+           "score_plans", "score_raw", "simulate_plans"]
 
 METRICS = ("nc", "dac", "ttc", "c", "ddc", "tlc", "lk", "hc", "ec")
 
@@ -55,7 +57,8 @@ class PDMResult:
 
 @dataclass
 class RawScores:
-    """Sub-metrics before EP normalisation: metrics name -> MetricValue, progress (N,)."""
+    """Sub-metrics before EP normalisation: metrics name -> MetricValue, progress (N,);
+    rollout: the simulation in the plans' convention."""
 
     metrics: dict[str, MetricValue]
     progress: np.ndarray
@@ -83,11 +86,36 @@ def check_plans(plans: np.ndarray, interval: float, steps: int, name: str = "pla
     return plans.astype(np.float64)
 
 
+def from_centre(poses: np.ndarray, reference_point: ReferencePoint | str) -> np.ndarray:
+    """Box-centre poses (..., 3) in the scene frame (origin: the logged box centre) -> poses of
+    `reference_point` in its own frame at t (rear axle: origin at the rear axle, 1.461 m behind
+    the centre; x forward): the plans' convention of `score_plans`."""
+    if ReferencePoint.parse(reference_point) is ReferencePoint.CENTRE:
+        return poses
+    d = PACIFICA.centre_offset
+    return np.stack([poses[..., 0] - d * np.cos(poses[..., 2]) + d,
+                     poses[..., 1] - d * np.sin(poses[..., 2]), poses[..., 2]], -1)
+
+
+def simulate_plans(scene: PDMScene, plans: np.ndarray, interval: float, start=None,
+                   convention: Convention | str = DEFAULT_CONVENTION) -> Rollout:
+    """Track plans (N, T, 3) from `start` (default the scene's current state) in the plans' own
+    frame with the tracker of `convention`."""
+    cfg = TrackerConfig(convention=Convention.parse(convention).value)
+    return track_plans(plans, interval, scene.horizon_steps, start or scene.start, cfg)
+
+
 def score_raw(scene: PDMScene, plans: np.ndarray, interval: float,
-              previous: Rollout | None = None) -> RawScores:
+              previous: Rollout | None = None,
+              convention: Convention | str = DEFAULT_CONVENTION,
+              reference_point: ReferencePoint | str = ReferencePoint.CENTRE) -> RawScores:
     """Simulate checked plans (N, T, 3) and compute every sub-metric except EP."""
-    rollout = track_plans(plans, interval, scene.horizon_steps, scene.start)
-    ctx = make_context(scene, rollout)
+    rollout = simulate_plans(scene, plans, interval, convention=convention)
+    in_scene = rollout
+    if ReferencePoint.parse(reference_point) is ReferencePoint.REAR_AXLE:
+        # the rear-axle frame's origin lies 1.461 m behind the scene's (the box centre)
+        in_scene = replace(rollout, poses=rollout.poses - [PACIFICA.centre_offset, 0.0, 0.0])
+    ctx = make_context(scene, in_scene, convention, reference_point)
     nc, first_hit = sm.no_collision(ctx)
     metrics = {
         "nc": nc, "dac": sm.drivable_area_compliance(ctx),
@@ -128,27 +156,32 @@ def compose(raw: RawScores, reference: tuple[float, float] = (0.0, 0.0),
         valid=valid, trajectory=raw.rollout.poses)
 
 
-def _previous_rollout(scene: PDMScene, previous_plan, interval: float) -> Rollout | None:
+def _previous_rollout(scene: PDMScene, previous_plan, interval: float,
+                      convention: Convention | str) -> Rollout | None:
     if previous_plan is None:
         return None
     if scene.previous_start is None:
         raise ValueError("previous_plan: the log has no state 0.5 s before this step, so "
                          "extended comfort cannot be computed; pass previous_plan=None")
     prev = check_plans(previous_plan, interval, scene.horizon_steps, "previous_plan")
-    return track_plans(prev, interval, scene.horizon_steps, scene.previous_start)
+    return simulate_plans(scene, prev, interval, scene.previous_start, convention)
 
 
 def score_plans(pdm_scene: PDMScene, plans: np.ndarray, interval: float, *,
-                previous_plan: np.ndarray | None = None, human_filter: bool = False
-                ) -> PDMResult:
+                previous_plan: np.ndarray | None = None, human_filter: bool = False,
+                convention: Convention | str = DEFAULT_CONVENTION,
+                reference_point: ReferencePoint | str = ReferencePoint.CENTRE) -> PDMResult:
     """Score candidate plans (N, T, 3) in the ego frame at t, sampled every `interval` s starting
     at `interval` (the current pose (0, 0, 0) is implicit); only the first 4 s are used.
 
-    Convention: every waypoint (x, y, heading) is the pose of the ego's box centre, in the ego
-    frame at t whose origin is the ego's logged box centre (x forward, y left): the convention
-    of the logged scenes and of the dataset's trajectory targets. The tracker's reference point
-    is the box centre (see `tracker.py`), and the Pacifica box (5.176 x 2.297 m) is centred on
-    each simulated pose: its front edge lies 2.588 m ahead of the pose, not 4.049 m.
+    Convention (`reference_point`): by default every waypoint (x, y, heading) is the pose of the
+    ego's box centre, in the ego frame at t whose origin is the ego's logged box centre (x
+    forward, y left): the convention of the logged scenes and of the dataset's trajectory
+    targets; the Pacifica box (5.176 x 2.297 m) is centred on each simulated pose: its front edge
+    lies 2.588 m ahead of the pose, not 4.049 m. 'rear_axle' (NAVSIM's): waypoints are rear-axle
+    poses in the frame at the rear axle at t; the tracker follows the rear axle, and the box
+    centre lies 1.461 m ahead of it. `convention`: 'navsim' (the released NAVSIM code, v1.1 for
+    PDMS's C, main for HC and EC) or 'momworld' (README, Conventions).
 
     previous_plan: (T, 3) or (N, T, 3), the plan(s) made 0.5 s earlier, in the ego frame of that
     time, same interval, for EC. human_filter: apply the human filter (needs the logged future).
@@ -158,23 +191,29 @@ def score_plans(pdm_scene: PDMScene, plans: np.ndarray, interval: float, *,
 
     plans = check_plans(plans, interval, pdm_scene.horizon_steps)
     raw = score_raw(pdm_scene, plans, interval,
-                    _previous_rollout(pdm_scene, previous_plan, interval))
-    reference = closed_reference(pdm_scene)
-    return compose(raw, reference, _human_metrics(pdm_scene) if human_filter else None)
+                    _previous_rollout(pdm_scene, previous_plan, interval, convention),
+                    convention, reference_point)
+    reference = closed_reference(pdm_scene, convention)
+    human = _human_metrics(pdm_scene, convention) if human_filter else None
+    return compose(raw, reference, human)
 
 
-def _human_metrics(pdm_scene: PDMScene) -> dict[str, float]:
-    """The logged human future's sub-metrics (for the human filter), cached on the scene."""
+def _human_metrics(pdm_scene: PDMScene, convention: Convention | str = DEFAULT_CONVENTION
+                   ) -> dict[str, float]:
+    """The logged human future's sub-metrics (for the human filter), cached on the scene. The
+    logged future is a box-centre plan, scored in the box-centre convention."""
     from momworld.metrics.pdm.closed import closed_reference
 
     if pdm_scene.human_plan is None:
         raise ValueError("human_filter: the log ends before the scoring horizon, so the "
                          "human future cannot be scored; use human_filter=False")
-    if "human" not in pdm_scene.cache:
-        h = compose(score_raw(pdm_scene, pdm_scene.human_plan[None], SIM_DT),
-                    closed_reference(pdm_scene))
-        pdm_scene.cache["human"] = {k: float(getattr(h, k)[0]) for k in METRICS + ("ep",)}
-    return pdm_scene.cache["human"]
+    key = f"human/{Convention.parse(convention).value}"
+    if key not in pdm_scene.cache:
+        h = compose(score_raw(pdm_scene, pdm_scene.human_plan[None], SIM_DT,
+                              convention=convention),
+                    closed_reference(pdm_scene, convention))
+        pdm_scene.cache[key] = {k: float(getattr(h, k)[0]) for k in METRICS + ("ep",)}
+    return pdm_scene.cache[key]
 
 
 def _take(raw: RawScores, i: int) -> RawScores:
@@ -182,27 +221,31 @@ def _take(raw: RawScores, i: int) -> RawScores:
     cut = slice(i, i + 1)
     metrics = {k: MetricValue(v.values[cut], v.valid[cut]) for k, v in raw.metrics.items()}
     rollout = Rollout(**{f: getattr(raw.rollout, f)[cut]
-                         for f in raw.rollout.__dataclass_fields__})
+                         for f in raw.rollout.__dataclass_fields__})  # every field (N, S...)
     return RawScores(metrics, raw.progress[cut], rollout)
 
 
 def score_each(pdm_scene: PDMScene, plans: np.ndarray, interval: float, *,
-               previous_plans: np.ndarray | None = None, human_filter: bool = False
+               previous_plans: np.ndarray | None = None, human_filter: bool = False,
+               convention: Convention | str = DEFAULT_CONVENTION,
+               reference_point: ReferencePoint | str = ReferencePoint.CENTRE
                ) -> tuple[PDMResult, PDMResult]:
     """Score P plans of different planners (P, T, 3) as if each were submitted alone: one
     batched simulation, then each plan's EP normalised by max(that plan, PDM-Closed) (NAVSIM's
     per-agent rule), unlike `score_plans`, which normalises over all its candidates.
 
     Returns (v1, v2): v1 without the human filter (PDMS), v2 with it when `human_filter`
-    (EPDMS). previous_plans (P, T, 3): each planner's plan 0.5 s earlier, for EC.
+    (EPDMS). previous_plans (P, T, 3): each planner's plan 0.5 s earlier, for EC. convention,
+    reference_point: as for `score_plans`.
     """
     from momworld.metrics.pdm.closed import closed_reference
 
     plans = check_plans(plans, interval, pdm_scene.horizon_steps)
     raw = score_raw(pdm_scene, plans, interval,
-                    _previous_rollout(pdm_scene, previous_plans, interval))
-    reference = closed_reference(pdm_scene)
-    human = _human_metrics(pdm_scene) if human_filter else None
+                    _previous_rollout(pdm_scene, previous_plans, interval, convention),
+                    convention, reference_point)
+    reference = closed_reference(pdm_scene, convention)
+    human = _human_metrics(pdm_scene, convention) if human_filter else None
     parts = [_take(raw, i) for i in range(len(plans))]
     v1 = [compose(p, reference) for p in parts]
     v2 = [compose(p, reference, human) for p in parts]

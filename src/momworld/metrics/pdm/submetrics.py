@@ -10,6 +10,9 @@ import numpy as np
 
 from momworld.metrics.pdm.collision import no_collision, time_to_collision
 from momworld.metrics.pdm.comfort import comfort_ok, comfort_profiles, consistency_ok
+from momworld.metrics.pdm.comfort_navsim import (NavsimStates, concat_states, navsim_comfort_ok,
+                                                 navsim_extended_comfort_ok, navsim_history)
+from momworld.metrics.pdm.conventions import Convention
 from momworld.metrics.pdm.context import MetricValue, ScoringContext
 from momworld.metrics.pdm.mapquery import (in_area, near_centreline, route_progress,
                                            touches_red_connector)
@@ -38,16 +41,34 @@ def drivable_area_compliance(ctx: ScoringContext) -> MetricValue:
 
 
 def comfort(ctx: ScoringContext) -> MetricValue:
-    """C in {0, 1} over the simulated states (lateral acceleration = speed x yaw rate)."""
-    r = ctx.rollout
-    ok = comfort_ok(comfort_profiles(r.poses[..., 2], r.speed, SIM_DT))
+    """C in {0, 1} over the simulated states. navsim: navsim v1.1's `ego_is_comfortable`
+    (`comfort_navsim`); momworld: smoothed speed derivatives, lateral acceleration = speed x
+    yaw rate."""
+    r = ctx.states
+    if ctx.convention is Convention.NAVSIM:
+        ok = navsim_comfort_ok(NavsimStates.from_rollout(r), SIM_DT, "v1.1")
+    else:
+        ok = comfort_ok(comfort_profiles(r.poses[..., 2], r.speed, SIM_DT))
     return MetricValue(ok.astype(float), _all_valid(ctx.num_candidates))
 
 
+def _navsim_history_comfort(ctx: ScoringContext) -> MetricValue:
+    n = ctx.num_candidates
+    if ctx.scene.past_keyframes is None:
+        return MetricValue(np.ones(n), np.zeros(n, bool))
+    states = concat_states(navsim_history(ctx.scene.past_keyframes),
+                           NavsimStates.from_rollout(ctx.states))
+    return MetricValue(navsim_comfort_ok(states, SIM_DT, "v2").astype(float), _all_valid(n))
+
+
 def history_comfort(ctx: ScoringContext) -> MetricValue:
-    """HC in {0, 1}: comfort over the logged past 1.5 s followed by the simulated plan; invalid
-    (value 1) where the log has fewer than 2 past states."""
-    r, past = ctx.rollout, ctx.scene.past_states  # past (P, 4), the last is the current state
+    """HC in {0, 1}: comfort over the logged past 1.5 s followed by the simulated plan. navsim:
+    navsim main's padded `ego_is_comfortable` (14 past states, `comfort_navsim`), invalid (1)
+    without 1.5 s of log; momworld: the 10 Hz past and `comfort_profiles`, invalid (value 1)
+    where the log has fewer than 2 past states."""
+    if ctx.convention is Convention.NAVSIM:
+        return _navsim_history_comfort(ctx)
+    r, past = ctx.states, ctx.scene.past_states  # past (P, 4), the last is the current state
     n = ctx.num_candidates
     if past.shape[0] < 2:
         return MetricValue(np.ones(n), np.zeros(n, bool))
@@ -61,14 +82,20 @@ def extended_comfort(ctx: ScoringContext, previous: Rollout | None) -> MetricVal
     """EC in {0, 1}: this plan against the previous plan (made 0.5 s earlier, simulated from the
     logged state then; N or 1 candidates) over their overlapping states. The quantities compared
     (acceleration, jerk, yaw rate, yaw acceleration) do not depend on the frame. Invalid (1) when
-    no previous plan is given."""
+    no previous plan is given. navsim: navsim main's two-frame extended comfort (overlap cut
+    before filtering, |a| magnitudes, yaw acceleration of order 2); momworld: all states
+    filtered, then shifted, signed accelerations."""
     n = ctx.num_candidates
     if previous is None:
         return MetricValue(np.ones(n), np.zeros(n, bool))
-    r = ctx.rollout
+    r, shift = ctx.states, int(round(PREVIOUS_PLAN_SECONDS / SIM_DT))
+    if ctx.convention is Convention.NAVSIM:
+        ok = navsim_extended_comfort_ok(NavsimStates.from_rollout(r),
+                                        NavsimStates.from_rollout(previous), shift, SIM_DT)
+        return MetricValue(np.broadcast_to(ok, (n,)).astype(float), _all_valid(n))
     now = comfort_profiles(r.poses[..., 2], r.speed, SIM_DT)
     before = comfort_profiles(previous.poses[..., 2], previous.speed, SIM_DT)
-    ok = consistency_ok(now, before, int(round(PREVIOUS_PLAN_SECONDS / SIM_DT)))
+    ok = consistency_ok(now, before, shift)
     return MetricValue(np.broadcast_to(ok, (n,)).astype(float), _all_valid(n))
 
 
