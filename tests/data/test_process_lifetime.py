@@ -83,3 +83,21 @@ def test_ctrl_c_stops_generate(tmp_path):
     assert proc.wait(timeout=GONE_SECONDS) == 130
     _assert_all_gone(proc, out)
     assert "interrupted" in (tmp_path / "log").read_text()
+
+
+@pytest.mark.slow
+def test_killed_targets_leaves_no_process_and_writes_nothing(tmp_path):
+    data = tmp_path / "world"
+    for args in (("generate", "--out", str(data), "--scenes", "2", "--seconds", "30",
+                  "--warmup", "2", "--networks", "1", "--workers", "2"),
+                 ("vocab", str(data), "--size", "32", "--out", str(data / "vocab.npy"))):
+        done = subprocess.run(momworld_cmd(*args), capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+    proc = start(momworld_cmd("targets", str(data), "--vocab", str(data / "vocab.npy"),
+                              "--workers", "2", "--shard-size", "2"), tmp_path / "log")
+    shards = lambda: list(data.glob("targets/*/**/*.npy"))  # noqa: E731
+    assert wait_for(lambda: len(shards()) >= 2 or proc.poll() is not None, 240)
+    assert proc.poll() is None, (tmp_path / "log").read_text()
+    os.kill(proc.pid, signal.SIGKILL)
+    assert proc.wait(timeout=10) == -signal.SIGKILL
+    _assert_all_gone(proc, data)

@@ -16,7 +16,7 @@ import json
 import multiprocessing
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +25,7 @@ import numpy as np
 from momworld.data.config import DataConfig
 from momworld.data.errors import DataError
 from momworld.data.integrity import restore_verified_state, verified_state
+from momworld.data.process_guard import worker_pool
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.data.schema import Scene
 from momworld.data.target_cache import (
@@ -177,8 +178,7 @@ def _run_shards(dataset, vocab: np.ndarray, scorer: Scorer, out: Path, spec: Cac
         return
     init = (dataset.folder, dataset.config, dataset.split, vocab, scorer, verified_state())
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx,
-                             initializer=_init_worker, initargs=init) as pool:
+    with worker_pool(min(workers, len(todo)), ctx, _init_worker, init) as pool:
         futures = [pool.submit(_compute_shard, out, spec, k) for k in todo]
         try:
             for fut in as_completed(futures):
