@@ -1,4 +1,5 @@
-"""PDM-Closed: 15 IDM proposals along the route centreline, the best by PDMS.
+"""PDM-Closed: 15 IDM proposals along the centreline of the ego's lane continued along the route
+(`centreline.py`), the best by PDMS.
 
 PROTOCOLS.md section 2: target speeds 0.2, 0.4, 0.6, 0.8, 1.0 x the speed limit, lateral offsets
 -1, 0, +1 m; IDM with maximum acceleration 1.5 m/s^2, comfortable deceleration 3.0 m/s^2 (also the
@@ -41,9 +42,10 @@ def _reach(scene: PDMScene) -> float:
 
 
 def _offset_path(scene: PDMScene, offset: float, spacing: float) -> tuple[np.ndarray, ...]:
-    """Path ahead of the ego's projection on the route, as far as the ego can reach within the
-    horizon: xy (P, 2), heading (P,), arc (P,)."""
-    line = scene.route_line
+    """Path ahead of the ego's projection on its centreline (the route from the lane the ego is
+    on, `PDMScene.closed_line`; the route centreline when the ego is on no route element), as
+    far as the ego can reach within the horizon: xy (P, 2), heading (P,), arc (P,)."""
+    line = scene.route_line if scene.closed_line is None else scene.closed_line
     s0 = line.project(shapely.Point(0.0, 0.0))
     end = min(line.length, s0 + _reach(scene))
     s = np.arange(s0, end + spacing, spacing).clip(max=end)
@@ -112,8 +114,9 @@ def _idm_rollout(scene: PDMScene, targets: np.ndarray, rear: np.ndarray,
 
 def idm_proposals(scene: PDMScene, cfg: IDMConfig = IDMConfig()) -> np.ndarray:
     """(15, H, 3) box-centre proposals at 10 Hz (the current pose excluded), offsets x speed
-    fractions (offset-major). The path is the route centreline (shifted by the lateral offset)
-    from the projection of the ego's box centre; the box centre follows it."""
+    fractions (offset-major). The path is the centreline of the lane the ego is on, continued
+    along the route (shifted by the lateral offset), from the projection of the ego's box
+    centre; the box centre follows it."""
     paths = [_offset_path(scene, offset, cfg.path_spacing) for offset in cfg.lateral_offsets]
     obstacles = [_obstacles(scene, xy, arc) for xy, _, arc in paths]
     fracs = len(cfg.speed_fractions)

@@ -21,6 +21,7 @@ import shapely
 
 from momworld.data.geometry import pose_to_local, to_local, vector_to_local, wrap_angle
 from momworld.data.route import route_path
+from momworld.metrics.pdm.centreline import ego_lane_line
 from momworld.data.schema import AgentIndex, EgoIndex, LightState, Scene
 
 __all__ = ["EgoStart", "PDMScene", "build_pdm_scene", "sample_ego", "SIM_DT", "valid_polygon"]
@@ -61,6 +62,8 @@ class PDMScene:
     past_keyframes: (4, 7) logged ego at t - 1.5, t - 1, t - 0.5 and t (NAVSIM's 2 Hz history):
     x, y, heading in the frame at t, velocity and acceleration (x, y) in each state's own frame;
     None if the log starts less than 1.5 s before t.
+    closed_line: PDM-Closed's centreline, the route from the lane the ego is on
+    (`centreline.py`), or None when the ego is on no route element (route_line is used then).
     """
 
     horizon_steps: int
@@ -85,6 +88,7 @@ class PDMScene:
     scene_id: str = ""
     cache: dict = field(default_factory=dict, repr=False)
     past_keyframes: np.ndarray | None = None
+    closed_line: object = None
 
     @property
     def num_agents(self) -> int:
@@ -248,6 +252,7 @@ def build_pdm_scene(scene: Scene, t: int, horizon: float = 4.0) -> PDMScene:
         past_states=_past(scene, t, origin), human_plan=_human(scene, t, times, origin),
         previous_start=_previous(scene, t), scene_id=scene.metadata.scene_id,
         past_keyframes=_past_keyframes(scene, t, origin),
+        closed_line=ego_lane_line(scene, t, origin),
     )
 
 
