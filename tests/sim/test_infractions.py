@@ -180,3 +180,14 @@ def test_events_are_deterministic_and_serialisable():
     first, second = detect_infractions(log), detect_infractions(log)
     assert first == second
     assert all(isinstance(e.to_dict()["kind"], str) for e in first)
+
+
+def test_standing_still_with_position_noise_is_not_wrong_way():
+    from momworld.sim.scores import score_drive
+
+    xy = constant_speed(0.0, 20.0, x0=50.0)
+    xy[:, 0] += 0.004 * np.sin(np.arange(len(xy)))  # jitter of a parked car: ~0.04 m/s
+    log = drive_log(np.r_[constant_speed(10.0, 5.0), xy], route_length=50.0)
+    assert wrong_way_events(log, cfg=InfractionConfig(wrong_way_distance=0.0)) == []
+    s = score_drive(log)
+    assert s.off_route == 0.0 and s.driving_score == pytest.approx(100.0)

@@ -14,8 +14,8 @@ Each check is a pure function of a `DriveLog` (and its prepared `DriveGeometry`)
   (nuPlan's drivable-area compliance), one event per excursion.
 - Red light: the ego's front (less `red_light_margin`) enters a connector whose light is red
   at that step, coming from that connector's incoming lane or along the route.
-- Wrong way: the centre lies only in lanes whose direction opposes the ego's motion, for more
-  than `wrong_way_distance` metres in one excursion.
+- Wrong way: the centre lies only in lanes whose direction opposes the ego's motion (at
+  `wrong_way_speed` or faster), for more than `wrong_way_distance` metres in one excursion.
 - Off route: the centre on no route element (`DriveLog.ego_element == -1`) for at least
   `off_route_seconds`.
 - Blocked: less than `blocked_distance` of route progress within `blocked_seconds`.
@@ -87,6 +87,7 @@ class InfractionConfig:
     off_road_tolerance: float = 0.3    # m outside the drivable area tolerated (nuPlan)
     red_light_margin: float = 0.3      # m the front may pass the stop line on red
     wrong_way_distance: float = 2.0    # m driven against the lane before it counts (nuPlan)
+    wrong_way_speed: float = 0.5       # m/s: slower motion is position noise, not driving
     off_route_seconds: float = 1.0
     blocked_seconds: float = 60.0
     blocked_distance: float = 0.5      # m of progress within the window that still count
@@ -222,11 +223,10 @@ def red_light_events(log: DriveLog, geo: DriveGeometry | None = None,
 def wrong_way_events(log: DriveLog, geo: DriveGeometry | None = None,
                      cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
     geo = geo or drive_geometry(log.scene)
-    along = geo.best_along()  # (S,)
-    against = np.nan_to_num(-along, nan=0.0) > 0.0
+    back = geo.backward_speed(cfg.wrong_way_speed)  # (S,)
     events = []
-    for s, e in _runs(against):
-        dist = float(-along[s:e].sum() * log.scene.dt)
+    for s, e in _runs(back > 0.0):
+        dist = float(back[s:e].sum() * log.scene.dt)
         if dist > cfg.wrong_way_distance:
             events.append(_event(log, EventKind.WRONG_WAY, s, detail=f"{dist:.1f} m against"))
     return events

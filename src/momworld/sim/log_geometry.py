@@ -87,6 +87,13 @@ class DriveGeometry:
             out[steps] = np.fmax(out[steps], along)
         return out
 
+    def backward_speed(self, min_speed: float = 0.5) -> np.ndarray:
+        """(S,) m/s driven against the direction of every element holding the centre; 0 where
+        an element is driven along, where none holds the centre, and below `min_speed` (a
+        standing car's position noise is no wrong-way driving)."""
+        back = np.clip(np.nan_to_num(-self.best_along(), nan=0.0), 0.0, None)
+        return np.where(self.speed >= min_speed, back, 0.0)
+
     def drivable_buffered(self, tolerance: float) -> shapely.Geometry:
         key = ("drivable", tolerance)
         if key not in self.cache:

@@ -106,8 +106,7 @@ def route_record(log: DriveLog, events: Sequence[Event], geo: DriveGeometry,
                  tags: Sequence[str] = (), cfg: InfractionConfig = InfractionConfig()
                  ) -> RouteRecord:
     """The Bench2Drive record of one drive (see the module docstring)."""
-    against = np.nan_to_num(-geo.best_along(), nan=0.0)
-    wrong_way_m = float(np.clip(against, 0.0, None).sum() * log.scene.dt)
+    wrong_way_m = float(geo.backward_speed(cfg.wrong_way_speed).sum() * log.scene.dt)
     off = off_route_distance(log, geo, cfg) + wrong_way_m
     ego_speed, traffic_speed = _efficiency_checkpoints(log, geo)
     seg = max(int(round(COMFORT_SEGMENT_SECONDS / log.scene.dt)), 1)
@@ -146,10 +145,11 @@ class NuPlanScore:
         return 100.0 * self.multiplier * weighted / sum(w.values())
 
 
-def driving_direction_score(geo: DriveGeometry, dt: float, horizon: float = 1.0) -> float:
+def driving_direction_score(geo: DriveGeometry, dt: float, horizon: float = 1.0,
+                            min_speed: float = InfractionConfig().wrong_way_speed) -> float:
     """1 / 0.5 / 0 for at most 2 / 6 / more metres driven backwards along the lanes in any
     `horizon`-second window."""
-    back = np.clip(np.nan_to_num(-geo.best_along(), nan=0.0), 0.0, None) * dt  # (S,) m
+    back = geo.backward_speed(min_speed) * dt  # (S,) m
     n = max(int(round(horizon / dt)), 1)
     window = np.convolve(back, np.ones(n + 1), "full")[:len(back)] if len(back) else back
     worst = float(window.max()) if len(window) else 0.0

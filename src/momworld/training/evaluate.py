@@ -73,14 +73,16 @@ class EvalResult:
         raise KeyError(name)
 
 
-def _plan_all(planner: Planner, batches: list, workers: int = 1) -> tuple[np.ndarray, float]:
+def _plan_all(planner: Planner, batches: list, workers: int = 1,
+              progress: Callable[[int], None] | None = None) -> tuple[np.ndarray, float]:
     """Plans (S, T, 3) in dataset order and planning frames per second. A planner that plans
-    from the raw scene (`plan_sample(i)`) runs in worker processes; FPS is then per process."""
+    from the raw scene (`plan_sample(i)`) runs in worker processes; FPS is then per process.
+    `progress(samples planned)` is called as they are done."""
     if hasattr(planner, "plan_sample"):
         indices = list(range(sum(b.batch_size for b in batches)))
         start = time.perf_counter()
         done = _pool_map(_plan_chunk, [(planner, c) for c in _chunks(indices, workers)],
-                         workers, None)
+                         workers, progress)
         seconds = (time.perf_counter() - start) * max(1, min(workers, len(indices)))
         plans = np.stack([p for _, p in sorted(done, key=lambda r: r[0])])
         return plans, len(plans) / max(seconds, 1e-9)
@@ -89,6 +91,8 @@ def _plan_all(planner: Planner, batches: list, workers: int = 1) -> tuple[np.nda
         start = time.perf_counter()
         plans.append(planner.plan(batch))
         seconds += time.perf_counter() - start
+        if progress:
+            progress(sum(len(p) for p in plans))
     out = np.concatenate(plans)
     return out, len(out) / max(seconds, 1e-9)
 
@@ -189,9 +193,9 @@ def evaluate_planners(planners: Sequence[Planner], dataset, *, batch_size: int =
     targets = _targets(batches)
     notes, plans, fps = [], {}, {}
     for planner in planners:
-        plans[planner.name], fps[planner.name] = _plan_all(planner, batches, workers)
-        if progress:
-            progress(f"planned: {planner.name}", 0, 0)
+        cb = (lambda i, name=planner.name: progress(f"planning: {name}", i, len(dataset))) \
+            if progress else None
+        plans[planner.name], fps[planner.name] = _plan_all(planner, batches, workers, cb)
     scores = {}
     if pdm and cfg.horizon + 1e-9 >= PDM_HORIZON:
         cb = (lambda i: progress("PDM scoring", i, len(dataset))) if progress else None
