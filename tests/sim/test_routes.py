@@ -144,3 +144,25 @@ def test_tags_follow_the_connections(grid_net):
             if others:
                 changed = route_tags(net, (edge.getID(), to_edge.getID()), others[0])
                 assert "lane_change" in changed
+
+
+@pytest.mark.slow
+def test_rebuilding_the_default_set_reproduces_the_frozen_routes(tmp_path, default_set):
+    from momworld.sim.route_gen import build_default_route_set
+
+    rebuilt = build_default_route_set(tmp_path)
+    assert rebuilt.routes == default_set.routes
+    assert load_route_set(tmp_path / f"{DEFAULT_ROUTE_SET}.json").routes == default_set.routes
+
+
+def test_regenerating_routes_on_a_frozen_network_matches_the_set(default_set):
+    """The fast part of the rebuild: routes drawn again on a stored network are the stored ones
+    (the slow test above also rebuilds the networks with netgenerate)."""
+    from momworld.sim.route_gen import DEFAULT_ROUTES_PER_NETWORK
+
+    networks = list(dict.fromkeys(r.network for r in default_set))
+    k = 2
+    stored = [r for r in default_set if r.network == networks[k]]
+    again = make_routes(default_set.folder / networks[k], DEFAULT_ROUTES_PER_NETWORK,
+                        seed=HELD_OUT_SEED + k, network=networks[k])
+    assert [replace(r, route_id=s.route_id) for r, s in zip(again, stored)] == stored
