@@ -283,3 +283,28 @@ def test_random_cases_agree_with_a_reference_of_the_peers_loop():
         assert res.tpc_at(t, "legacy") == pytest.approx(run["Consist"], abs=EXACT)
     avg = np.mean([peer["L2"][: 2 * h].mean() for h in (1, 2, 3)])
     assert res.summary()["l2_stp3_avg_evaluator"] == pytest.approx(avg, abs=EXACT)
+
+
+# --- tables: every column names its conventions, the peer-exact table comes first ----------
+
+def test_comparison_tables_name_every_column_and_default_to_the_peer_rate():
+    from momworld.metrics import OPEN_LOOP_CONVENTIONS, comparison_markdown
+
+    res = _denominator_case()
+    text = comparison_markdown([("A", res, "1.0 (CPU)")])
+    names = {c.name for c in OPEN_LOOP_CONVENTIONS}
+    tables = [block for block in text.split("\n\n") if block.startswith("| Method")]
+    assert len(tables) == 4
+    for block in tables:
+        for cell in block.splitlines()[0].strip("| ").split(" | ")[1:]:
+            if cell == "FPS (device)":
+                continue
+            tags = cell[cell.index("(") + 1: cell.rindex(")")].split(", ")
+            assert tags and set(tags) <= names, cell
+    first = text.split("\n\n")[0]
+    assert "stp3, sparsedrive rate (peer-exact" in first
+    header, _, row = tables[0].splitlines()
+    cells = dict(zip(header.strip("| ").split(" | "), row.strip("| ").split(" | ")))
+    assert float(cells["Col 1s (stp3, sparsedrive)"]) == pytest.approx(37.5, abs=0.005)
+    assert float(cells["Col Avg 1 s (evaluator, stp3, sparsedrive)"]) == pytest.approx(37.5,
+                                                                                     abs=0.005)

@@ -193,9 +193,10 @@ def comparison_markdown(methods: Sequence[tuple[str, OpenLoopResult, str]],
             return (_series(r, "L2", lambda h: r.l2_at(h, c), c)
                     + _series(r, "Col", lambda h: r.collision_at(h, c, "sparsedrive"),
                               f"{c}, sparsedrive"))
-        parts.append(_table(methods, peer, _caption(f"L2 (m) and collision rate (%): {conv}, "
-                                                    "sparsedrive rate", (conv, "sparsedrive")),
-                            fps_header))
+        title = (f"L2 (m) and collision rate (%): {conv}, sparsedrive rate"
+                 + (" (peer-exact: the convention of the published SparseDrive / MomAD numbers)"
+                    if conv == "stp3" else ""))
+        parts.append(_table(methods, peer, _caption(title, (conv, "sparsedrive")), fps_header))
 
     def own(r):
         return (_series(r, "Col", lambda h: r.collision_at(h, "stp3", "momworld"),
