@@ -24,10 +24,9 @@ def demo_command(
     Generate a small SUMO world, build the vocabulary and target cache, train MomWorld and
     the base planner, evaluate them with constant velocity and PDM-Closed on unseen networks,
     and write OUT/report.md with tables and figures. Rerunning resumes finished steps."""
-    from rich.console import Console
-
     from momworld.cli.main import UsageError
     from momworld.cli.paths import check_output_dir
+    from momworld.cli.progress import StageProgress, cli_console
     from momworld.data.sumo.generate import GenerateError
     from momworld.training.demo import BUDGETS, run_demo
     from momworld.training.run import TrainError
@@ -36,10 +35,11 @@ def demo_command(
     if name not in BUDGETS:
         raise UsageError(f"--budget: unknown budget {name!r}; choose one of {', '.join(BUDGETS)}")
     check_output_dir(out)
-    console = Console()
+    console = cli_console()
     console.print(f"[bold]momworld demo[/] (budget {name}) -> {out}")
     try:
-        report = run_demo(out, name, workers=workers, seed=seed, console=console)
+        report = run_demo(out, name, workers=workers, seed=seed, console=console,
+                          progress=StageProgress(console))
     except (GenerateError, TrainError) as exc:
         raise UsageError(str(exc)) from None
     console.print(f"[green]done:[/] {report}")

@@ -38,13 +38,12 @@ def eval_command(
     Open-loop L2 / collision (stp3 and uniad), TPC (aligned and legacy), PDMS and EPDMS with
     their sub-metrics and a turning subset, for MomWorld, the base planner, constant velocity
     and PDM-Closed, all on the same samples."""
-    from rich.console import Console
-
     from momworld.cli.main import UsageError
     from momworld.cli.paths import check_output_dir
+    from momworld.cli.progress import StageProgress, cli_console
 
     check_output_dir(out)  # before the evaluation, not after it
-    console = Console()
+    console = cli_console()
     try:
         if ablations:
             from momworld.training.ablations import run_ablations
@@ -57,8 +56,9 @@ def eval_command(
                 raise UsageError("give --checkpoint RUN (or --ablations)")
             from momworld.training.eval_run import evaluate_checkpoint
 
-            md = evaluate_checkpoint(data, checkpoint, base, out, split, batch_size, pdm,
-                                     console)
+            with StageProgress(console).stage("evaluation", "") as update:
+                md = evaluate_checkpoint(data, checkpoint, base, out, split, batch_size, pdm,
+                                         console, lambda label, i, n: update(i, n, label))
     except (ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from None
     console.print(md)

@@ -5,11 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
 from momworld.cli.main import UsageError
 from momworld.cli.paths import check_finite, check_output_dir, removed_if_refused
+from momworld.cli.progress import StageProgress, cli_console
 
 __all__ = ["register"]
 
@@ -94,22 +92,21 @@ def generate_command(
     except GenerateError as exc:
         raise UsageError(str(exc)) from None
     _check_same_arguments(config, hashes)
-    console = Console(stderr=True)
-    columns = (TextColumn("generating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-               TextColumn("{task.fields[frames]} frames"))
+    console = cli_console(stderr=True)
     with removed_if_refused(out) as state, \
-            Progress(*columns, console=console, transient=True) as progress:
-        bar = progress.add_task("scenes", total=None, frames=0)
-        frames = [0]
+            StageProgress(console).stage("generating", "scenes") as update:
+        done, frames = [0, 0], [0]
 
         def on_scene(result) -> None:
             if result.entry is not None:
                 frames[0] += result.entry.frames
-            progress.update(bar, advance=1, frames=frames[0])
+            done[0] += 1
+            update(done[0], done[1], f"{frames[0]} frames")
 
         def on_plan(count: int) -> None:
             state["started"] = True  # from here on, finished scenes are kept on failure
-            progress.update(bar, total=count)
+            done[1] = count
+            update(0, count)
 
         try:
             summary = generate(config, on_scene=on_scene, on_plan=on_plan)

@@ -32,6 +32,7 @@ COMMAND_MODULES = [
     "momworld.cli.targets",
     "momworld.cli.train",
     "momworld.cli.evaluate",
+    "momworld.cli.drive",
     "momworld.cli.bench",
 ]
 

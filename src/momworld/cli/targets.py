@@ -5,9 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from momworld.cli.progress import StageProgress, cli_console
 from momworld.cli.vocab import UsageError, open_dataset
 
 __all__ = ["parse_shard", "register"]
@@ -48,18 +47,11 @@ def targets_command(
         table = load_vocabulary(vocab, dataset.config.num_waypoints)
     except VocabError as exc:
         raise UsageError(str(exc)) from exc
-    console = Console(stderr=True)
-    columns = (TextColumn("targets"), BarColumn(), MofNCompleteColumn(), TextColumn("samples"),
-               TimeRemainingColumn())
-    with Progress(*columns, console=console, transient=False) as bar:
-        task = bar.add_task("targets", total=None)
-
-        def progress(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
+    console = cli_console(stderr=True)
+    with StageProgress(console).stage("targets") as update:
         try:
             report = build_target_cache(dataset, table, workers=workers, shard=part,
-                                        shard_size=shard_size, progress=progress)
+                                        shard_size=shard_size, progress=update)
         except TargetCacheError as exc:
             raise UsageError(str(exc)) from exc
     console.print(report.summary())

@@ -33,25 +33,30 @@ def train_command(
     CPU); checkpoints in OUT/checkpoints (`last` every train.checkpoint_every_steps steps and at
     each epoch end, `best` by validation loss); losses per term in OUT/csv and
     OUT/tensorboard."""
-    from rich.console import Console
+    from contextlib import nullcontext
 
     from momworld.cli.main import UsageError
     from momworld.cli.paths import check_output_dir
+    from momworld.cli.progress import StageProgress, cli_console, step_progress
     from momworld.training.run import TrainError, TrainRequest, train
 
     check_output_dir(out)
-
-    request = TrainRequest(data=data, out=out, preset=preset, vocab=vocab,
-                           overrides=tuple(overrides), epochs=epochs, max_steps=max_steps,
-                           devices=devices, num_nodes=num_nodes, accelerator=accelerator,
-                           resume=resume, progress=progress)
-    try:
-        result = train(request)
-    except TrainError as exc:
-        raise UsageError(str(exc)) from None
+    console = cli_console()
+    # a terminal gets Lightning's rich bar; a log file a status line every 30 s
+    lines = progress and not console.is_terminal
+    stage = StageProgress(console).stage("training", "steps") if lines else nullcontext()
+    with stage as update:
+        request = TrainRequest(data=data, out=out, preset=preset, vocab=vocab,
+                               overrides=tuple(overrides), epochs=epochs, max_steps=max_steps,
+                               devices=devices, num_nodes=num_nodes, accelerator=accelerator,
+                               resume=resume, progress=progress and not lines,
+                               callbacks=(step_progress(update),) if lines else ())
+        try:
+            result = train(request)
+        except TrainError as exc:
+            raise UsageError(str(exc)) from None
     if result.rank_zero:
-        Console().print(result.summary_line())
-
+        console.print(result.summary_line())
 
 def register(app: typer.Typer) -> None:
     app.command("train")(train_command)

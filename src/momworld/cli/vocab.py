@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import typer
-from rich.console import Console
 
 from momworld.data.config import DataConfig
 
@@ -52,7 +51,8 @@ def open_dataset(data: Path, preset: str | None, split: str = "train"):
 
 def vocab_command(
     data: Path = typer.Argument(..., help="data folder made by `momworld generate`"),
-    size: int = typer.Option(..., "--size", help="vocabulary entries N (8192 or 16384 in the paper)"),
+    size: int = typer.Option(..., "--size",
+                             help="vocabulary entries N (8192 or 16384 in the paper)"),
     out: Path = typer.Option(..., "--out", help="output .npy file, (N, T, 3) float32"),
     preset: str = typer.Option(None, "--preset", help="config preset for the waypoints"),
     seed: int = typer.Option(0, "--seed", help="k-means seed"),
@@ -62,11 +62,12 @@ def vocab_command(
     from momworld.data.vocab import VocabError, ego_futures, fit_vocabulary, save_vocabulary
 
     from momworld.cli.paths import check_output_file
+    from momworld.cli.progress import cli_console
 
     if size < 1:
         raise UsageError(f"--size {size}: a vocabulary needs at least 1 entry")
     check_output_file(out)  # before k-means, not after it
-    console = Console(stderr=True)
+    console = cli_console(stderr=True)
     start = time.perf_counter()
     dataset = open_dataset(data, preset, "train")
     futures = ego_futures(dataset)

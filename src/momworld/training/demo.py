@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -63,12 +64,34 @@ def base_planner_overrides() -> tuple[str, ...]:
 
 
 class _Log:
-    def __init__(self, console) -> None:
-        self.console, self.start = console, time.perf_counter()
+    """Timed log lines, and the stages' progress through `progress` (an object with
+    `stage(label, unit)` -> context of `update(done, total, note="")` and
+    `lightning_callback(update)`, e.g. `momworld.cli.progress.StageProgress`; None: silent)."""
+
+    def __init__(self, console, progress=None) -> None:
+        self.console, self.start, self.stages = console, time.perf_counter(), progress
+        self.update = None  # the current stage's
 
     def __call__(self, msg: str) -> None:
         if self.console is not None:
             self.console.print(f"[dim]{time.perf_counter() - self.start:7.1f}s[/] {msg}")
+
+    @contextmanager
+    def stage(self, label: str, unit: str = "samples"):
+        if self.stages is None:
+            yield None
+            return
+        with self.stages.stage(label, unit) as update:
+            self.update = update
+            try:
+                yield update
+            finally:
+                self.update = None
+
+    def progress(self, label: str, done: int, total: int) -> None:
+        """The evaluator's `progress(label, done, total)`, shown in the current stage."""
+        if self.update is not None:
+            self.update(done, total, label)
 
 
 def _world(out: Path, budget: DemoBudget, seed: int, workers: int, log: _Log) -> Path:
@@ -96,29 +119,34 @@ def _vocabulary(data: Path, config, size: int, log: _Log) -> Path:
 def _targets(data: Path, config, vocab_path: Path, workers: int, log: _Log) -> None:
     vocab = load_vocabulary(vocab_path, config.data.num_waypoints)
     train_set = MomWorldDataset(data, config.data, "train")
-    report = build_target_cache(train_set, vocab, workers=workers)
-    log(f"targets: {report.summary()}")
+    with log.stage("targets") as update:
+        report = build_target_cache(train_set, vocab, workers=workers, progress=update)
+    log(report.summary())
 
 
 def _train(data: Path, run: Path, vocab: Path, overrides: tuple[str, ...], budget: DemoBudget,
            log: _Log, label: str):
-    request = TrainRequest(data=data, out=run, preset=PRESET, vocab=vocab, overrides=overrides,
-                           max_steps=budget.max_steps, accelerator="auto",
-                           resume=(run / "checkpoints" / "last.ckpt").is_file(), progress=False)
-    result = train(request)
+    with log.stage(f"training {label}", "steps") as update:
+        callbacks = () if update is None else (log.stages.lightning_callback(update),)
+        request = TrainRequest(data=data, out=run, preset=PRESET, vocab=vocab,
+                               overrides=overrides, max_steps=budget.max_steps,
+                               accelerator="auto", progress=False, callbacks=callbacks,
+                               resume=(run / "checkpoints" / "last.ckpt").is_file(), quiet=True)
+        result = train(request)
     log(f"{label}: {result.summary_line()}")
     return result
 
 
 def run_demo(out: Path, budget: str = "default", workers: int = 2, seed: int = 0,
-             console=None) -> Path:
-    """Run the demo into `out`; returns the path of report.md."""
+             console=None, progress=None) -> Path:
+    """Run the demo into `out`; returns the path of report.md. `progress` shows the long
+    stages (targets, training, evaluation); see `_Log`."""
     from momworld.training.demo_report import write_report
 
     if budget not in BUDGETS:
         raise ValueError(f"unknown budget {budget!r}; choose one of {', '.join(BUDGETS)}")
     b = BUDGETS[budget]
-    log = _Log(console)
+    log = _Log(console, progress)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
@@ -134,7 +162,8 @@ def run_demo(out: Path, budget: str = "default", workers: int = 2, seed: int = 0
         "Base planner": _train(data, runs["Base planner"], vocab_path,
                                (*common, *base_planner_overrides()), b, log, "base planner"),
     }
-    report = write_report(out, data, runs, results, vocab_path, b, log)
+    with log.stage("evaluation", ""):
+        report = write_report(out, data, runs, results, vocab_path, b, log)
     meta = {"budget": asdict(b), "seed": seed, "preset": PRESET, "overrides": list(common),
             "seconds": time.perf_counter() - log.start}
     atomic_write_bytes(out / "demo.json", (json.dumps(meta, indent=1) + "\n").encode())

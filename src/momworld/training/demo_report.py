@@ -122,7 +122,8 @@ def write_report(out: Path, data: Path, runs: dict[str, Path], train_results: di
                 ModelPlanner("MomWorld base plan (tau0, no MoFlow)", models["MomWorld"], "base"),
                 ModelPlanner("Base planner", models["Base planner"], "refined"),
                 ConstantVelocityPlanner(config.data), PDMClosedPlanner(val, config.data)]
-    result = evaluate_planners(planners, val, batch_size=16)
+    result = evaluate_planners(planners, val, batch_size=16,
+                               progress=getattr(log, "progress", None))
     log(f"evaluated {len(planners)} planners on {result.num_samples} validation samples")
     figs = _figures(out, val, models, result, runs, vocab)
     body = eval_markdown(result, "Results on the validation networks")

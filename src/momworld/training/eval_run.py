@@ -18,8 +18,9 @@ __all__ = ["evaluate_checkpoint", "load_weights"]
 
 def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Path,
                         split: str = "val", batch_size: int = 16, pdm: bool = True,
-                        console=None) -> str:
-    """Evaluate; writes OUT/results.json and OUT/results.md; returns the Markdown."""
+                        console=None, progress=None) -> str:
+    """Evaluate; writes OUT/results.json and OUT/results.md; returns the Markdown.
+    `progress(label, done, total)` as in `evaluate_planners`."""
     read_manifest(data)  # a bad data folder is named before any checkpoint is read
     model = load_weights(checkpoint)
     config = model.config
@@ -35,7 +36,8 @@ def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Pa
     planners += [ConstantVelocityPlanner(config.data), PDMClosedPlanner(dataset, config.data)]
     if console is not None:
         console.print(f"evaluating {len(planners)} planners on {len(dataset)} {split} samples")
-    result = evaluate_planners(planners, dataset, batch_size=batch_size, pdm=pdm)
+    result = evaluate_planners(planners, dataset, batch_size=batch_size, pdm=pdm,
+                               progress=progress)
     md = eval_markdown(result, f"Evaluation of {checkpoint}")
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "results.md", md.encode())

@@ -13,7 +13,10 @@ changes the numbers, so it is not the default).
 from __future__ import annotations
 
 import json
+import logging
 import os
+import warnings
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +28,7 @@ import torch
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.training.checkpoint import AtomicCheckpointIO, RngState, RunCheckpoints
 from momworld.training.datamodule import MomWorldDataModule
+from momworld.training.metrics_log import EpochMeans, ResumeLog, RunCSVLogger
 from momworld.training.module import MomWorldModule
 from momworld.training.replicas import ReplicaDigest, Throughput
 from momworld.training.run_folder import RunFolderError, RunRecord, VocabRef, \
@@ -53,7 +57,9 @@ class TrainRequest:
     num_nodes: int = 1
     accelerator: str = "auto"  # "cpu" | "gpu" | "auto"
     resume: bool = False
-    progress: bool = True
+    progress: bool = True  # Lightning's rich progress bar
+    callbacks: tuple = ()  # more Lightning callbacks (e.g. a progress reporter of the caller)
+    quiet: bool = False  # no Lightning banner, tips or model summary
 
 
 @dataclass
@@ -135,7 +141,7 @@ def _load_vocab(request: TrainRequest, config) -> tuple[Path, np.ndarray]:
 def _trainer(request: TrainRequest, config, accelerator: str, callbacks: list,
              datamodule: MomWorldDataModule) -> L.Trainer:
     from lightning.pytorch.callbacks import RichProgressBar
-    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+    from lightning.pytorch.loggers import TensorBoardLogger
     from lightning.pytorch.strategies import DDPStrategy
 
     world = request.devices * request.num_nodes
@@ -145,6 +151,7 @@ def _trainer(request: TrainRequest, config, accelerator: str, callbacks: list,
     if world > 1:
         strategy = DDPStrategy(process_group_backend="gloo" if accelerator == "cpu" else "nccl",
                                find_unused_parameters=True)
+    callbacks = [*callbacks, *request.callbacks]
     if request.progress:
         callbacks = [*callbacks, RichProgressBar()]
     out = Path(request.out)
@@ -153,10 +160,12 @@ def _trainer(request: TrainRequest, config, accelerator: str, callbacks: list,
         accelerator=accelerator, devices=request.devices, num_nodes=request.num_nodes,
         strategy=strategy, precision=resolve_precision(config.train.precision, accelerator),
         max_epochs=config.train.epochs, max_steps=request.max_steps or -1,
-        gradient_clip_val=config.train.grad_clip, callbacks=callbacks,
-        logger=[CSVLogger(out, name="csv"), TensorBoardLogger(out, name="tensorboard")],
+        gradient_clip_val=config.train.grad_clip,
+        callbacks=[EpochMeans(), ResumeLog(), *callbacks],  # EpochMeans before checkpoints
+        logger=[RunCSVLogger(out), TensorBoardLogger(out, name="tensorboard", version=0)],
         plugins=[AtomicCheckpointIO()], enable_checkpointing=False,
-        enable_progress_bar=request.progress, use_distributed_sampler=False,
+        enable_progress_bar=request.progress, enable_model_summary=not request.quiet,
+        use_distributed_sampler=False,
         limit_val_batches=None if datamodule.has_val else 0, num_sanity_val_steps=0,
         log_every_n_steps=max(1, min(50, steps_per_epoch)), deterministic=accelerator == "cpu", default_root_dir=out)
 
@@ -216,6 +225,22 @@ def _prepare(request: TrainRequest) -> _Prepared:
     return _Prepared(config, record, vocab, datamodule, resume_from)
 
 
+@contextmanager
+def _lightning_info(shown: bool):
+    """Lightning's info lines (accelerator banner, tips, stop reason) and its deprecation
+    notices about torch's pytree on or off."""
+    logger = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+    level = logger.level
+    with warnings.catch_warnings():
+        if not shown:
+            logger.setLevel(logging.WARNING)
+            warnings.filterwarnings("ignore", message=".*LeafSpec.*is deprecated")
+        try:
+            yield
+        finally:
+            logger.setLevel(level)
+
+
 def train(request: TrainRequest) -> TrainResult:
     """Train (or continue, with `resume`) one run; raises TrainError for a user's mistake."""
     from momworld.model.planner import MomWorld
@@ -229,14 +254,15 @@ def train(request: TrainRequest) -> TrainResult:
             "vocab": asdict(prep.record.vocab)}
     checkpoints = RunCheckpoints(out / "checkpoints", config.train.checkpoint_every_steps, meta)
     digest, throughput = ReplicaDigest(), Throughput()
-    trainer = _trainer(request, config, accelerator,
-                       [checkpoints, RngState(), digest, throughput], prep.datamodule)
     module = MomWorldModule(model, config.train)
-    trainer.fit(module, datamodule=prep.datamodule, ckpt_path=prep.resume_from,
-                weights_only=True)
-    if prep.datamodule.has_val and checkpoints.validated_step != trainer.global_step \
-            and throughput.samples > 0:  # stopped between validations: score the final weights
-        trainer.validate(module, datamodule=prep.datamodule, verbose=False)
+    with _lightning_info(not request.quiet):
+        trainer = _trainer(request, config, accelerator,
+                           [checkpoints, RngState(), digest, throughput], prep.datamodule)
+        trainer.fit(module, datamodule=prep.datamodule, ckpt_path=prep.resume_from,
+                    weights_only=True)
+        if prep.datamodule.has_val and checkpoints.validated_step != trainer.global_step \
+                and throughput.samples > 0:  # stopped between validations: score the final
+            trainer.validate(module, datamodule=prep.datamodule, verbose=False)  # weights
     per_epoch = max(1, int(trainer.num_training_batches))
     result = TrainResult(out, int(trainer.global_step), trainer.global_step / per_epoch,
                          throughput.samples * trainer.world_size, throughput.seconds,

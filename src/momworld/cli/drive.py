@@ -1,0 +1,155 @@
+"""`momworld drive`: closed-loop driving in SUMO (see `momworld.sim.runner`), and
+`momworld viz drive DIR --route K`: the clip of one driven route."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from momworld.cli.main import UsageError
+
+__all__ = ["register"]
+
+DEFAULT_ROUTES = 48
+
+
+def _route_source(sources: list[str], count: int, seed: int):
+    """(route set name, [(route, network file)]) of the positional arguments: nothing (the
+    frozen default set), route-set names or JSON files, or `.net.xml` files (routes made on
+    each with `make_routes`). Raises UsageError for a bad file or route."""
+    from momworld.sim.route_gen import make_routes
+    from momworld.sim.routes import (DEFAULT_ROUTE_SET, RouteError, load_route_set,
+                                     validate_route_set)
+
+    pairs, names = [], []
+    try:
+        for source in sources or [DEFAULT_ROUTE_SET]:
+            if source.endswith((".net.xml", ".net.xml.gz")):
+                path = Path(source)
+                if not path.is_file():
+                    raise UsageError(f"{source}: no such network file")
+                routes = make_routes(path, count, seed)
+                pairs += [(r, path.resolve()) for r in routes]
+                names.append(path.name)
+                continue
+            route_set = load_route_set(source).first(count)
+            validate_route_set(route_set)
+            pairs += [(r, route_set.network_path(r)) for r in route_set.routes]
+            names.append(route_set.name)
+    except RouteError as exc:
+        raise UsageError(str(exc)) from None
+    if not pairs:
+        raise UsageError(f"{', '.join(sources) or DEFAULT_ROUTE_SET}: no routes to drive")
+    return "+".join(names), pairs
+
+
+def _planner_spec(planner: str, checkpoint: Path | None, rate: float):
+    """The checked planner spec and its planning rate in Hz (the run's table states it)."""
+    from momworld.model import CheckpointError
+    from momworld.sim.planners import PLANNERS, PlannerSpec, load_streaming
+
+    if planner not in PLANNERS:
+        raise UsageError(f"--planner {planner}: unknown; choose one of {', '.join(PLANNERS)}")
+    if rate < 0 or rate > 10:
+        raise UsageError(f"--rate {rate}: the planning rate must be in (0, 10] Hz (0: the "
+                         "preset's)")
+    if rate > 0 and abs(10.0 / rate - round(10.0 / rate)) > 1e-6:
+        raise UsageError(f"--rate {rate}: must divide the simulator's 10 Hz (10, 5, 2, 1 ...)")
+    if planner in ("momworld", "base"):
+        if checkpoint is None:
+            raise UsageError(f"--planner {planner} needs --checkpoint RUN (a trained run "
+                             "folder or .safetensors file)")
+        try:
+            streaming = load_streaming(checkpoint)
+        except (CheckpointError, ValueError, OSError) as exc:
+            raise UsageError(f"--checkpoint {checkpoint}: {exc}") from None
+        hz = rate or 1.0 / streaming.model.config.data.history_interval
+        return PlannerSpec(planner, str(Path(checkpoint).resolve()), rate), hz
+    if checkpoint is not None:
+        raise UsageError(f"--checkpoint is for the momworld and base planners, not {planner}")
+    if planner == "expert":
+        return PlannerSpec(planner), 10.0
+    return PlannerSpec(planner, "", rate), rate or 2.0
+
+
+def drive_command(
+    sources: list[str] = typer.Argument(None, metavar="[ROUTES_OR_NETS]...",
+                                        help="Route-set names or JSON files, or SUMO .net.xml "
+                                             "files (routes are made on each); default: the "
+                                             "frozen set sumo-routes-v1."),
+    planner: str = typer.Option(..., "--planner", help="momworld, base, pdm-closed, "
+                                                       "constant-velocity or expert."),
+    checkpoint: Path = typer.Option(None, "--checkpoint", help="Run folder (momworld, base)."),
+    routes: int = typer.Option(DEFAULT_ROUTES, "--routes", help="Drive the first R routes "
+                                                                "(per network for .net.xml)."),
+    traffic: str = typer.Option("reactive", "--traffic", help="reactive or replay."),
+    workers: int = typer.Option(2, "--workers", help="Parallel worker processes."),
+    seed: int = typer.Option(0, "--seed", help="Run seed (traffic of every route)."),
+    out: Path = typer.Option(Path("runs/drive"), "--out", help="Output folder (resumable)."),
+    rate: float = typer.Option(0.0, "--rate", help="Planning rate in Hz (0: the preset's)."),
+    clips: int = typer.Option(2, "--clips", help="Clips of the worst routes."),
+) -> None:
+    """Let a planner drive routes in SUMO against traffic; scores, tables and clips."""
+    from momworld.cli.paths import check_output_dir
+    from momworld.cli.progress import cli_console
+    from momworld.sim.runner import DriveRequest, run_drives
+
+    if traffic not in ("reactive", "replay"):
+        raise UsageError(f"--traffic {traffic}: choose reactive or replay")
+    if routes < 1 or workers < 1 or clips < 0:
+        raise UsageError("--routes and --workers must be at least 1, --clips at least 0")
+    spec, hz = _planner_spec(planner, checkpoint, rate)
+    check_output_dir(out)
+    name, pairs = _route_source(list(sources or []), routes, seed)
+    console = cli_console()
+    console.print(f"driving {len(pairs)} routes of {name} with {planner} ({traffic} traffic, "
+                  f"planning {hz:g} Hz, {workers} workers) -> {out}")
+    request = DriveRequest(name, tuple(pairs), spec, traffic, seed, workers, out, clips, hz)
+    result = run_drives(request, console)
+    console.print(result.table)
+    if result.skipped:
+        console.print(f"{result.skipped} route(s) were already driven (resumed)")
+    console.print(f"wrote {out / 'results.json'}, {out / 'report.md'}"
+                  + (f" and {len(result.clips)} clip(s)" if result.clips else ""))
+
+
+def viz_drive_command(
+    folder: Path = typer.Argument(..., help="Output folder of `momworld drive`."),
+    route: str = typer.Option(..., "--route", help="Route id, or its position in the run."),
+    out: Path = typer.Option(None, "--out", help="GIF to write (default DIR/clips/...)."),
+    seconds: float = typer.Option(30.0, "--seconds", help="Last seconds of the drive shown."),
+) -> None:
+    """Animated bird's-eye clip (GIF) of one driven route."""
+    import json
+
+    from momworld.sim.clip import render_drive_clip
+    from momworld.sim.log_io import load_drive_log
+
+    try:
+        per_route = json.loads((folder / "results.json").read_text())["per_route"]
+    except (OSError, ValueError, KeyError):
+        raise UsageError(f"{folder}: no results.json of `momworld drive` in it") from None
+    ran = [r for r in per_route if r.get("log_file")]
+    by_id = {r["route_id"]: r for r in ran}
+    if route in by_id:
+        chosen = by_id[route]
+    elif route.isdigit() and int(route) < len(ran):
+        chosen = ran[int(route)]
+    else:
+        raise UsageError(f"--route {route}: not a driven route of {folder} ({len(ran)} routes; "
+                         "give an id such as r00 or a position)")
+    target = out or folder / "clips" / f"{chosen['log_file'].removesuffix('.drive.npz')}.gif"
+    try:
+        log = load_drive_log(folder / "logs" / chosen["log_file"])
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    path = render_drive_clip(log, target, seconds=seconds)
+    typer.echo(f"wrote {path} ({chosen['route_id']}, {log.planner}, {log.termination.value})")
+
+
+def register(app: typer.Typer) -> None:
+    from momworld.cli.viz import viz_app
+
+    app.command("drive")(drive_command)
+    viz_app.command("drive")(viz_drive_command)
