@@ -70,7 +70,8 @@ def test_tables_label_every_convention(setup):
                   "**evaluator** = ", "**shown** = ", "L2 6s (stp3)", "Col 6s (stp3, sparsedrive)",
                   "Col 6s (stp3, momworld)", "obj_col 6s", "TPC 6s (aligned)", "TPC 6s (legacy)",
                   "Avg 1-3 s (evaluator", "Avg 1-6 s (shown", "TPC Avg 4-6 s (shown",
-                  "PDMS", "EPDMS", "Turning subset", "Constant velocity", "PDM-Closed"):
+                  "PDMS", "EPDMS", "Turning subset", "Constant velocity", "PDM-Closed",
+                  "PDMS (navsim-v1.1)", "C (navsim-v1.1)", "EPDMS (navsim-v2)", "HC (navsim-v2)"):
         assert label in md
     summary = eval_summary(result)
     cv = summary["methods"]["Constant velocity"]
@@ -78,6 +79,11 @@ def test_tables_label_every_convention(setup):
     assert set(summary["open_loop_conventions"]) >= {"stp3", "uniad", "sparsedrive", "momworld",
                                                      "evaluator", "shown", "aligned", "legacy"}
     assert 0.0 <= cv["pdm_v1"]["pdms"] <= 1.0
+    assert summary["pdm_convention"] == "navsim"
+    assert summary["pdm_v1_columns"]["c"] == "navsim-v1.1"
+    assert summary["pdm_v2_columns"]["ec"] == "navsim-v2"
+    assert {"navsim tracker", "momworld tracker", "navsim-v2 EC"} <= set(
+        summary["pdm_conventions"])
     assert "CPU" in cv["device"]
 
 

@@ -24,6 +24,7 @@ from torch.utils.data import DataLoader
 from momworld.data.collate import collate
 from momworld.metrics.open_loop import OpenLoopResult, evaluate_open_loop
 from momworld.metrics.pdm import build_pdm_scene, score_each
+from momworld.metrics.pdm.conventions import DEFAULT_CONVENTION, Convention
 from momworld.training.baselines import Planner
 
 __all__ = ["EvalResult", "MethodResult", "PDM_V1_KEYS", "PDM_V2_KEYS", "evaluate_planners"]
@@ -65,6 +66,7 @@ class EvalResult:
     num_samples: int
     split: str
     notes: list[str] = field(default_factory=list)
+    pdm_convention: str = DEFAULT_CONVENTION.value  # `momworld.metrics.pdm.conventions`
 
     def method(self, name: str) -> MethodResult:
         for m in self.methods:
@@ -108,7 +110,8 @@ def _targets(batches: list) -> dict[str, np.ndarray]:
     return {k: np.concatenate(v) for k, v in parts.items()}
 
 
-def _score_chunk(dataset, interval: float, items: list) -> list:
+def _score_chunk(dataset, interval: float, items: list,
+                 convention: str = DEFAULT_CONVENTION.value) -> list:
     """Worker: items of (sample index, plans (P, T, 3), previous plans (P, T, 3) or None) ->
     (sample index, v1 metric -> (P,), v2 metric -> (P,))."""
     out = []
@@ -118,7 +121,7 @@ def _score_chunk(dataset, interval: float, items: list) -> list:
         if pscene.previous_start is None:
             previous = None
         v1, v2 = score_each(pscene, plans, interval, previous_plans=previous,
-                            human_filter=pscene.human_plan is not None)
+                            human_filter=pscene.human_plan is not None, convention=convention)
         out.append((i, {k: (v1.ep_v1 if k == "ep" else getattr(v1, k)) for k in PDM_V1_KEYS},
                     {k: getattr(v2, k) for k in PDM_V2_KEYS}))
     return out
@@ -158,7 +161,8 @@ def _chunks(indices: list[int], workers: int) -> list[list[int]]:
 
 
 def _pdm_scores(dataset, plans: dict[str, np.ndarray], interval: float, workers: int,
-                progress: Callable[[int], None] | None) -> dict[str, tuple[dict, dict]]:
+                progress: Callable[[int], None] | None,
+                convention: str = DEFAULT_CONVENTION.value) -> dict[str, tuple[dict, dict]]:
     """Per planner name: (v1 metric -> (S,), v2 metric -> (S,)). Each planner's plan is scored
     as if submitted alone (`score_each`); EC compares it with the same planner's plan 0.5 s
     earlier in the same scene when the split holds that sample."""
@@ -170,7 +174,8 @@ def _pdm_scores(dataset, plans: dict[str, np.ndarray], interval: float, workers:
     for i, (si, t) in enumerate(keys):
         prev = index.get((si, t - int(round(0.5 / dataset.scene_dt(si)))))
         items.append((i, stacked[i], None if prev is None else stacked[prev]))
-    chunks = [(dataset, interval, [items[i] for i in c]) for c in _chunks(list(range(len(items))), workers)]
+    chunks = [(dataset, interval, [items[i] for i in c], convention)
+              for c in _chunks(list(range(len(items))), workers)]
     done = sorted(_pool_map(_score_chunk, chunks, workers, progress), key=lambda r: r[0])
     out = {}
     for p, name in enumerate(names):
@@ -182,9 +187,12 @@ def _pdm_scores(dataset, plans: dict[str, np.ndarray], interval: float, workers:
 
 def evaluate_planners(planners: Sequence[Planner], dataset, *, batch_size: int = 16,
                       pdm: bool = True, device: str = "cpu", workers: int = 2,
-                      progress: Callable[[str, int, int], None] | None = None) -> EvalResult:
+                      progress: Callable[[str, int, int], None] | None = None,
+                      pdm_convention: str = DEFAULT_CONVENTION.value) -> EvalResult:
     """Plan all samples of `dataset` (a `MomWorldDataset`, in its order) with each planner and
-    evaluate them on the same samples."""
+    evaluate them on the same samples; PDMS / EPDMS under `pdm_convention` ('navsim' or
+    'momworld', `momworld.metrics.pdm.conventions`)."""
+    pdm_convention = Convention.parse(pdm_convention).value
     if len(dataset) == 0:
         raise ValueError(f"{dataset.folder}: the {dataset.split} split has no samples")
     cfg = dataset.config
@@ -199,7 +207,7 @@ def evaluate_planners(planners: Sequence[Planner], dataset, *, batch_size: int =
     scores = {}
     if pdm and cfg.horizon + 1e-9 >= PDM_HORIZON:
         cb = (lambda i: progress("PDM scoring", i, len(dataset))) if progress else None
-        scores = _pdm_scores(dataset, plans, cfg.waypoint_interval, workers, cb)
+        scores = _pdm_scores(dataset, plans, cfg.waypoint_interval, workers, cb, pdm_convention)
     elif pdm:
         notes.append(f"PDMS/EPDMS skipped: the preset's horizon ({cfg.horizon:g} s) is shorter "
                      f"than NAVSIM's {PDM_HORIZON:g} s")
@@ -212,7 +220,7 @@ def evaluate_planners(planners: Sequence[Planner], dataset, *, batch_size: int =
         methods.append(MethodResult(planner.name, plans[planner.name], ol, fps[planner.name],
                                     _device_name(getattr(planner, "device", "cpu")), v1, v2))
     turning = np.array([dataset.turning(i) for i in range(len(dataset))], bool)
-    return EvalResult(methods, turning, len(dataset), dataset.split, notes)
+    return EvalResult(methods, turning, len(dataset), dataset.split, notes, pdm_convention)
 
 
 def _device_name(device: str) -> str:

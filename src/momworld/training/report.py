@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 
+from momworld.metrics.pdm.conventions import column_conventions, pdm_conventions_json
 from momworld.metrics.tables import comparison_markdown, conventions_json
 from momworld.training.evaluate import PDM_V1_KEYS, PDM_V2_KEYS, EvalResult, MethodResult
 
@@ -23,9 +24,10 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _pdm_table(methods: list[MethodResult], version: int) -> str:
+def _pdm_table(methods: list[MethodResult], version: int, convention: str) -> str:
     keys = PDM_V1_KEYS if version == 1 else PDM_V2_KEYS
-    header = ["Method"] + [k.upper() for k in keys]
+    names = column_conventions(convention, version, keys)
+    header = ["Method"] + [f"{k.upper()} ({names[k]})" for k in keys]
     rows = []
     for m in methods:
         mean = m.pdm_mean(version)
@@ -66,7 +68,8 @@ def eval_markdown(result: EvalResult, title: str = "Evaluation") -> str:
     parts += ["### Open loop (nuScenes style)\n", comparison_markdown(
         [(m.name, m.open_loop, f"{m.fps:.1f} ({m.device})") for m in methods])]
     if methods[0].pdm_v1 is not None:
-        parts += ["### Simulated (NAVSIM style)\n", _pdm_table(methods, 1), _pdm_table(methods, 2)]
+        parts += ["### Simulated (NAVSIM style)\n", _pdm_table(methods, 1, result.pdm_convention),
+                  _pdm_table(methods, 2, result.pdm_convention)]
     parts += ["### Turning subset\n", _turning_table(result)]
     return "\n".join(parts)
 
@@ -75,7 +78,11 @@ def eval_summary(result: EvalResult) -> dict:
     """JSON-ready dict: per method the open-loop summary, PDM means, FPS and device."""
     out = {"split": result.split, "samples": result.num_samples, "notes": result.notes,
            "turning_samples": int(result.turning.sum()),
-           "open_loop_conventions": conventions_json(), "methods": {}}
+           "open_loop_conventions": conventions_json(),
+           "pdm_convention": result.pdm_convention, "pdm_conventions": pdm_conventions_json(),
+           "pdm_v1_columns": column_conventions(result.pdm_convention, 1, PDM_V1_KEYS),
+           "pdm_v2_columns": column_conventions(result.pdm_convention, 2, PDM_V2_KEYS),
+           "methods": {}}
     for m in result.methods:
         entry = {"open_loop": m.open_loop.summary(), "fps": m.fps, "device": m.device,
                  "pdm_v1": m.pdm_mean(1), "pdm_v2": m.pdm_mean(2)}
