@@ -96,6 +96,8 @@ CASES = [
     Case("eval-config-weights-disagree", ("eval", "{data}", "--checkpoint", "{badckpt}",
                                           "--out", "{tmp}/e", "--no-pdm"),
          "{badckpt}: weights do not match its config"),
+    Case("eval-split", ("eval", "{data}", "--checkpoint", "{ckpt}", "--split", "test",
+                        "--out", "{tmp}/e"), "--split 'test': choose val, train or all"),
     # refused commands leave nothing behind
     Case("generate-other-arguments", ("generate", "--out", "{world}", "--scenes", "1",
                                       "--seconds", "5", "--warmup", "2", "--workers", "1",

@@ -42,6 +42,8 @@ def eval_command(
     from momworld.cli.paths import check_output_dir
     from momworld.cli.progress import StageProgress, cli_console
 
+    if split not in ("val", "train", "all"):
+        raise UsageError(f"--split {split!r}: choose val, train or all")
     check_output_dir(out)  # before the evaluation, not after it
     console = cli_console()
     try:
