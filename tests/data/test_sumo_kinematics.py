@@ -56,8 +56,13 @@ def test_polyline_corners_are_rounded_off():
     front = np.stack([np.interp(s, arc, corners[:, k]) for k in (0, 1)], -1)
     centre, heading = trailing_pose(front, 4.5, 0.0)
     vel, _, yaw_rate = ego_motion(centre, heading, np.full(len(s), 10.0), DT)
-    assert np.abs(_body_lateral(vel, heading)).max() < 1.0
-    assert np.abs(np.diff(yaw_rate)).max() < 1.0  # no spike at a corner
+    # causal: a corner can be rounded only once it has been driven, so each 15-30 degree
+    # corner leaves a sideways transient that dies out within a body length
+    lateral = np.abs(_body_lateral(vel, heading))
+    assert lateral.max() < 3.0 and lateral[:30].max() < 1e-9  # nothing before the 1st corner
+    assert lateral[int(arc[-2]) + 8:].max() < 0.05  # gone 8 m after the last corner
+    assert np.abs(np.diff(yaw_rate)).max() < 2.0
+    assert np.abs(yaw_rate).max() < 2.5  # the 90-degree turn averages 0.9 rad/s
     assert heading[-1] == pytest.approx(np.pi / 2, abs=1e-6)
 
 

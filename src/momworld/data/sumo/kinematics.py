@@ -15,6 +15,12 @@ front F_t, and the box centre lies half a length behind the front along it:
 with s the driven arc length. On a circular arc the centre then moves along the heading (no
 sideslip); on straight road it equals SUMO's pose. Before the path is one length long, the
 path is extended backwards along SUMO's first reported heading.
+
+Everything here is causal: the pose and motion at step t read steps <= t only, so a log cut
+at t gives the same values at t (what a planner may see then, in training and in closed loop
+alike). The path is smoothed (rounding off lane-polyline corners) as it is known at t: ahead
+of the front it is continued along the arc that its last metres show, and velocity,
+acceleration and yaw rate are backward differences.
 """
 
 from __future__ import annotations
@@ -23,64 +29,83 @@ import numpy as np
 
 from momworld.data.geometry import wrap_angle
 
-__all__ = ["JUMP_METRES", "ego_motion", "trailing_pose", "trailing_pose_runs"]
+__all__ = ["JUMP_METRES", "backward_derivative", "causal_smooth", "ego_motion",
+           "trailing_pose", "trailing_pose_runs"]
 
 # a step longer than this is a teleport or a gap: the path restarts there
 JUMP_METRES = 5.0
 # the driven path is smoothed along its length with a Gaussian of this width (m) first
 SMOOTH_METRES = 1.5
-_SPACING = 0.25  # resampling interval (m) of the smoothing
+_SPACING = 0.25  # sampling interval (m) of the smoothing kernel
+_CURVE_METRES = 2.0  # arc (m) of each of the two chords that give the path's curvature
 
 
-def smooth_path(points: np.ndarray, arc: np.ndarray, first_heading: float,
-                sigma: float = SMOOTH_METRES) -> np.ndarray:
-    """A path (T, 2) at arc lengths arc (T,) (non-decreasing), smoothed by a Gaussian of
-    width sigma in arc length, which rounds off the corners of SUMO's lane polylines (each a
-    jump of heading). Beyond its ends the path goes on straight: backwards along
-    first_heading, forwards along its last step. Returns (T, 2)."""
-    if sigma <= 0 or arc[-1] <= 0:
-        return points.copy()
-    pad = 4.0 * sigma
-    grid = np.arange(-pad, arc[-1] + pad + _SPACING, _SPACING)  # (G,)
-    inside = np.clip(grid, 0.0, arc[-1])
-    resampled = np.stack([np.interp(inside, arc, points[:, k]) for k in (0, 1)], -1)  # (G, 2)
+def _driven(front: np.ndarray, arc: np.ndarray, back: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Points (..., 2) of the driven path at arc lengths g (...,) <= the last arc; before its
+    start the path goes on backwards along `back`."""
+    pts = np.stack([np.interp(g, arc, front[:, k]) for k in (0, 1)], -1)
+    return pts + np.minimum(g, 0.0)[..., None] * back
+
+
+def _ahead(front: np.ndarray, arc: np.ndarray, back: np.ndarray,
+           u: np.ndarray) -> np.ndarray:
+    """Each step's guess (T, K, 2) of its path u (T, K) >= 0 metres ahead, from the driven
+    path alone: an arc of the curvature and heading that the last 2 * `_CURVE_METRES` show
+    (the chords A->M and M->F of equal arc turn by kappa * a on a circle)."""
+    a = _CURVE_METRES
+    f = front  # (T, 2)
+    m = _driven(front, arc, back, arc - a)
+    p = _driven(front, arc, back, arc - 2.0 * a)
+    theta1 = np.arctan2(*(m - p).T[::-1])
+    theta2 = np.arctan2(*(f - m).T[::-1])
+    kappa = wrap_angle(theta2 - theta1) / a  # (T,)
+    theta0 = theta2 + 0.5 * kappa * a  # heading at F
+    half = 0.5 * kappa[:, None] * u  # (T, K)
+    chord = u * np.sinc(half / np.pi)
+    direction = theta0[:, None] + half
+    return f[:, None] + chord[..., None] * np.stack([np.cos(direction), np.sin(direction)], -1)
+
+
+def causal_smooth(front: np.ndarray, arc: np.ndarray, first_heading: float, query: np.ndarray,
+                  sigma: float = SMOOTH_METRES) -> np.ndarray:
+    """The driven path (T, 2) at arc lengths arc (T,) (non-decreasing), smoothed by a Gaussian
+    of width sigma in arc length (which rounds off the corners of SUMO's lane polylines), as
+    known at each step: at step t, at arc length query[t] (T,), using only steps <= t. Ahead of
+    the front the path goes on as `_ahead` guesses; before the start, backwards along
+    first_heading. Returns (T, 2)."""
     back = np.array([np.cos(first_heading), np.sin(first_heading)])
-    last = points[-1] - points[np.searchsorted(arc, arc[-1] - 1e-6) - 1]
-    ahead = last / max(np.linalg.norm(last), 1e-9)
-    resampled += (np.minimum(grid, 0.0)[:, None] * back
-                  + np.maximum(grid - arc[-1], 0.0)[:, None] * ahead)
-    offsets = np.arange(-pad, pad + _SPACING / 2, _SPACING)
+    offsets = np.arange(-4.0 * sigma, 4.0 * sigma + _SPACING / 2, _SPACING)  # (K,)
     weights = np.exp(-0.5 * (offsets / sigma) ** 2)
     weights /= weights.sum()
-    smoothed = np.stack([np.convolve(resampled[:, k], weights, mode="same") for k in (0, 1)], -1)
-    return np.stack([np.interp(arc, grid, smoothed[:, k]) for k in (0, 1)], -1)  # (T, 2)
+    g = query[:, None] + offsets[None]  # (T, K)
+    known = g <= arc[:, None]
+    pts = _driven(front, arc, back, np.minimum(g, arc[:, None]))  # (T, K, 2)
+    if not known.all():
+        ahead = _ahead(front, arc, back, np.maximum(g - arc[:, None], 0.0))
+        pts = np.where(known[..., None], pts, ahead)
+    return (pts * weights[None, :, None]).sum(1)
 
 
 def trailing_pose(front_xy: np.ndarray, length: float,
                   first_heading: float) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (1) on one continuous path.
+    """Eq. (1) on one continuous path, causally: the pose at step t uses steps <= t only.
 
     front_xy: (T, 2) front-bumper positions; length: body length L (m); first_heading:
-    heading (rad) at step 0, used to extend the path backwards. Returns centre (T, 2) and
-    heading (T,) wrapped to [-pi, pi).
+    heading (rad) at step 0, used to extend the path backwards. The front and the rear point
+    are taken on the path smoothed as known at each step (`causal_smooth`). Returns centre
+    (T, 2) and heading (T,) wrapped to [-pi, pi).
     """
     front = np.asarray(front_xy, np.float64)
     step = np.linalg.norm(np.diff(front, axis=0), axis=1)  # (T-1,)
     arc = np.concatenate([[0.0], np.cumsum(step)])  # (T,)
-    front = smooth_path(front, arc, first_heading)
-    behind = arc - length
-    rear = np.empty_like(front)
-    on_path = behind >= 0.0
-    rear[on_path, 0] = np.interp(behind[on_path], arc, front[:, 0])
-    rear[on_path, 1] = np.interp(behind[on_path], arc, front[:, 1])
-    back_dir = np.array([np.cos(first_heading), np.sin(first_heading)])
-    rear[~on_path] = front[0] + behind[~on_path, None] * back_dir  # (k, 2)
-    chord = front - rear
+    tip = causal_smooth(front, arc, first_heading, arc)
+    rear = causal_smooth(front, arc, first_heading, arc - length)
+    chord = tip - rear
     heading = np.arctan2(chord[:, 1], chord[:, 0])
     degenerate = np.linalg.norm(chord, axis=1) < 1e-6  # zero length: keep SUMO's first heading
     heading[degenerate] = first_heading
     axis = np.stack([np.cos(heading), np.sin(heading)], -1)  # (T, 2)
-    return front - 0.5 * length * axis, wrap_angle(heading)
+    return tip - 0.5 * length * axis, wrap_angle(heading)
 
 
 def trailing_pose_runs(front_xy: np.ndarray, length: float, sumo_heading: np.ndarray,
@@ -103,15 +128,28 @@ def trailing_pose_runs(front_xy: np.ndarray, length: float, sumo_heading: np.nda
     return centre, heading
 
 
+def backward_derivative(values: np.ndarray, dt: float) -> np.ndarray:
+    """Causal time derivative (T, ...) of samples (T, ...) at spacing dt: the second-order
+    backward difference (3 x_t - 4 x_{t-1} + x_{t-2}) / (2 dt), the first-order one at step 1,
+    0 at step 0. Exact for quadratics; it never reads a later step."""
+    out = np.zeros_like(values, dtype=np.float64)
+    if len(values) > 1:
+        out[1] = (values[1] - values[0]) / dt
+    if len(values) > 2:
+        out[2:] = (3.0 * values[2:] - 4.0 * values[1:-1] + values[:-2]) / (2.0 * dt)
+    return out
+
+
 def ego_motion(centre: np.ndarray, heading: np.ndarray, speed: np.ndarray,
                dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Velocity (T, 2), acceleration (T, 2) and yaw rate (T,) of a logged box, as central
-    finite differences of its centre and (unwrapped) heading; a one-step log moves at
-    `speed` (T,) along its heading."""
-    if len(centre) < 2:
-        vel = speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], -1)
-        return vel, np.zeros_like(vel), np.zeros(len(centre))
-    vel = np.gradient(centre, dt, axis=0)  # (T, 2)
-    acc = np.gradient(vel, dt, axis=0)  # (T, 2)
-    yaw_rate = np.gradient(np.unwrap(heading), dt)
+    """Velocity (T, 2), acceleration (T, 2) and yaw rate (T,) of a logged box from its past
+    only (a planner may see them at step t): `backward_derivative` of its centre, of that
+    velocity, and of its (unwrapped) heading. Step 0 moves at `speed` (T,) along its heading
+    with no acceleration or turning (so does a one-step log)."""
+    vel = backward_derivative(centre, dt)  # (T, 2)
+    vel[0] = speed[0] * np.array([np.cos(heading[0]), np.sin(heading[0])])
+    acc = backward_derivative(vel, dt)  # (T, 2)
+    if len(vel) > 1:
+        acc[1] = (vel[1] - vel[0]) / dt
+    yaw_rate = backward_derivative(np.unwrap(heading), dt)
     return vel, acc, yaw_rate
