@@ -181,3 +181,13 @@ def test_summary_tables_state_the_setting():
     assert "constant-velocity" in text and "sumo-routes-v1" in text
     assert format_estimate(Estimate(float("nan"), float("nan"), float("nan"), 3)) == "-"
     assert format_estimate(Estimate(5.0, 5.0, 5.0, 1)) == "5.0"
+
+
+def test_wrong_way_metres_reduce_completion_only_beyond_the_tolerance():
+    fwd = constant_speed(10.0, 5.0)  # 0..49 m
+    back = constant_speed(-5.0, 2.0, x0=fwd[-1, 0] - 0.5)[1:]  # then 9.5 m backwards
+    s = score_drive(drive_log(np.r_[fwd, back], route_length=100.0))
+    assert s.off_route == pytest.approx(100.0 * 9.5 / 100.0, abs=0.6)
+    assert s.driving_score == pytest.approx(s.completion - s.off_route)
+    short = constant_speed(-5.0, 0.3, x0=fwd[-1, 0] - 0.5)[1:]  # 1 m: tolerated
+    assert score_drive(drive_log(np.r_[fwd, short], route_length=100.0)).off_route == 0.0

@@ -42,7 +42,8 @@ from momworld.sim.log_geometry import DriveGeometry, drive_geometry
 __all__ = ["Event", "EventKind", "InfractionConfig", "blocked_events", "collision_events",
            "detect_infractions", "off_road_events", "off_route_distance", "off_route_events",
            "red_light_events",
-           "speeding_events", "speeding_stats", "ttc_violations", "wrong_way_events"]
+           "speeding_events", "speeding_stats", "ttc_violations", "wrong_way_distance",
+           "wrong_way_events"]
 
 
 class EventKind(str, Enum):
@@ -220,16 +221,26 @@ def red_light_events(log: DriveLog, geo: DriveGeometry | None = None,
     return sorted(events, key=lambda e: e.step)
 
 
+def _wrong_way_runs(log: DriveLog, geo: DriveGeometry, cfg: InfractionConfig
+                    ) -> list[tuple[int, float]]:
+    """(start step, metres) of each wrong-way excursion longer than `wrong_way_distance`."""
+    back = geo.backward_speed(cfg.wrong_way_speed)  # (S,)
+    runs = [(s, float(back[s:e].sum() * log.scene.dt)) for s, e in _runs(back > 0.0)]
+    return [(s, d) for s, d in runs if d > cfg.wrong_way_distance]
+
+
 def wrong_way_events(log: DriveLog, geo: DriveGeometry | None = None,
                      cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
     geo = geo or drive_geometry(log.scene)
-    back = geo.backward_speed(cfg.wrong_way_speed)  # (S,)
-    events = []
-    for s, e in _runs(back > 0.0):
-        dist = float(back[s:e].sum() * log.scene.dt)
-        if dist > cfg.wrong_way_distance:
-            events.append(_event(log, EventKind.WRONG_WAY, s, detail=f"{dist:.1f} m against"))
-    return events
+    return [_event(log, EventKind.WRONG_WAY, s, detail=f"{d:.1f} m against")
+            for s, d in _wrong_way_runs(log, geo, cfg)]
+
+
+def wrong_way_distance(log: DriveLog, geo: DriveGeometry | None = None,
+                       cfg: InfractionConfig = DEFAULT_CONFIG) -> float:
+    """Metres driven against the lanes in the excursions `wrong_way_events` reports."""
+    geo = geo or drive_geometry(log.scene)
+    return float(sum(d for _, d in _wrong_way_runs(log, geo, cfg)))
 
 
 def off_route_events(log: DriveLog, geo: DriveGeometry | None = None,

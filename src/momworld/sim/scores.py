@@ -8,7 +8,8 @@ off-route share) x product of penalty ** count. Event to penalty: at-fault colli
 pedestrian 0.5 / vehicle or bicycle 0.6 / static object 0.65; leaving the drivable area 0.65 (a
 project convention: the kerb and what lies beyond it are CARLA's static layout); red light 0.7;
 blocked (no progress for the blocked window) = scenario timeout 0.7. The off-route share counts
-the metres driven off the route and against the lane direction (CARLA's outside-route-lanes).
+the metres driven off the route and against the lane direction (CARLA's outside-route-lanes),
+in the excursions the infraction checks report.
 Success: completed with no penalised infraction and no off-route share. Efficiency:
 ego speed / mean speed of the moving vehicles within `EFFICIENCY_RADIUS` at a checkpoint
 every `CHECKPOINT_SECONDS`. Comfort: share of `COMFORT_SEGMENT_SECONDS` segments whose
@@ -40,7 +41,7 @@ from momworld.metrics.pdm.comfort import ComfortBounds, comfort_profiles
 from momworld.sim.drive_log import DriveLog
 from momworld.sim.infractions import (COLLISIONS, Event, EventKind, InfractionConfig,
                                       detect_infractions, off_route_distance, speeding_stats,
-                                      ttc_violations)
+                                      ttc_violations, wrong_way_distance)
 from momworld.sim.log_geometry import DriveGeometry, drive_geometry
 
 __all__ = ["DriveScore", "Estimate", "NuPlanScore", "bootstrap", "bootstrap_ratio",
@@ -106,8 +107,7 @@ def route_record(log: DriveLog, events: Sequence[Event], geo: DriveGeometry,
                  tags: Sequence[str] = (), cfg: InfractionConfig = InfractionConfig()
                  ) -> RouteRecord:
     """The Bench2Drive record of one drive (see the module docstring)."""
-    wrong_way_m = float(geo.backward_speed(cfg.wrong_way_speed).sum() * log.scene.dt)
-    off = off_route_distance(log, geo, cfg) + wrong_way_m
+    off = off_route_distance(log, geo, cfg) + wrong_way_distance(log, geo, cfg)
     ego_speed, traffic_speed = _efficiency_checkpoints(log, geo)
     seg = max(int(round(COMFORT_SEGMENT_SECONDS / log.scene.dt)), 1)
     ok = step_comfort(geo, log.scene.dt)
