@@ -1,0 +1,187 @@
+"""The planners that drive in closed loop, behind one interface.
+
+A `DrivePlanner` is called every `interval` seconds of simulation with the live observer and
+the ego; it returns a plan (T, 3) of box-centre poses in the ego frame at that moment and the
+plan's waypoint interval in seconds. `sumo_drives` marks the expert (SUMO's own driver: the
+planner is never called, the drive is only logged).
+
+- `momworld` / `base`: a trained run (MomWorld, or the base planner run) behind the public
+  `StreamingPlanner`; observations made by the dataset's own code (`LiveObserver.current`),
+  the refined plan, called at the preset's history interval (2 Hz for the 0.5 s presets)
+  unless a rate is given.
+- `pdm-closed`: PDM-Closed (15 IDM proposals scored by the PDM scorer) on the live window, the
+  other agents forecast at constant velocity over its 4 s horizon (the closed-loop future is not
+  known), signals held at their current state.
+- `constant-velocity`: keep the current speed along the current heading.
+- `expert`: SUMO drives the ego.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from momworld.data.schema import AgentIndex, AgentTracks, EgoTrack, Scene
+from momworld.metrics.pdm import build_pdm_scene, pdm_closed_plan
+from momworld.metrics.pdm.scene import SIM_DT
+from momworld.sim.observe import LiveObserver
+from momworld.sim.simulation import EgoState
+
+__all__ = ["PLANNERS", "ConstantVelocityDrivePlanner", "DrivePlanner", "ExpertDrivePlanner",
+           "ModelDrivePlanner", "PDMClosedDrivePlanner", "PlannerSpec", "forecast_scene",
+           "load_streaming", "make_planner"]
+
+PLANNERS = ("momworld", "base", "pdm-closed", "constant-velocity", "expert")
+
+
+class DrivePlanner:
+    """Base of the closed-loop planners (see the module docstring)."""
+
+    name = "planner"
+    interval = 0.5
+    sumo_drives = False
+    history_steps = 5
+
+    def reset(self) -> None:
+        """A new route begins."""
+
+    def plan(self, observer: LiveObserver, ego: EgoState) -> tuple[np.ndarray, float]:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """What a worker needs to build a planner: name, run folder or weights (momworld, base),
+    planning rate in Hz (0: the preset's), or a factory `module:callable` (called with no
+    arguments) for a planner of one's own."""
+
+    name: str
+    checkpoint: str = ""
+    rate: float = 0.0
+    factory: str = ""  # "module:callable" returning a DrivePlanner (one's own planner)
+
+
+class ExpertDrivePlanner(DrivePlanner):
+    name, sumo_drives, interval = "expert", True, 0.5
+
+
+class ConstantVelocityDrivePlanner(DrivePlanner):
+    """Current speed along the current heading for `horizon` s at `step` s waypoints."""
+
+    name = "constant-velocity"
+
+    def __init__(self, interval: float = 0.5, horizon: float = 6.0, step: float = 0.5) -> None:
+        self.interval, self.step = interval, step
+        self.times = step * np.arange(1, int(round(horizon / step)) + 1)
+
+    def plan(self, observer: LiveObserver, ego: EgoState) -> tuple[np.ndarray, float]:
+        out = np.zeros((len(self.times), 3))
+        out[:, 0] = ego.speed * self.times
+        return out, self.step
+
+
+def forecast_scene(scene: Scene, t: int, horizon_steps: int) -> Scene:
+    """`scene` cut at step t and extended by `horizon_steps` steps in which the agents valid at
+    t move on at constant velocity, the signals hold and the ego stands (it is not read)."""
+    k = np.arange(1, horizon_steps + 1) * scene.dt  # (H,)
+    a = scene.agents
+    now = a.states[t]  # (A, 7)
+    future = np.repeat(now[None], horizon_steps, 0)  # (H, A, 7)
+    future[..., AgentIndex.X] += k[:, None] * now[None, :, AgentIndex.VX]
+    future[..., AgentIndex.Y] += k[:, None] * now[None, :, AgentIndex.VY]
+    states = np.concatenate([a.states[: t + 1], future])
+    valid = np.concatenate([a.valid[: t + 1], np.repeat(a.valid[t][None], horizon_steps, 0)])
+    ego = np.concatenate([scene.ego.states[: t + 1],
+                          np.repeat(scene.ego.states[t][None], horizon_steps, 0)])
+    lights = np.concatenate([scene.light_states[: t + 1],
+                             np.repeat(scene.light_states[t][None], horizon_steps, 0)])
+    commands = np.concatenate([scene.commands[: t + 1],
+                               np.repeat(scene.commands[t], horizon_steps)])
+    return Scene(scene.metadata, EgoTrack(ego, scene.ego.length, scene.ego.width),
+                 AgentTracks(states, valid, a.types, list(a.ids)), scene.map, lights,
+                 scene.route, commands)
+
+
+class PDMClosedDrivePlanner(DrivePlanner):
+    """PDM-Closed on the live window (see the module docstring); plans at 10 Hz."""
+
+    name = "pdm-closed"
+
+    def __init__(self, interval: float = 0.5, horizon: float = 4.0) -> None:
+        self.interval, self.horizon = interval, horizon
+
+    def plan(self, observer: LiveObserver, ego: EgoState) -> tuple[np.ndarray, float]:
+        scene, t = observer.window_scene()
+        steps = int(round(self.horizon / SIM_DT))
+        pdm = build_pdm_scene(forecast_scene(scene, t, steps), t, horizon=self.horizon)
+        return pdm_closed_plan(pdm), SIM_DT
+
+
+class ModelDrivePlanner(DrivePlanner):
+    """A trained MomWorld or base-planner run behind the public streaming API
+    (`StreamingPlanner`: the history is the queries of the call one history interval earlier,
+    v_t = 1 once it exists); the refined plan."""
+
+    def __init__(self, name: str, streaming, rate: float = 0.0) -> None:
+        self.name, self.streaming = name, streaming
+        data = streaming.model.config.data
+        self.config = data
+        self.interval = 1.0 / rate if rate > 0 else float(data.history_interval)
+        self.history_steps = int(round(data.history_interval / SIM_DT))
+        self.waypoint_interval = float(data.waypoint_interval)
+        self.history_valid: list[float] = []
+
+    def reset(self) -> None:
+        self.streaming.reset()
+        self.history_valid = []
+
+    @torch.no_grad()
+    def plan(self, observer: LiveObserver, ego: EgoState) -> tuple[np.ndarray, float]:
+        plan = self.streaming.step(observer.current(self.config), time=observer.time)
+        self.history_valid.append(float(self.streaming.last_valid.reshape(-1)[0]))
+        return plan[0].double().cpu().numpy(), self.waypoint_interval
+
+
+def _multiple_of_step(seconds: float) -> bool:
+    steps = seconds / SIM_DT
+    return abs(steps - round(steps)) < 1e-6 and round(steps) >= 1
+
+
+def load_streaming(checkpoint: str | Path):
+    """The streaming planner of a run folder or `.safetensors` file (CheckpointError,
+    ValueError for a preset that does not plan on the simulator's 0.1 s grid)."""
+    from momworld.model import load_planner
+
+    streaming = load_planner(Path(checkpoint))
+    data = streaming.model.config.data
+    for field_name in ("history_interval", "waypoint_interval"):
+        value = float(getattr(data, field_name))
+        if not _multiple_of_step(value):
+            raise ValueError(f"{checkpoint}: its preset's data.{field_name} = {value} s is not "
+                             f"a whole number of simulator steps ({SIM_DT} s); closed-loop "
+                             "driving needs a preset planned on a 0.1 s grid")
+    return streaming
+
+
+def make_planner(spec: PlannerSpec) -> DrivePlanner:
+    """Build the planner named by `spec` (ValueError for an unknown name or missing run)."""
+    interval = 1.0 / spec.rate if spec.rate > 0 else 0.5
+    if spec.factory:
+        import importlib
+
+        module, _, attr = spec.factory.partition(":")
+        return getattr(importlib.import_module(module), attr)()
+    if spec.name == "expert":
+        return ExpertDrivePlanner()
+    if spec.name == "constant-velocity":
+        return ConstantVelocityDrivePlanner(interval)
+    if spec.name == "pdm-closed":
+        return PDMClosedDrivePlanner(interval)
+    if spec.name in ("momworld", "base"):
+        if not spec.checkpoint:
+            raise ValueError(f"planner {spec.name} needs --checkpoint RUN (a trained run folder)")
+        return ModelDrivePlanner(spec.name, load_streaming(spec.checkpoint), spec.rate)
+    raise ValueError(f"unknown planner {spec.name!r}; choose one of {', '.join(PLANNERS)}")
