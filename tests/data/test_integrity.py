@@ -164,3 +164,22 @@ def test_targets_stops_cleanly_at_a_scene_damaged_during_the_run(workers, data_d
     assert isinstance(info.value, DataError) and "Traceback" not in str(info.value)
     assert "finished shards are kept" in str(info.value)
 
+
+
+def test_a_scene_damaged_after_the_checks_still_ends_in_one_line(data_dir, tmp_path,
+                                                                 monkeypatch, capsys):
+    """Damaged between the dataset's check and its loading: the entry point reports it."""
+    import momworld.data.vocab as vocab_module
+
+    folder = _copy(data_dir, tmp_path)
+    real = vocab_module.ego_futures
+
+    def damaging(dataset):
+        integrity._VERIFIED.clear()
+        _flip_byte(folder / DAMAGED)
+        return real(dataset)
+
+    monkeypatch.setattr(vocab_module, "ego_futures", damaging)
+    code, err = _run_cli(COMMANDS["vocab"](folder), monkeypatch, capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert DAMAGED in err and "momworld generate" in err

@@ -13,6 +13,8 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from momworld.data.errors import DataError
+
 __all__ = ["UsageError", "app", "main"]
 
 app = typer.Typer(
@@ -72,6 +74,9 @@ def main() -> None:
     try:
         code = app(standalone_mode=False)  # typer returns Exit's code (130 for Ctrl-C) here
     except UsageError as exc:
+        err.print(f"[bold red]error:[/] {escape(str(exc))}")
+        sys.exit(2)
+    except DataError as exc:  # damaged data met after a command's own checks (it names the file)
         err.print(f"[bold red]error:[/] {escape(str(exc))}")
         sys.exit(2)
     except typer.Abort:
