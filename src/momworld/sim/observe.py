@@ -99,7 +99,8 @@ class LiveObserver:
         rec = self.recorder
         first = self.row_end[lo - 1] if lo > 0 else 0
         window = copy.copy(rec)
-        window.agent_rows = [(r[0] - lo, *r[1:]) for r in rec.agent_rows[first: self.row_end[hi - 1]]]
+        rows = rec.agent_rows[first: self.row_end[hi - 1]]
+        window.agent_rows = [(r[0] - lo, *r[1:]) for r in rows]
         return window._agent_tracks(hi - lo)
 
     def scene(self, lo: int = 0, hi: int | None = None) -> Scene:

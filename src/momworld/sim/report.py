@@ -1,0 +1,64 @@
+"""The summary of a `momworld drive` run: scores of every drive log, bootstrap means over
+routes (`sim.scores.summarise`) and the tables of `sim.tables` (markdown and rich)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from momworld.sim.log_io import load_drive_log
+from momworld.sim.scores import score_drive, summarise
+from momworld.sim.tables import (TableContext, ability_markdown, summary_markdown,
+                                 summary_rich_table)
+
+__all__ = ["drive_scores", "planner_label", "run_report"]
+
+LABELS = {"momworld": "MomWorld", "base": "Base planner", "pdm-closed": "PDM-Closed",
+          "constant-velocity": "Constant velocity", "expert": "Expert (SUMO)"}
+
+
+def planner_label(name: str) -> str:
+    return LABELS.get(name, name)
+
+
+def drive_scores(out: Path, results: list[dict]) -> list:
+    """`DriveScore` of every route that ran (re-scored from its log file)."""
+    scores = []
+    for r in results:
+        if r.get("score") is None:
+            continue
+        log = load_drive_log(Path(out) / "logs" / r["log_file"])
+        scores.append(score_drive(log, tuple(r.get("tags", ()))))
+    return scores
+
+
+def _failures(results: list[dict]) -> str:
+    failed = [r for r in results if r.get("error")]
+    if not failed:
+        return ""
+    lines = [f"- {r['route_id']}: {r['error']}" for r in failed]
+    return (f"\n{len(failed)} route(s) could not be driven (left out of the table):\n"
+            + "\n".join(lines) + "\n")
+
+
+def _terminations(scores: list) -> str:
+    counts: dict[str, int] = {}
+    for s in scores:
+        counts[s.termination] = counts.get(s.termination, 0) + 1
+    return ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+
+
+def run_report(request, results: list[dict]) -> tuple[dict, str, object]:
+    """(summary as JSON-safe dict, report markdown, rich table) of one run."""
+    scores = drive_scores(request.out, results)
+    summary = summarise(scores, seed=request.seed)
+    context = TableContext(request.route_set, request.traffic, request.planning_hz,
+                           len(scores))
+    label = planner_label(request.planner.name)
+    summaries = {label: summary}
+    markdown = (f"# Closed-loop driving: {label}\n\n"
+                f"{summary_markdown(summaries, context)}\n"
+                f"{ability_markdown(summaries, context)}\n"
+                f"Drive endings: {_terminations(scores) or 'none'}.\n"
+                f"{_failures(results)}")
+    table = summary_rich_table(summaries, context)
+    return {k: v.to_dict() for k, v in summary.items()}, markdown, table

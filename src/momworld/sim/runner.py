@@ -1,0 +1,294 @@
+"""`momworld drive`: drive a set of routes with one planner, in parallel worker processes.
+
+Each route is one task: a worker (forked from a fork server; one libsumo simulation, one BLAS
+and torch thread per worker; the worker dies with the run, `process_guard`) drives it and writes
+`DIR/routes/<route>-<key>.json` (its scores) and `DIR/logs/<route>-<key>.drive.npz` (the
+drive), each atomically. The key hashes the route, the planner, the traffic mode, the seed and
+the checkpoint's bytes: a rerun skips every route whose result file exists, and the same seed
+gives the same numbers. The run ends with `DIR/results.json` (per route and summary, every
+number named), `DIR/report.md` (the tables of `sim.tables`) and clips of the worst routes.
+
+The runner knows none of SUMO's details: it passes routes and a planner spec to `run_task`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from momworld.data.scene_io import atomic_write_bytes
+from momworld.sim.planners import PlannerSpec
+
+__all__ = ["DriveRequest", "DriveTask", "RunResult", "checkpoint_hash", "run_drives",
+           "run_task", "task_key"]
+
+RESULTS_NAME = "results.json"
+REPORT_NAME = "report.md"
+
+
+@dataclass(frozen=True)
+class DriveTask:
+    """One route for a worker: the route (as a dict), its network file, the planner, traffic,
+    seed, the task's key and the files to write."""
+
+    route: dict
+    net_file: str
+    planner: PlannerSpec
+    traffic: str
+    seed: int
+    key: str
+    result_file: str
+    log_file: str
+
+
+@dataclass(frozen=True)
+class DriveRequest:
+    """routes: (route, network file) pairs of one route set named `route_set`."""
+
+    route_set: str
+    routes: tuple
+    planner: PlannerSpec
+    traffic: str = "reactive"
+    seed: int = 0
+    workers: int = 2
+    out: Path = Path("runs/drive")
+    clips: int = 2
+    planning_hz: float = 2.0
+
+
+@dataclass
+class RunResult:
+    results: list[dict]
+    summary: dict
+    markdown: str
+    out: Path
+    skipped: int = 0
+    clips: list[str] = field(default_factory=list)
+    table: object = None
+
+
+def checkpoint_hash(checkpoint: str) -> str:
+    """sha256 of the checkpoint file a run folder or weights path resolves to ('' for none)."""
+    if not checkpoint:
+        return ""
+    from momworld.model.io import checkpoint_of
+
+    digest = hashlib.sha256()
+    with open(checkpoint_of(checkpoint), "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def task_key(route: dict, planner: PlannerSpec, traffic: str, seed: int, ckpt_hash: str) -> str:
+    blob = json.dumps({"route": route, "planner": planner.name, "rate": planner.rate,
+                       "traffic": traffic, "seed": int(seed), "checkpoint": ckpt_hash},
+                      sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# ------------------------------------------------------------------------ the worker side
+_CACHE: dict = {"maps": {}, "planners": {}, "replay": {}}
+
+
+def _init_worker() -> None:
+    """One thread for BLAS and torch in every worker (routes run in parallel processes)."""
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _simulation(net_file: str):
+    from momworld.data.sumo.mapping import read_map
+    from momworld.sim.simulation import Simulation
+
+    maps = _CACHE["maps"]
+    if net_file not in maps:
+        maps[net_file] = Simulation(read_map(net_file, Path(net_file).name), net_file)
+    return maps[net_file]
+
+
+def _planner(spec: PlannerSpec):
+    from momworld.sim.planners import make_planner
+
+    if spec not in _CACHE["planners"]:
+        _CACHE["planners"][spec] = make_planner(spec)
+    return _CACHE["planners"][spec]
+
+
+def _drive(task: DriveTask):
+    from momworld.sim.drive import drive_route, expert_log
+    from momworld.sim.routes import Route
+
+    route = Route.from_dict(task.route)
+    sim = _simulation(task.net_file)
+    replay = None
+    if task.traffic == "replay":
+        key = (task.net_file, route.route_id, task.seed)
+        if key not in _CACHE["replay"]:
+            _CACHE["replay"] = {key: expert_log(route, sim, task.seed)}  # one kept
+        replay = _CACHE["replay"][key]
+    return route, drive_route(route, sim, _planner(task.planner), task.traffic, task.seed,
+                              replay)
+
+
+def _result(task: DriveTask, route, log) -> dict:
+    from momworld.sim.scores import score_drive
+
+    score = score_drive(log, route.tags)
+    sim_seconds = log.scene.num_steps * log.scene.dt
+    latency = log.planner_latency
+    return {"key": task.key, "route_id": route.route_id, "network": route.network,
+            "planner": task.planner.name, "traffic": task.traffic, "seed": task.seed,
+            "tags": list(route.tags), "route_length_m": float(log.route_length),
+            "score": score.to_dict(), "sim_seconds": sim_seconds,
+            "wall_seconds": float(log.wall_seconds),
+            "realtime_factor": sim_seconds / max(log.wall_seconds, 1e-9),
+            "planner_calls": int(latency.size),
+            "planner_latency_ms_mean": float(latency.mean() * 1e3) if latency.size else None,
+            "log_file": Path(task.log_file).name, "error": ""}
+
+
+def run_task(task: DriveTask) -> dict:
+    """Drive one route and write its result and log files; never raises (a failure that is
+    not the planner's is reported in the result's `error`, without scores)."""
+    from momworld.sim.log_io import save_drive_log
+
+    try:
+        route, log = _drive(task)
+        save_drive_log(log, task.log_file)
+        result = _result(task, route, log)
+    except Exception as exc:  # noqa: BLE001  (reported per route, the run goes on)
+        result = {"key": task.key, "route_id": task.route["route_id"],
+                  "network": task.route["network"], "planner": task.planner.name,
+                  "traffic": task.traffic, "seed": task.seed, "score": None,
+                  "error": f"{type(exc).__name__}: {exc}"}
+    atomic_write_bytes(task.result_file, (json.dumps(result, indent=1) + "\n").encode())
+    return result
+
+
+# ------------------------------------------------------------------------ the run side
+def _tasks(request: DriveRequest, out: Path) -> list[DriveTask]:
+    ckpt = checkpoint_hash(request.planner.checkpoint)
+    tasks = []
+    for route, net_file in request.routes:
+        data = route.to_dict()
+        key = task_key(data, request.planner, request.traffic, request.seed, ckpt)
+        stem = f"{route.route_id}-{key}"
+        tasks.append(DriveTask(data, str(net_file), request.planner, request.traffic,
+                               request.seed, key, str(out / "routes" / f"{stem}.json"),
+                               str(out / "logs" / f"{stem}.drive.npz")))
+    return tasks
+
+
+def _finished(task: DriveTask) -> dict | None:
+    try:
+        result = json.loads(Path(task.result_file).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return result if result.get("key") == task.key and not result.get("error") else None
+
+
+def _run_pool(tasks: list[DriveTask], workers: int, progress) -> list[dict]:
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from momworld.data.process_guard import worker_pool
+
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["momworld.sim.runner"])
+    out = []
+    with worker_pool(max(1, min(workers, len(tasks))), context, _init_worker) as pool:
+        pending = {pool.submit(run_task, t) for t in tasks}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                out.append(fut.result())
+                progress(out[-1])
+    return out
+
+
+def run_drives(request: DriveRequest, console=None) -> RunResult:
+    """Drive every route of `request` (skipping finished ones) and write the run's files."""
+    out = Path(request.out)
+    tasks = _tasks(request, out)
+    done = {t.key: r for t in tasks if (r := _finished(t)) is not None}
+    todo = [t for t in tasks if t.key not in done]
+    with _progress(console, len(tasks), len(done)) as advance:
+        fresh = _run_pool(todo, request.workers, advance) if todo else []
+    by_key = done | {r["key"]: r for r in fresh}
+    results = [by_key[t.key] for t in tasks]
+    return _write_run(request, out, results, skipped=len(done))
+
+
+class _progress:
+    """A rich progress bar over routes with an ETA (nothing without a console)."""
+
+    def __init__(self, console, total: int, finished: int) -> None:
+        self.console, self.total, self.finished = console, total, finished
+        self.bar = None
+
+    def __enter__(self):
+        if self.console is None:
+            return lambda result: None
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                   TimeElapsedColumn, TimeRemainingColumn)
+
+        self.bar = Progress(TextColumn("routes"), BarColumn(), MofNCompleteColumn(),
+                            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                            TextColumn("{task.description}"), console=self.console)
+        self.bar.start()
+        task = self.bar.add_task("", total=self.total, completed=self.finished)
+
+        def advance(result: dict) -> None:
+            score = result.get("score") or {}
+            note = (f"{result['route_id']}: DS {score.get('driving_score', 0):.1f}"
+                    if score else f"{result['route_id']}: {result.get('error', '')[:60]}")
+            self.bar.update(task, advance=1, description=note)
+
+        return advance
+
+    def __exit__(self, *exc) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
+def _write_run(request: DriveRequest, out: Path, results: list[dict], skipped: int
+               ) -> RunResult:
+    from momworld.sim.report import run_report
+
+    summary, markdown, table = run_report(request, results)
+    data = {"route_set": request.route_set, "planner": request.planner.name,
+            "checkpoint": request.planner.checkpoint, "traffic": request.traffic,
+            "seed": request.seed, "planning_hz": request.planning_hz, "routes": len(results),
+            "failed_routes": [r["route_id"] for r in results if r.get("error")],
+            "summary": summary, "per_route": results, "written": time.strftime("%Y-%m-%d")}
+    atomic_write_bytes(out / RESULTS_NAME, (json.dumps(data, indent=1) + "\n").encode())
+    clips = _clips(request, out, results)
+    if clips:
+        markdown += "\nClips of the worst routes: " + ", ".join(
+            f"[{Path(c).name}]({Path(c).relative_to(out)})" for c in clips) + "\n"
+    atomic_write_bytes(out / REPORT_NAME, markdown.encode())
+    return RunResult(results, summary, markdown, out, skipped, clips, table)
+
+
+def _clips(request: DriveRequest, out: Path, results: list[dict]) -> list[str]:
+    """GIFs of the `request.clips` routes with the lowest driving score (made once)."""
+    from momworld.sim.clip import render_drive_clip
+    from momworld.sim.log_io import load_drive_log
+
+    scored = [r for r in results if r.get("score")]
+    worst = sorted(scored, key=lambda r: (r["score"]["driving_score"] or 0.0, r["route_id"]))
+    made = []
+    for r in worst[: request.clips]:
+        path = out / "clips" / f"{Path(r['log_file']).name.removesuffix('.drive.npz')}.gif"
+        if not path.is_file():
+            render_drive_clip(load_drive_log(out / "logs" / r["log_file"]), path)
+        made.append(str(path))
+    return made

@@ -1,0 +1,110 @@
+"""`momworld drive` and `momworld viz drive` on the command line: bad input is one line, exit
+status 2 and nothing written; a small run writes results, report and clip."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from momworld.cli.main import main
+from momworld.config import preset_config
+from momworld.model.example_inputs import arc_vocabulary
+from momworld.model.io import save_model
+from momworld.model.planner import MomWorld
+from momworld.sim.routes import RouteSet, load_route_set, save_route_set
+from sumo_world import tiny_network, tiny_routes
+
+
+def _run(argv: list[str]) -> int:
+    saved = sys.argv
+    sys.argv = ["momworld", *argv]
+    try:
+        main()
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    finally:
+        sys.argv = saved
+    return 0
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    root = tmp_path_factory.mktemp("drive-cli")
+    net = tiny_network(root)
+    # a run whose preset plans at 0.25 s: not on the simulator's 0.1 s grid
+    cfg = preset_config("tiny", ["data.waypoint_interval=0.25", "data.history_interval=0.25",
+                                 "data.sample_interval=0.25", "data.rollout_interval=0.25"])
+    vocab = arc_vocabulary(cfg.model.scorer.num_candidates, cfg.data.num_waypoints,
+                           cfg.data.waypoint_interval, seed=1)
+    save_model(MomWorld(cfg, vocab), root / "odd" / "checkpoints" / "last.safetensors")
+    # a route file whose routes do not fit their network
+    routes = tiny_routes(net, 1)
+    bad = RouteSet("bad", 1, tuple(r.__class__(**{**r.to_dict(), "edges": ("nope",) + r.edges[1:],
+                                                  "start_edge": "nope", "tags": r.tags})
+                                   for r in routes), net.parent)
+    save_route_set(bad, root / "bad.json")
+    # a network without a route of 300 m through a junction: one straight road
+    (root / "short.net.xml").write_text(_ONE_ROAD)
+    return {"tmp": root, "net": net, "odd": root / "odd", "bad": root / "bad.json",
+            "short": root / "short.net.xml"}
+
+
+_ONE_ROAD = """<net version="1.16" junctionCornerDetail="5" limitTurnSpeed="5.50">
+ <location netOffset="0,0" convBoundary="0,0,100,0" origBoundary="0,0,100,0" projParameter="!"/>
+ <edge id="a" from="n0" to="n1" priority="-1">
+  <lane id="a_0" index="0" speed="13.89" length="100.00" shape="0,-1.6 100,-1.6"/>
+ </edge>
+ <junction id="n0" type="dead_end" x="0" y="0" incLanes="" intLanes="" shape="0,0 0,-3.2"/>
+ <junction id="n1" type="dead_end" x="100" y="0" incLanes="a_0" intLanes="" shape="100,-3.2 100,0"/>
+</net>
+"""
+
+CASES = [
+    ("unknown-planner", ["--planner", "autopilot"], "--planner autopilot: unknown"),
+    ("needs-checkpoint", ["--planner", "momworld"], "needs --checkpoint"),
+    ("missing-checkpoint", ["--planner", "base", "--checkpoint", "{tmp}/nothing"],
+     "no such checkpoint"),
+    ("other-preset", ["--planner", "momworld", "--checkpoint", "{odd}"],
+     "not a whole number of simulator steps"),
+    ("checkpoint-for-rules", ["--planner", "pdm-closed", "--checkpoint", "{odd}"],
+     "--checkpoint is for the momworld and base planners"),
+    ("bad-traffic", ["--planner", "expert", "--traffic", "ghost"], "choose reactive or replay"),
+    ("bad-rate", ["--planner", "pdm-closed", "--rate", "3"], "must divide the simulator's"),
+    ("route-file-not-matching", ["{bad}", "--planner", "expert"], "is not in the network"),
+    ("network-without-route", ["{short}", "--planner", "expert"], "routes of"),
+    ("no-such-route-set", ["nowhere-v9", "--planner", "expert"], "no such route set"),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_is_one_line_and_writes_nothing(case, files, tmp_path, capsys):
+    _, argv, phrase = case
+    out = tmp_path / "out"
+    argv = ["drive", *[a.format(**files) for a in argv], "--out", str(out)]
+    code = _run(argv)
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert phrase.format(**files) in " ".join(err.split())
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_a_small_run_then_its_clip(files, tmp_path, capsys):
+    out = tmp_path / "run"
+    code = _run(["drive", str(files["net"]), "--planner", "constant-velocity", "--routes", "1",
+                 "--workers", "1", "--out", str(out), "--clips", "0"])
+    assert code == 0, capsys.readouterr().err
+    data = json.loads((out / "results.json").read_text())
+    assert data["planner"] == "constant-velocity" and data["routes"] == 1
+    assert data["planning_hz"] == 2.0 and (out / "report.md").is_file()
+    assert _run(["viz", "drive", str(out), "--route", "0", "--seconds", "2"]) == 0
+    assert list((out / "clips").glob("*.gif"))
+    assert _run(["viz", "drive", str(out), "--route", "r77"]) == 2
+    assert "not a driven route" in capsys.readouterr().err
+
+
+def test_default_route_set_is_packaged():
+    assert len(load_route_set("sumo-routes-v1")) == 48

@@ -1,0 +1,61 @@
+"""`run_drives`: parallel routes in worker processes, a planner failure recorded per route while
+the run goes on, resume by key, the same seed giving the same numbers, results.json/report.md."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from momworld.sim.planners import PlannerSpec
+from momworld.sim.runner import DriveRequest, run_drives
+from sumo_world import tiny_network, tiny_routes
+
+
+@pytest.fixture(scope="module")
+def pairs(tmp_path_factory):
+    net = tiny_network(tmp_path_factory.mktemp("net"))
+    return tuple((r, net) for r in tiny_routes(net, 2, time_limit=12.0))
+
+
+def _request(pairs, out, **kw) -> DriveRequest:
+    spec = PlannerSpec("picky", factory="sumo_world:nan_on_second_route")
+    return DriveRequest("tiny", pairs, kw.pop("planner", spec), "reactive", 5, 2, out,
+                        clips=kw.pop("clips", 0), **kw)
+
+
+def _numbers(result) -> list:
+    return [(r["route_id"], r["score"]["driving_score"], r["score"]["completion"],
+             r["score"]["termination"], r["sim_seconds"]) for r in result.results]
+
+
+def test_a_failing_route_is_recorded_and_the_run_goes_on_and_resumes(pairs, tmp_path):
+    first = run_drives(_request(pairs, tmp_path / "a"))
+    by_id = {r["route_id"]: r for r in first.results}
+    assert by_id["01"]["score"]["termination"] == "planner_error"
+    assert "NaN" in by_id["01"]["score"]["reason"]
+    assert by_id["00"]["score"]["termination"] != "planner_error"  # drove on at 8 m/s
+    assert by_id["00"]["score"]["completion"] > 10.0
+    data = json.loads((tmp_path / "a" / "results.json").read_text())
+    assert data["routes"] == 2 and data["traffic"] == "reactive" and data["seed"] == 5
+    assert set(data["summary"]) >= {"driving_score", "route_completion", "success_rate",
+                                    "nuplan_score"}
+    assert data["summary"]["driving_score"]["n"] == 2
+    report = (tmp_path / "a" / "report.md").read_text()
+    assert "route set tiny" in report and "planner_error 1" in report
+
+    again = run_drives(_request(pairs, tmp_path / "a"))  # resumes: nothing is driven again
+    assert again.skipped == 2 and _numbers(again) == _numbers(first)
+    other = run_drives(_request(pairs, tmp_path / "b"))  # same seed elsewhere: same numbers
+    assert other.skipped == 0 and _numbers(other) == _numbers(first)
+
+
+def test_another_seed_or_planner_is_another_key(pairs, tmp_path):
+    from momworld.sim.runner import _tasks
+
+    a = _tasks(_request(pairs, tmp_path), tmp_path)
+    b = _tasks(_request(pairs, tmp_path, planner=PlannerSpec("expert")), tmp_path)
+    c = _tasks(DriveRequest("tiny", pairs, PlannerSpec("expert"), "replay", 5, 1, tmp_path),
+               tmp_path)
+    keys = [{t.key for t in x} for x in (a, b, c)]
+    assert all(len(k) == 2 for k in keys) and not (keys[0] & keys[1] or keys[1] & keys[2])
