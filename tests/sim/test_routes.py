@@ -10,7 +10,8 @@ import pytest
 from momworld.data.sumo.networks import KINDS, draw_network_specs
 from momworld.sim.route_gen import HELD_OUT_SEED, make_routes, route_tags
 from momworld.sim.routes import (ABILITIES, DEFAULT_ROUTE_SET, Route, RouteError, RouteSet,
-                                 load_route_set, read_net, route_length, save_route_set,
+                                 load_route_set, read_net, route_length, route_time_limit,
+                                 save_route_set,
                                  validate_route, validate_route_set)
 
 
@@ -166,3 +167,41 @@ def test_regenerating_routes_on_a_frozen_network_matches_the_set(default_set):
     again = make_routes(default_set.folder / networks[k], DEFAULT_ROUTES_PER_NETWORK,
                         seed=HELD_OUT_SEED + k, network=networks[k])
     assert [replace(r, route_id=s.route_id) for r, s in zip(again, stored)] == stored
+
+
+def _signal_lefts(net):
+    """(edge, next edge, lane, protected) of left turns through a signal."""
+    from momworld.sim.route_gen import _protected_somewhere
+
+    out = []
+    for edge in net.getEdges():
+        for to_edge, conns in edge.getOutgoing().items():
+            for c in conns:
+                if c.getDirection() == "l" and c.getTLSID() and c.getFromLane().allows("passenger"):
+                    out.append((edge.getID(), to_edge.getID(), c.getFromLane().getIndex(),
+                                _protected_somewhere(net, c)))
+    return out
+
+
+def test_protected_and_unprotected_lefts_and_signal_waits(default_set):
+    from momworld.sim.route_gen import route_waits
+
+    seen = set()
+    for path in sorted({default_set.network_path(r) for r in default_set}):
+        net = read_net(path)
+        for a, b, lane, protected in _signal_lefts(net):
+            if protected in seen:
+                continue
+            seen.add(protected)
+            tags = route_tags(net, (a, b), lane)
+            assert ("unprotected_left" in tags) == (not protected)
+            assert route_waits(net, (a, b), lane) > 0.0  # a red phase to wait through
+    assert seen == {True, False}  # both kinds occur in the set's networks
+    for r in default_set:
+        net = read_net(default_set.network_path(r))
+        expected = route_time_limit(net, r.edges, r.start_pos,
+                                    waits=route_waits(net, r.edges, r.start_lane))
+        assert r.time_limit == pytest.approx(expected)
+        if "traffic_light" in r.tags:
+            assert route_waits(net, r.edges, r.start_lane) > 0.0
+        break

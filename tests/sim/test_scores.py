@@ -41,7 +41,8 @@ def test_red_light_runner_is_penalised_by_bench2drive_only():
 
 def test_at_fault_rear_end_against_being_rear_ended():
     parked = agent(constant_speed(0.0, 10.0, x0=60.0))
-    at_fault = score_drive(drive_log(constant_speed(10.0, 10.0), [parked], route_length=100.0))
+    at_fault = score_drive(drive_log(constant_speed(10.0, 10.0), [parked], route_length=100.0,
+                                     termination=Termination.TIME_LIMIT))
     assert at_fault.completion == pytest.approx(99.0)
     assert at_fault.driving_score == pytest.approx(99.0 * 0.6)
     assert at_fault.nuplan.no_at_fault_collisions == 0.0 and at_fault.nuplan.score == 0.0
@@ -49,7 +50,8 @@ def test_at_fault_rear_end_against_being_rear_ended():
     ego = stop_at(50.0, 10.0, 20.0)  # stops at x = 50 and is hit from behind
     t = np.arange(len(ego)) * 0.1
     follower = np.stack([np.minimum(-20.0 + 6.0 * t, 47.0), np.zeros_like(t)], -1)
-    hit = score_drive(drive_log(ego, [agent(follower)], route_length=100.0))
+    hit = score_drive(drive_log(ego, [agent(follower)], route_length=100.0,
+                                termination=Termination.TIME_LIMIT))
     (event,) = [e for e in hit.events if e["kind"] == "collision_vehicle"]
     assert not event["at_fault"]
     assert hit.infractions == {} and hit.driving_score == pytest.approx(hit.completion)
@@ -98,7 +100,8 @@ def _mixed_scores():
     parked = agent(constant_speed(0.0, 10.0, x0=60.0))
     logs = [drive_log(constant_speed(10.0, 30.0)),
             drive_log(constant_speed(10.0, 30.0), red=True),
-            drive_log(constant_speed(10.0, 10.0), [parked], route_length=100.0),
+            drive_log(constant_speed(10.0, 10.0), [parked], route_length=100.0,
+                      termination=Termination.TIME_LIMIT),
             drive_log(constant_speed(0.0, 70.0), route_length=300.0,
                       termination=Termination.BLOCKED)]
     tags = [("junction_straight",), ("traffic_light", "junction_straight"), (), ("give_way",)]
@@ -191,3 +194,13 @@ def test_wrong_way_metres_reduce_completion_only_beyond_the_tolerance():
     assert s.driving_score == pytest.approx(s.completion - s.off_route)
     short = constant_speed(-5.0, 0.3, x0=fwd[-1, 0] - 0.5)[1:]  # 1 m: tolerated
     assert score_drive(drive_log(np.r_[fwd, short], route_length=100.0)).off_route == 0.0
+
+
+def test_reaching_the_destination_is_full_completion():
+    log = drive_log(constant_speed(10.0, 30.0), route_length=310.0)  # progress 299 m of 310
+    assert log.completion < 100.0
+    s = score_drive(log)
+    assert s.completion == 100.0 and s.success
+    timed_out = score_drive(drive_log(constant_speed(10.0, 30.0), route_length=310.0,
+                                      termination=Termination.TIME_LIMIT))
+    assert timed_out.completion == pytest.approx(log.completion) and not timed_out.success

@@ -14,6 +14,9 @@ U-turn. Its tags come from the connections it uses, following the lanes it can k
 - merging: a turn onto a road another approach feeds straight on, or onto fewer lanes;
 - lane_change: the lane the ego is on has no connection to the next edge of the route.
 
+Time limit: twice the free-flow time at the speed limits + 30 s + a full red phase at each
+signal on the route + 10 s at each junction where it must give way.
+
 `python -m momworld.sim.route_gen build-default [FOLDER]` rebuilds `sumo-routes-v1`
 deterministically (networks from the project's own netgenerate specs, drawn with a seed the
 training data never uses, stored next to the JSON without SUMO's header).
@@ -33,7 +36,7 @@ from momworld.sim.routes import (DEFAULT_ROUTE_SET, ROUTE_SET_VERSION, ROUTE_SET
                                  route_time_limit, save_route_set)
 
 __all__ = ["DEFAULT_SET_NETWORKS", "HELD_OUT_SEED", "build_default_route_set", "make_routes",
-           "route_tags"]
+           "route_tags", "route_waits"]
 
 HELD_OUT_SEED = 9_100_001  # network seed of the default set; training data uses small seeds
 DEFAULT_SET_NETWORKS = 8
@@ -107,6 +110,31 @@ def _lane_path(net, edges, start_lane: int) -> tuple[list, bool]:
     return conns, changes
 
 
+def _red_seconds(net, conn) -> float:
+    """Seconds per cycle the connection's signal is not green (the longest program)."""
+    tls = net.getTLS(conn.getTLSID())
+    index = conn.getTLLinkIndex()
+    worst = 0.0
+    for program in tls.getPrograms().values():
+        red = sum(float(p.duration) for p in program.getPhases()
+                  if index < len(p.state) and p.state[index] not in "Gg")
+        worst = max(worst, red)
+    return worst
+
+
+def route_waits(net, edges, start_lane: int = 0, give_way_seconds: float = 10.0) -> float:
+    """Seconds a route may stand: a full red at each signal it passes, `give_way_seconds` at
+    each junction where it must yield."""
+    conns, _ = _lane_path(net, list(edges), start_lane)
+    total = 0.0
+    for conn in conns:
+        if conn.getTLSID():
+            total += _red_seconds(net, conn)
+        elif conn.getState() in _YIELD_STATES:
+            total += give_way_seconds
+    return total
+
+
 def route_tags(net, edges, start_lane: int = 0) -> tuple[str, ...]:
     """Sorted ability tags of the edge path `edges` started on lane `start_lane`."""
     conns, changes = _lane_path(net, list(edges), start_lane)
@@ -161,7 +189,8 @@ def make_routes(net_file: str | Path, count: int, seed: int, min_length: float =
         path_ids = tuple(e.getID() for e in path)
         routes.append(Route(
             f"{prefix}{len(routes):02d}", name, a, lane, start_pos, b, path_ids,
-            int(rng.integers(0, 2**31 - 1)), route_time_limit(net, path_ids, start_pos),
+            int(rng.integers(0, 2**31 - 1)),
+            route_time_limit(net, path_ids, start_pos, waits=route_waits(net, path_ids, lane)),
             route_tags(net, path_ids, lane), round(route_length(net, path_ids, start_pos), 2)))
     if len(routes) < count:
         raise RouteError(f"{net_file}: only {len(routes)} of {count} routes of "

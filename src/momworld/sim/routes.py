@@ -171,7 +171,7 @@ def read_net(path: str | Path):
     if not path.is_file():
         raise RouteError(f"{path}: no such network file")
     try:
-        return sumolib.net.readNet(str(path), withInternal=True)
+        return sumolib.net.readNet(str(path), withInternal=True, withPrograms=True)
     except Exception as exc:  # sumolib raises SAX and attribute errors alike
         raise RouteError(f"{path}: not a readable SUMO network ({type(exc).__name__})") from exc
 
@@ -235,8 +235,9 @@ def route_length(net, edges: tuple[str, ...] | list[str], start_pos: float = 0.0
 
 
 def route_time_limit(net, edges, start_pos: float = 0.0, factor: float = 2.0,
-                     margin: float = 30.0) -> float:
-    """`factor` x the free-flow time at the speed limits + `margin` seconds."""
+                     margin: float = 30.0, waits: float = 0.0) -> float:
+    """`factor` x the free-flow time at the speed limits + `margin` + `waits` seconds (the
+    time a route may have to stand at its signals and give-way junctions)."""
     free = (float(net.getEdge(edges[0]).getLength()) - start_pos) \
         / max(net.getEdge(edges[0]).getSpeed(), 0.1)
     for a, b in zip(edges[:-1], edges[1:]):
@@ -244,5 +245,4 @@ def route_time_limit(net, edges, start_pos: float = 0.0, factor: float = 2.0,
         speed = max(net.getEdge(b).getSpeed(), 0.1)
         free += float(net.getEdge(b).getLength()) / speed
         free += (_via_length(net, conns[0]) if conns else 0.0) / speed
-    return round(factor * free + margin, 1)
-
+    return round(factor * free + margin + waits, 1)

@@ -1,8 +1,9 @@
 """Scores of driven routes: Bench2Drive / CARLA leaderboard and the nuPlan closed-loop score,
 per route (`score_drive`) and over a route set with bootstrap intervals (`summarise`).
 
-Bench2Drive (PROTOCOLS.md section 5, `metrics/closed_loop.py`): route completion is the
-progress reached along the planned route (a drive cut short by the time limit, being off road or
+Bench2Drive (PROTOCOLS.md section 5, `metrics/closed_loop.py`): route completion is 100 for a
+drive that reached its destination, else the progress reached along the planned route (a drive
+cut short by the time limit, being off road or
 off route keeps the completion it had: CARLA's truncation); the route score is (completion -
 off-route share) x product of penalty ** count. Event to penalty: at-fault collision with a
 pedestrian 0.5 / vehicle or bicycle 0.6 / static object 0.65; leaving the drivable area 0.65 (a
@@ -38,7 +39,7 @@ from momworld.data.schema import AgentIndex, AgentType
 from momworld.metrics.closed_loop import (INFRACTION_PENALTIES, Infraction, RouteRecord,
                                           comfort, efficiency, route_score, success_rate)
 from momworld.metrics.pdm.comfort import ComfortBounds, comfort_profiles
-from momworld.sim.drive_log import DriveLog
+from momworld.sim.drive_log import DriveLog, Termination
 from momworld.sim.infractions import (COLLISIONS, Event, EventKind, InfractionConfig,
                                       detect_infractions, off_route_distance, speeding_stats,
                                       ttc_violations, wrong_way_distance)
@@ -114,7 +115,8 @@ def route_record(log: DriveLog, events: Sequence[Event], geo: DriveGeometry,
     n_seg = max(len(ok) // seg, 1)
     comfortable = np.array([ok[k * seg:(k + 1) * seg].all() for k in range(n_seg)], bool)
     driven = float(np.linalg.norm(np.diff(geo.poses[:, :2], axis=0), axis=1).sum())
-    return RouteRecord(log.completion, min(100.0 * off / log.route_length, 100.0),
+    completion = 100.0 if log.termination == Termination.COMPLETED else log.completion
+    return RouteRecord(completion, min(100.0 * off / log.route_length, 100.0),
                        _counts(events), ego_speed, traffic_speed, comfortable,
                        frozenset(tags), driven / 1000.0)
 
