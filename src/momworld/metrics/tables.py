@@ -215,6 +215,17 @@ def comparison_markdown(methods: Sequence[tuple[str, OpenLoopResult, str]],
     return "\n".join(parts)
 
 
+def _meaning(name: str) -> str:
+    """A convention's label without its name in front, for 'name = meaning' captions:
+    'aligned (a, b)' -> 'a, b', 'legacy = X (c)' -> 'X (c)'; a one-word rest keeps the label."""
+    label = CONVENTION_LABELS[name]
+    rest = label[len(name):].strip() if label.startswith(name + " ") else ""
+    rest = rest.removeprefix("=").strip()
+    if rest.startswith("(") and rest.endswith(")") and rest.count("(") == 1:
+        rest = rest[1:-1]
+    return rest if " " in rest else label
+
+
 def _caption(title: str, names: Sequence[str]) -> str:
-    used = "; ".join(f"**{n}** = {CONVENTION_LABELS[n]}" for n in (*names, *AVERAGES))
+    used = "; ".join(f"**{n}** = {_meaning(n)}" for n in (*names, *AVERAGES))
     return f"{title}. Conventions: {used}."

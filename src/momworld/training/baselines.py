@@ -46,6 +46,7 @@ class ConstantVelocityPlanner:
     """Keeps the current ego-frame velocity (vx, vy) for the whole horizon."""
 
     name = "Constant velocity"
+    costs_nothing = True  # a closed form: its planning rate is no meaningful FPS
 
     def __init__(self, config: DataConfig) -> None:
         self.times = config.waypoint_interval * np.arange(1, config.num_waypoints + 1)

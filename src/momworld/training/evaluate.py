@@ -42,7 +42,7 @@ class MethodResult:
     name: str
     plans: np.ndarray  # (S, T, 3)
     open_loop: OpenLoopResult
-    fps: float
+    fps: float | None  # None: a planner that costs nothing (no meaningful rate)
     device: str
     pdm_v1: dict[str, np.ndarray] | None = None
     pdm_v2: dict[str, np.ndarray] | None = None
@@ -204,6 +204,8 @@ def evaluate_planners(planners: Sequence[Planner], dataset, *, batch_size: int =
         cb = (lambda i, name=planner.name: progress(f"planning: {name}", i, len(dataset))) \
             if progress else None
         plans[planner.name], fps[planner.name] = _plan_all(planner, batches, workers, cb)
+        if getattr(planner, "costs_nothing", False):
+            fps[planner.name] = None
     scores = {}
     if pdm and cfg.horizon + 1e-9 >= PDM_HORIZON:
         cb = (lambda i: progress("PDM scoring", i, len(dataset))) if progress else None

@@ -59,14 +59,22 @@ def _turning_table(result: EvalResult) -> str:
             + markdown_table(header, rows))
 
 
+def _fps_text(m: MethodResult) -> str:
+    return "n/a (closed form, no model)" if m.fps is None else f"{m.fps:.1f} ({m.device})"
+
+
+_SPLIT_TEXT = {"val": "networks unseen in training", "train": "the training networks",
+               "all": "every network, training networks included"}
+
+
 def eval_markdown(result: EvalResult, title: str = "Evaluation") -> str:
     methods = result.methods
     parts = [f"## {title}\n",
-             f"{result.num_samples} samples of the `{result.split}` split (networks unseen in "
-             "training).\n"]
+             f"{result.num_samples} samples of the `{result.split}` split "
+             f"({_SPLIT_TEXT.get(result.split, result.split)}).\n"]
     parts += [f"> {n}\n" for n in result.notes]
     parts += ["### Open loop (nuScenes style)\n", comparison_markdown(
-        [(m.name, m.open_loop, f"{m.fps:.1f} ({m.device})") for m in methods])]
+        [(m.name, m.open_loop, _fps_text(m)) for m in methods])]
     if methods[0].pdm_v1 is not None:
         parts += ["### Simulated (NAVSIM style)\n", _pdm_table(methods, 1, result.pdm_convention),
                   _pdm_table(methods, 2, result.pdm_convention)]
