@@ -14,7 +14,7 @@ from __future__ import annotations
 import multiprocessing
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,6 +22,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from momworld.data.collate import collate
+from momworld.data.process_guard import worker_pool
 from momworld.metrics.open_loop import OpenLoopResult, evaluate_open_loop
 from momworld.metrics.pdm import build_pdm_scene, score_each
 from momworld.metrics.pdm.conventions import DEFAULT_CONVENTION, Convention
@@ -142,8 +143,7 @@ def _pool_map(fn, chunks: list, workers: int, progress: Callable[[int], None] | 
                 progress(len(results))
         return results
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=ctx,
-                             initializer=_single_thread) as pool:
+    with worker_pool(min(workers, len(chunks)), ctx, _single_thread) as pool:
         for fut in as_completed([pool.submit(fn, *chunk) for chunk in chunks]):
             results += fut.result()
             if progress:
