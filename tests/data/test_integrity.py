@@ -183,3 +183,20 @@ def test_a_scene_damaged_after_the_checks_still_ends_in_one_line(data_dir, tmp_p
     code, err = _run_cli(COMMANDS["vocab"](folder), monkeypatch, capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert DAMAGED in err and "momworld generate" in err
+
+
+def test_a_damaged_scene_in_a_dataloader_worker_stays_one_line(data_dir, tmp_path):
+    from torch.utils.data import DataLoader
+
+    from momworld.data.collate import collate
+
+    folder = _copy(data_dir, tmp_path)
+    dataset = MomWorldDataset(folder, TINY.data, "train")
+    integrity._VERIFIED.clear()
+    _truncate(folder / DAMAGED)
+    loader = DataLoader(dataset, batch_size=2, num_workers=1, collate_fn=collate)
+    with pytest.raises(SceneFileError) as info:
+        next(iter(loader))
+    message = str(info.value)
+    assert len(message.splitlines()) == 1 and "Traceback" not in message, message
+    assert message.startswith(str(folder / DAMAGED)) and "momworld generate" in message

@@ -15,7 +15,22 @@ REPAIR_HINT = "re-run `momworld generate` with the same arguments (same --out) t
 
 
 class DataError(ValueError):
-    """A data folder, scene file, vocabulary or target cache is unusable as it is."""
+    """A data folder, scene file, vocabulary or target cache is unusable as it is.
+
+    The message stays one line when a DataLoader worker re-raises the error in the main process
+    (torch builds it again from "Caught ... Original Traceback ..." text): the original
+    message, the traceback's last line, is kept."""
+
+    def __init__(self, message: object = "", *args: object) -> None:
+        super().__init__(_original_message(str(message)), *args)
+
+
+def _original_message(message: str) -> str:
+    if "\nOriginal Traceback" not in message:
+        return message
+    last = message.rstrip().splitlines()[-1]
+    name, sep, rest = last.partition(": ")
+    return rest if sep and name.replace(".", "").replace("_", "").isalnum() else last
 
 
 class DatasetError(DataError):
