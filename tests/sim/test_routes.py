@@ -21,6 +21,12 @@ def default_set() -> RouteSet:
 
 
 @pytest.fixture(scope="module")
+def nets(default_set) -> dict:
+    """The set's networks read once: path -> sumolib net."""
+    return {p: read_net(p) for p in sorted({default_set.network_path(r) for r in default_set})}
+
+
+@pytest.fixture(scope="module")
 def grid_net(default_set):
     route = next(r for r in default_set if r.network.startswith("grid-2x3"))
     return default_set.network_path(route)
@@ -32,11 +38,9 @@ def test_default_set_loads_and_validates(default_set):
     validate_route_set(default_set)  # edges exist and connect, start lanes are car lanes
 
 
-def test_default_set_routes_meet_the_rules(default_set):
-    nets = {}
+def test_default_set_routes_meet_the_rules(default_set, nets):
     for r in default_set:
-        path = default_set.network_path(r)
-        net = nets.setdefault(path, read_net(path))
+        net = nets[default_set.network_path(r)]
         assert r.length >= 300.0
         assert r.length == pytest.approx(route_length(net, r.edges, r.start_pos), abs=0.01)
         assert any(t.startswith("junction_") for t in r.tags), r.route_id
@@ -183,12 +187,11 @@ def _signal_lefts(net):
     return out
 
 
-def test_protected_and_unprotected_lefts_and_signal_waits(default_set):
+def test_protected_and_unprotected_lefts_and_signal_waits(default_set, nets):
     from momworld.sim.route_gen import route_waits
 
     seen = set()
-    for path in sorted({default_set.network_path(r) for r in default_set}):
-        net = read_net(path)
+    for net in nets.values():
         for a, b, lane, protected in _signal_lefts(net):
             if protected in seen:
                 continue
@@ -198,10 +201,9 @@ def test_protected_and_unprotected_lefts_and_signal_waits(default_set):
             assert route_waits(net, (a, b), lane) > 0.0  # a red phase to wait through
     assert seen == {True, False}  # both kinds occur in the set's networks
     for r in default_set:
-        net = read_net(default_set.network_path(r))
+        net = nets[default_set.network_path(r)]
         expected = route_time_limit(net, r.edges, r.start_pos,
                                     waits=route_waits(net, r.edges, r.start_lane))
         assert r.time_limit == pytest.approx(expected)
         if "traffic_light" in r.tags:
             assert route_waits(net, r.edges, r.start_lane) > 0.0
-        break
