@@ -11,7 +11,8 @@ PY ?= $(VENV)/bin/python
 # TORCH="torch" to keep the one that is there
 TORCH ?= torch==2.13.0
 # the folder of PY's scripts, found when a recipe runs (after the venv exists)
-BIN = $(shell $(PY) -c 'import os, sys; print(os.path.dirname(sys.executable))')
+BIN = $(shell $(PY) -c 'import os, sys; print(os.path.dirname(sys.executable))' 2>/dev/null \
+	|| dirname "$(abspath $(PY))")
 RUN = PATH="$(BIN):$$PATH"
 
 .PHONY: setup demo test venv
