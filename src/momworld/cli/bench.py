@@ -77,16 +77,22 @@ def scorer(
     reference_subset: int = typer.Option(16, min=1, help="candidates scored by the reference"),
     repeats: int = typer.Option(3, min=1, help="timed repetitions (median reported)"),
     threads: int = typer.Option(1, help="CPU threads for numpy/torch (0: library default)"),
+    convention: str = typer.Option("navsim", help="PDM convention: navsim or momworld"),
 ) -> None:
     """PDM scorer throughput: vectorised scorer vs the shapely reference (one JSON line)."""
     from threadpoolctl import threadpool_limits
 
     from momworld.metrics.pdm.benchmark import run_scorer_benchmark
 
+    from momworld.cli.main import UsageError
+
+    if convention not in ("navsim", "momworld"):
+        raise UsageError(f"--convention {convention!r}: choose navsim or momworld")
     if threads > 0:
         torch.set_num_threads(threads)
     with threadpool_limits(threads if threads > 0 else None):
-        out = run_scorer_benchmark(candidates, agents, reference_subset, repeats)
+        out = run_scorer_benchmark(candidates, agents, reference_subset, repeats,
+                                   convention=convention)
     print(json.dumps(out | {"threads": threads}))
 
 

@@ -20,6 +20,7 @@ filtered on its own; |a| = SG(|a|, 2, 8) magnitudes are compared; yaw accelerati
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.signal import savgol_filter
@@ -84,18 +85,36 @@ def phase_unwrap(heading: np.ndarray) -> np.ndarray:
     return heading - 2.0 * np.pi * adjust
 
 
+@lru_cache(maxsize=64)
+def _savgol_matrix(n: int, window: int, order: int, deriv: int, delta: float) -> np.ndarray:
+    """(n, n) W with savgol_filter(x, ..., mode='interp') = x @ W.T along the last axis: the
+    filter is linear, so W's columns are the filtered unit vectors. One matrix product replaces
+    scipy's per-call edge fits (the scorer filters 10^4-10^5 series at once); the result equals
+    scipy's up to float rounding (~1e-16)."""
+    return savgol_filter(np.eye(n), window_length=window, polyorder=order, deriv=deriv,
+                         delta=delta, axis=0, mode="interp")
+
+
+def _filter_rounded(x: np.ndarray, window: int, order: int, deriv: int = 0,
+                    delta: float = 1.0) -> np.ndarray:
+    """navsim's savgol_filter(x, ...) (mode 'interp', window min(window, S)) rounded to 8
+    decimals, along the last axis, as one matrix product. It differs from scipy's sums by
+    ~1e-16, so a value lying on an 8-decimal rounding tie (a rounded input filtered by rational
+    coefficients can land exactly on one) may round one step (1e-8) the other way; navsim's own
+    value there depends on scipy's summation order, batch included."""
+    w = min(window, x.shape[-1])
+    return np.round(x @ _savgol_matrix(x.shape[-1], w, order, deriv, float(delta)).T, DECIMALS)
+
+
 def _smooth(x: np.ndarray, window: int) -> np.ndarray:
     """`_extract_ego_acceleration`: SG order 2 (mode 'interp'), window min(window, S), rounded."""
-    return np.round(savgol_filter(x, polyorder=2, window_length=min(window, x.shape[-1]),
-                                  axis=-1), DECIMALS)
+    return _filter_rounded(x, window, 2)
 
 
 def _derivative(x: np.ndarray, dt: float, window: int = 5, order: int = 2, deriv: int = 1
                 ) -> np.ndarray:
     """`_approximate_derivatives` followed by the rounding of its callers."""
-    w = min(window, x.shape[-1])
-    return np.round(savgol_filter(x, polyorder=order, window_length=w, deriv=deriv, delta=dt,
-                                  axis=-1), DECIMALS)
+    return _filter_rounded(x, window, order, deriv, dt)
 
 
 def _within(x: np.ndarray, low: float, high: float) -> np.ndarray:
