@@ -53,7 +53,7 @@ def test_zero_scenes_exits_2_with_one_line(tmp_path):
 
 def test_missing_and_broken_network_files(tmp_path):
     _fails(tmp_path / "m", "--net", str(tmp_path / "nope.net.xml"), *TINY,
-           match="nope.net.xml: no such network file")
+           match="nope.net.xml: no such file")
     broken = tmp_path / "broken.net.xml"
     broken.write_text("<net><edge id='x'")
     _fails(tmp_path / "b", "--net", str(broken), *TINY,
