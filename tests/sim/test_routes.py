@@ -207,3 +207,19 @@ def test_protected_and_unprotected_lefts_and_signal_waits(default_set, nets):
         assert r.time_limit == pytest.approx(expected)
         if "traffic_light" in r.tags:
             assert route_waits(net, r.edges, r.start_lane) > 0.0
+
+
+def test_merging_means_yielding_into_through_traffic_or_a_lane_drop(default_set, nets):
+    for net in nets.values():
+        for edge in net.getEdges():
+            for to_edge, conns in edge.getOutgoing().items():
+                c = conns[0]
+                if not c.getFromLane().allows("passenger") or c.getDirection() in "tT":
+                    continue
+                tags = route_tags(net, (edge.getID(), to_edge.getID()),
+                                  c.getFromLane().getIndex())
+                narrows = to_edge.getLaneNumber() < edge.getLaneNumber()
+                if c.getTLSID() and not narrows:
+                    assert "merging" not in tags  # signals separate the flows
+    merging = [r for r in default_set if "merging" in r.tags]
+    assert merging and len(merging) < len(default_set) / 2

@@ -11,7 +11,8 @@ U-turn. Its tags come from the connections it uses, following the lanes it can k
 - traffic_light: a connection controlled by a signal;
 - give_way: a connection without a signal that must yield (SUMO link state minor 'm',
   right-before-left '=', stop 's' or all-way stop 'w');
-- merging: a turn onto a road another approach feeds straight on, or onto fewer lanes;
+- merging: a turn without a signal that yields onto a road another approach feeds straight
+  on, or onto fewer lanes than it came from;
 - lane_change: the lane the ego is on has no connection to the next edge of the route.
 
 Time limit: twice the free-flow time at the speed limits + 30 s + a full red phase at each
@@ -64,12 +65,12 @@ def _protected_somewhere(net, conn) -> bool:
 
 
 def _merges(conn, net) -> bool:
-    """The connection turns onto a road another approach feeds straight on, or onto fewer
-    lanes than it came from."""
+    """The road narrows (fewer lanes after the connection than before it), or the connection
+    yields (no signal) while turning onto a road another approach feeds straight on."""
     frm, to = conn.getFrom(), conn.getTo()
     if to.getLaneNumber() < frm.getLaneNumber():
         return True
-    if conn.getDirection() == "s":
+    if conn.getDirection() == "s" or conn.getTLSID() or conn.getState() not in _YIELD_STATES:
         return False
     node = frm.getToNode()
     return any(c.getDirection() == "s" for e in node.getIncoming() if e is not frm
