@@ -25,65 +25,114 @@ acceleration and yaw rate are backward differences.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from momworld.data.geometry import wrap_angle
 
-__all__ = ["JUMP_METRES", "backward_derivative", "causal_smooth", "ego_motion",
-           "trailing_pose", "trailing_pose_runs"]
+__all__ = ["JUMP_METRES", "backward_derivative", "ego_motion", "trailing_pose",
+           "trailing_pose_runs"]
 
 # a step longer than this is a teleport or a gap: the path restarts there
 JUMP_METRES = 5.0
 # the driven path is smoothed along its length with a Gaussian of this width (m) first
 SMOOTH_METRES = 1.5
-_SPACING = 0.25  # sampling interval (m) of the smoothing kernel
+_SPACING = 0.5  # sampling interval (m) of the smoothing kernel
 _CURVE_METRES = 2.0  # arc (m) of each of the two chords that give the path's curvature
 
 
-def _driven(front: np.ndarray, arc: np.ndarray, back: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """Points (..., 2) of the driven path at arc lengths g (...,) <= the last arc; before its
-    start the path goes on backwards along `back`."""
-    pts = np.stack([np.interp(g, arc, front[:, k]) for k in (0, 1)], -1)
-    return pts + np.minimum(g, 0.0)[..., None] * back
+@dataclass
+class _Paths:
+    """Rows (R,) of several driven paths (runs) in time order, for vectorised look-ups.
+
+    front (R, 2); arc (R,) metres driven since the row's run began; run (R,) run index;
+    back (U, 2) unit vector of each run's first heading (the path goes on backwards along it);
+    key (R,) arc made increasing over all runs (arc + run * stride)."""
+
+    front: np.ndarray
+    arc: np.ndarray
+    run: np.ndarray
+    back: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.stride = float(self.arc.max(initial=0.0)) + 1.0
+        self.key = self.arc + self.run * self.stride
+
+    def driven(self, g: np.ndarray, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """Points (R', K, 2) of the runs of `rows` at arc lengths g (R', K), clipped to what
+        each row has driven (<= its arc); before the run's start, backwards along `back`."""
+        arc, run = self.arc[rows], self.run[rows]
+        key = np.clip(g, 0.0, arc[:, None]) + (run * self.stride)[:, None]
+        pts = np.stack([np.interp(key, self.key, self.front[:, k]) for k in (0, 1)], -1)
+        return pts + np.minimum(g, 0.0)[..., None] * self.back[run][:, None]
+
+    def _turning(self) -> tuple[np.ndarray, np.ndarray]:
+        """Heading at each row's front and its curvature (R,), (R,) from the last
+        2 * `_CURVE_METRES` of its driven path (chords A->M and M->F of equal arc turn by
+        kappa * a on a circle)."""
+        if not hasattr(self, "_turn"):
+            a = _CURVE_METRES
+            back = self.driven(self.arc[:, None] - np.array([a, 2.0 * a]))  # (R, 2, 2): M, A
+            theta1 = np.arctan2(*(back[:, 0] - back[:, 1]).T[::-1])
+            theta2 = np.arctan2(*(self.front - back[:, 0]).T[::-1])
+            kappa = wrap_angle(theta2 - theta1) / a
+            self._turn = (theta2 + 0.5 * kappa * a, kappa)
+        return self._turn
+
+    def ahead(self, u: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """The guess (R', K, 2) of rows' paths u (R', K) >= 0 metres ahead of their fronts,
+        from their driven paths alone: the arc of their current heading and curvature."""
+        heading, kappa = (x[rows] for x in self._turning())
+        half = 0.5 * kappa[:, None] * u  # (R', K)
+        chord = u * np.sinc(half / np.pi)
+        direction = heading[:, None] + half
+        return self.front[rows, None] + chord[..., None] * np.stack([np.cos(direction),
+                                                                    np.sin(direction)], -1)
+
+    def smoothed(self, query: np.ndarray, sigma: float = SMOOTH_METRES) -> np.ndarray:
+        """Each row's path smoothed by a Gaussian of width sigma in arc length (rounding off
+        the corners of SUMO's lane polylines) as known at that row, at arc length query (R,):
+        only rows <= it are read; ahead of its front the path goes on as `ahead` guesses.
+        Returns (R, 2)."""
+        offsets = np.arange(-3.0 * sigma, 3.0 * sigma + _SPACING / 2, _SPACING)  # (K,)
+        weights = np.exp(-0.5 * (offsets / sigma) ** 2)
+        weights /= weights.sum()
+        g = query[:, None] + offsets[None]  # (R, K)
+        unknown = g > self.arc[:, None]
+        pts = self.driven(g)  # (R, K, 2)
+        rows, cols = np.flatnonzero(unknown.any(axis=1)), np.flatnonzero(unknown.any(axis=0))
+        if len(rows):
+            block = np.ix_(rows, cols)
+            guess = self.ahead(np.maximum(g[block] - self.arc[rows, None], 0.0), rows)
+            pts[block] = np.where(unknown[block][..., None], guess, pts[block])
+        return (pts * weights[None, :, None]).sum(1)
 
 
-def _ahead(front: np.ndarray, arc: np.ndarray, back: np.ndarray,
-           u: np.ndarray) -> np.ndarray:
-    """Each step's guess (T, K, 2) of its path u (T, K) >= 0 metres ahead, from the driven
-    path alone: an arc of the curvature and heading that the last 2 * `_CURVE_METRES` show
-    (the chords A->M and M->F of equal arc turn by kappa * a on a circle)."""
-    a = _CURVE_METRES
-    f = front  # (T, 2)
-    m = _driven(front, arc, back, arc - a)
-    p = _driven(front, arc, back, arc - 2.0 * a)
-    theta1 = np.arctan2(*(m - p).T[::-1])
-    theta2 = np.arctan2(*(f - m).T[::-1])
-    kappa = wrap_angle(theta2 - theta1) / a  # (T,)
-    theta0 = theta2 + 0.5 * kappa * a  # heading at F
-    half = 0.5 * kappa[:, None] * u  # (T, K)
-    chord = u * np.sinc(half / np.pi)
-    direction = theta0[:, None] + half
-    return f[:, None] + chord[..., None] * np.stack([np.cos(direction), np.sin(direction)], -1)
+def _paths(front: np.ndarray, first_heading: np.ndarray, starts: np.ndarray) -> _Paths:
+    """Rows (R, 2) split into runs where `starts` (R,) is True; first_heading (R,) is read at
+    each run's first row."""
+    run = np.cumsum(starts) - 1  # (R,)
+    step = np.zeros(len(front))
+    step[1:] = np.linalg.norm(np.diff(front, axis=0), axis=1)
+    step[starts] = 0.0
+    cum = np.cumsum(step)
+    arc = cum - cum[np.flatnonzero(starts)][run]
+    h0 = first_heading[starts]
+    return _Paths(front, arc, run, np.stack([np.cos(h0), np.sin(h0)], -1))
 
 
-def causal_smooth(front: np.ndarray, arc: np.ndarray, first_heading: float, query: np.ndarray,
-                  sigma: float = SMOOTH_METRES) -> np.ndarray:
-    """The driven path (T, 2) at arc lengths arc (T,) (non-decreasing), smoothed by a Gaussian
-    of width sigma in arc length (which rounds off the corners of SUMO's lane polylines), as
-    known at each step: at step t, at arc length query[t] (T,), using only steps <= t. Ahead of
-    the front the path goes on as `_ahead` guesses; before the start, backwards along
-    first_heading. Returns (T, 2)."""
-    back = np.array([np.cos(first_heading), np.sin(first_heading)])
-    offsets = np.arange(-4.0 * sigma, 4.0 * sigma + _SPACING / 2, _SPACING)  # (K,)
-    weights = np.exp(-0.5 * (offsets / sigma) ** 2)
-    weights /= weights.sum()
-    g = query[:, None] + offsets[None]  # (T, K)
-    known = g <= arc[:, None]
-    pts = _driven(front, arc, back, np.minimum(g, arc[:, None]))  # (T, K, 2)
-    if not known.all():
-        ahead = _ahead(front, arc, back, np.maximum(g - arc[:, None], 0.0))
-        pts = np.where(known[..., None], pts, ahead)
-    return (pts * weights[None, :, None]).sum(1)
+def _pose(paths: _Paths, length: np.ndarray,
+          first_heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (1) per row on the paths as known at that row; length (R,), first_heading (U,)."""
+    tip = paths.smoothed(paths.arc)
+    rear = paths.smoothed(paths.arc - length)
+    chord = tip - rear
+    heading = np.arctan2(chord[:, 1], chord[:, 0])
+    degenerate = np.linalg.norm(chord, axis=1) < 1e-6  # zero length: keep SUMO's first heading
+    heading[degenerate] = first_heading[paths.run[degenerate]]
+    axis = np.stack([np.cos(heading), np.sin(heading)], -1)  # (R, 2)
+    return tip - 0.5 * length[:, None] * axis, wrap_angle(heading)
 
 
 def trailing_pose(front_xy: np.ndarray, length: float,
@@ -92,40 +141,36 @@ def trailing_pose(front_xy: np.ndarray, length: float,
 
     front_xy: (T, 2) front-bumper positions; length: body length L (m); first_heading:
     heading (rad) at step 0, used to extend the path backwards. The front and the rear point
-    are taken on the path smoothed as known at each step (`causal_smooth`). Returns centre
-    (T, 2) and heading (T,) wrapped to [-pi, pi).
+    are taken on the path smoothed as known at each step. Returns centre (T, 2) and heading
+    (T,) wrapped to [-pi, pi).
     """
     front = np.asarray(front_xy, np.float64)
-    step = np.linalg.norm(np.diff(front, axis=0), axis=1)  # (T-1,)
-    arc = np.concatenate([[0.0], np.cumsum(step)])  # (T,)
-    tip = causal_smooth(front, arc, first_heading, arc)
-    rear = causal_smooth(front, arc, first_heading, arc - length)
-    chord = tip - rear
-    heading = np.arctan2(chord[:, 1], chord[:, 0])
-    degenerate = np.linalg.norm(chord, axis=1) < 1e-6  # zero length: keep SUMO's first heading
-    heading[degenerate] = first_heading
-    axis = np.stack([np.cos(heading), np.sin(heading)], -1)  # (T, 2)
-    return tip - 0.5 * length * axis, wrap_angle(heading)
+    starts = np.zeros(len(front), bool)
+    starts[:1] = True
+    paths = _paths(front, np.full(len(front), float(first_heading)), starts)
+    return _pose(paths, np.full(len(front), float(length)), np.array([float(first_heading)]))
 
 
-def trailing_pose_runs(front_xy: np.ndarray, length: float, sumo_heading: np.ndarray,
+def trailing_pose_runs(front_xy: np.ndarray, length, sumo_heading: np.ndarray,
                        run_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (1) on rows made of several paths (one agent's valid runs, in time order).
+    """Eq. (1) on rows made of several paths (the valid runs of one or many agents, each in
+    time order), all at once and causally.
 
-    front_xy: (R, 2); sumo_heading: (R,) SUMO's headings (rad); run_start: (R,) bool, True
-    where a new run begins (first row, after a gap). A step longer than `JUMP_METRES` also
+    front_xy: (R, 2); length: body length, a number or (R,) per row; sumo_heading: (R,) SUMO's
+    headings (rad), read at each run's first row; run_start: (R,) bool, True where a new run
+    begins (first row, another agent, after a gap). A step longer than `JUMP_METRES` also
     starts a new run. Returns centre (R, 2) and heading (R,).
     """
     front = np.asarray(front_xy, np.float64)
+    if not len(front):
+        return np.zeros((0, 2)), np.zeros(0)
     starts = np.asarray(run_start, bool).copy()
-    if len(front):
-        starts[0] = True
-        starts[1:] |= np.linalg.norm(np.diff(front, axis=0), axis=1) > JUMP_METRES
-    bounds = np.append(np.flatnonzero(starts), len(front))
-    centre, heading = np.empty_like(front), np.empty(len(front))
-    for lo, hi in zip(bounds[:-1], bounds[1:]):
-        centre[lo:hi], heading[lo:hi] = trailing_pose(front[lo:hi], length, sumo_heading[lo])
-    return centre, heading
+    starts[0] = True
+    starts[1:] |= np.linalg.norm(np.diff(front, axis=0), axis=1) > JUMP_METRES
+    sumo_heading = np.asarray(sumo_heading, np.float64)
+    paths = _paths(front, sumo_heading, starts)
+    lengths = np.broadcast_to(np.asarray(length, np.float64), (len(front),))
+    return _pose(paths, lengths, sumo_heading[starts])
 
 
 def backward_derivative(values: np.ndarray, dt: float) -> np.ndarray:

@@ -26,20 +26,18 @@ __all__ = ["Recorder"]
 def _agent_poses(rows: np.ndarray, step: np.ndarray, col: np.ndarray,
                  info: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Box centres (R, 2) and headings (R,) of agent rows sorted by (agent, step): vehicles
-    and bicycles by Eq. (1) of `kinematics` on each run of consecutive steps, persons (who
-    side-step on their stripes) from SUMO's own angle."""
+    and bicycles by Eq. (1) of `kinematics` on each run of consecutive steps (all at once),
+    persons (who side-step on their stripes) from SUMO's own angle."""
     sumo_heading = sumo_angle_to_heading(rows[:, 4])
     centre = front_to_centre(rows[:, 2:4], sumo_heading, info[col, 0])
     heading = sumo_heading.copy()
     new_run = np.ones(len(rows), bool)
     new_run[1:] = (col[1:] != col[:-1]) | (step[1:] != step[:-1] + 1)
-    bounds = np.append(np.flatnonzero(np.diff(col, prepend=-1) != 0), len(rows))
-    for lo, hi in zip(bounds[:-1], bounds[1:]):
-        length, kind = info[col[lo], 0], int(info[col[lo], 2])
-        if kind == int(AgentType.PEDESTRIAN):
-            continue
-        centre[lo:hi], heading[lo:hi] = trailing_pose_runs(rows[lo:hi, 2:4], length,
-                                                           sumo_heading[lo:hi], new_run[lo:hi])
+    body = info[col, 2].astype(np.int64) != int(AgentType.PEDESTRIAN)
+    if body.any():
+        first = new_run[body] | np.r_[True, np.diff(np.flatnonzero(body)) != 1]
+        centre[body], heading[body] = trailing_pose_runs(rows[body, 2:4], info[col[body], 0],
+                                                         sumo_heading[body], first)
     return centre, heading
 
 
