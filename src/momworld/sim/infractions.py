@@ -310,11 +310,15 @@ def ttc_violations(log: DriveLog, geo: DriveGeometry | None = None,
     rel = st[..., :2] - geo.poses[:, None, :2]  # (S, A, 2)
     bearing = np.arctan2(rel[..., 1], rel[..., 0]) - geo.poses[:, None, 2]
     ahead = np.abs(wrap_angle(bearing)) <= np.deg2rad(cfg.behind_angle_deg)
-    now = box_overlap(geo.poses[:, None, :2], geo.poses[:, None, 2], ego_half,
-                      st[..., :2], st[..., AgentIndex.HEADING], half)
     moving = geo.speed > min_speed
-    s, a = np.nonzero(valid & ahead & ~now & moving[:, None])
-    reach = np.hypot(*ego_half) + np.hypot(half[s, a, 0], half[s, a, 1])
+    speed_sum = geo.speed[:, None] + np.hypot(st[..., AgentIndex.VX], st[..., AgentIndex.VY])
+    reach_all = np.hypot(*ego_half) + np.hypot(half[..., 0], half[..., 1])  # (S, A)
+    close = (rel * rel).sum(-1) <= (reach_all + speed_sum * max(times)) ** 2
+    s, a = np.nonzero(valid & ahead & close & moving[:, None])
+    now = box_overlap(geo.poses[s, :2], geo.poses[s, 2], ego_half, st[s, a, :2],
+                      st[s, a, AgentIndex.HEADING], half[s, a])
+    s, a = s[~now], a[~now]  # agents the ego touches already are a collision, not a TTC
+    reach = reach_all[s, a]
     vel_rel = st[s, a, AgentIndex.VX:AgentIndex.VY + 1] - geo.velocity[s]
     for t in times:
         d = rel[s, a] + vel_rel * t

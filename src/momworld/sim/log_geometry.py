@@ -121,6 +121,13 @@ def _occupancy(polygons: list, lines: list[np.ndarray], xy: np.ndarray, velocity
     return out
 
 
+def _outlines(rings: list[np.ndarray]) -> list:
+    """Polygons of (P, 2) rings; only the invalid ones go through `valid_polygon`'s repair."""
+    polys = [shapely.Polygon(r) if len(r) >= 3 else shapely.Polygon() for r in rings]
+    valid = shapely.is_valid(np.array(polys, dtype=object)) if polys else np.zeros(0, bool)
+    return [p if ok else valid_polygon(r) for p, ok, r in zip(polys, valid, rings)]
+
+
 def drive_geometry(scene: Scene) -> DriveGeometry:
     """Prepare the ego track and map of `scene` (a `DriveLog.scene`)."""
     states = scene.ego.states
@@ -133,8 +140,8 @@ def drive_geometry(scene: Scene) -> DriveGeometry:
     front = poses[:, :2] + 0.5 * length * direction
     m = scene.map
     elements = list(m.lanes) + list(m.connectors)
-    polygons = [valid_polygon(np.concatenate([e.left_boundary, e.right_boundary[::-1]], 0))
-                for e in elements]
+    polygons = _outlines([np.concatenate([e.left_boundary, e.right_boundary[::-1]], 0)
+                          for e in elements])
     for p in polygons:
         shapely.prepare(p)
     junctions = [valid_polygon(j.polygon) for j in m.junctions]
