@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from momworld.data.process_guard import process_alive
 from process_tree import files_of, momworld_cmd, session_processes, start, wait_for
 
 GONE_SECONDS = 10.0  # "within a few seconds", with room for a loaded 2-core machine
@@ -54,6 +55,19 @@ def test_ctrl_c_stops_the_pool_at_once(tmp_path):
     proc.send_signal(signal.SIGINT)  # the run alone: its never-ending tasks are not awaited
     assert proc.wait(timeout=GONE_SECONDS) != 0
     _assert_all_gone(proc, folder)
+
+
+def test_a_tool_started_by_the_run_dies_with_it():
+    code = ("import subprocess; from momworld.data.process_guard import die_with_parent; "
+            "tool = subprocess.Popen(['sleep', '60'], preexec_fn=die_with_parent); "
+            "print(tool.pid, flush=True); tool.wait()")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    tool = int(proc.stdout.readline())
+    assert process_alive(tool)
+    proc.kill()
+    proc.wait(timeout=10)
+    assert wait_for(lambda: not process_alive(tool), GONE_SECONDS)
 
 
 def _start_generate(tmp_path: Path) -> tuple[subprocess.Popen, Path]:

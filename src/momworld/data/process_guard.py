@@ -19,7 +19,6 @@ pool's workers are terminated at once instead of finishing the work they hold.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import os
 import signal
 import sys
@@ -30,7 +29,7 @@ from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from typing import Any
 
-__all__ = ["WATCH_SECONDS", "guard_worker", "process_alive", "worker_pool"]
+__all__ = ["WATCH_SECONDS", "die_with_parent", "guard_worker", "process_alive", "worker_pool"]
 
 WATCH_SECONDS = 0.25  # how often a worker looks for its run
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -54,15 +53,24 @@ def process_alive(pid: int) -> bool:
         return True
 
 
-def _die_with_parent() -> None:
-    """SIGKILL this process when its parent dies (Linux only; elsewhere a no-op)."""
+def _load_prctl():
+    """libc's prctl, looked up once at import (not in a child between fork and exec)."""
     if not sys.platform.startswith("linux"):
-        return
+        return None
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        return ctypes.CDLL(None, use_errno=True).prctl
     except (OSError, AttributeError):
-        pass  # the watchdog thread still covers it
+        return None
+
+
+_PRCTL = _load_prctl()
+
+
+def die_with_parent() -> None:
+    """SIGKILL this process when its parent dies (Linux only; elsewhere a no-op). Also a
+    `preexec_fn` for tools run with `subprocess`."""
+    if _PRCTL is not None:
+        _PRCTL(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
 
 
 def _watch(run_pid: int, parent_pid: int) -> None:
@@ -75,7 +83,7 @@ def guard_worker(run_pid: int) -> None:
     """In a worker process: exit when process `run_pid` (the run) or this process's parent
     dies. Call first thing in the worker (a pool initializer)."""
     parent = os.getppid()
-    _die_with_parent()
+    die_with_parent()
     if not process_alive(run_pid) or os.getppid() != parent:  # died before prctl took hold
         os._exit(1)
     threading.Thread(target=_watch, args=(run_pid, parent), name="run-watchdog",

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from momworld.data.process_guard import die_with_parent
+
 __all__ = ["KINDS", "NetworkError", "NetworkSpec", "build_network", "draw_network_specs",
            "netgenerate_binary", "strip_header", "user_network_spec"]
 
@@ -186,7 +188,7 @@ def build_network(spec: NetworkSpec, cache_dir: str | Path) -> Path:
     os.close(fd)
     try:
         proc = subprocess.run(_netgenerate_args(spec, tmp), capture_output=True, text=True,
-                              timeout=120)
+                              timeout=120, preexec_fn=die_with_parent)
         if proc.returncode != 0 or os.path.getsize(tmp) == 0:
             lines = (proc.stderr or proc.stdout).strip().splitlines()
             raise NetworkError(f"netgenerate failed for {spec.name}: "
