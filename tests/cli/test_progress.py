@@ -65,6 +65,16 @@ def test_a_short_stage_prints_nothing_and_a_note_is_appended():
         buffer.getvalue()
 
 
+def test_a_stage_without_unit_shows_the_note_of_its_phase():
+    console, buffer = _file_console()
+    clock = Clock()
+    with StageProgress(console, every=10.0, clock=clock).stage("evaluation", "") as update:
+        clock.now = 20.0
+        update(100, 400, "PDM scoring")
+    assert buffer.getvalue().splitlines()[0] == \
+        "evaluation: 100/400 (25 %), 20 s, about 1 min 00 s left; PDM scoring"
+
+
 def test_a_terminal_gets_a_bar_and_no_status_lines():
     buffer = io.StringIO()
     console = Console(file=buffer, force_terminal=True, width=100)

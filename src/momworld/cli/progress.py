@@ -68,13 +68,14 @@ class _StatusLines:
     def _print(self, now: float) -> None:
         done, total, note = self.state
         elapsed = now - self.start
+        unit = f" {self.unit}" if self.unit else ""
         text = f"{self.label}: {done}"
         if total:
-            text += f"/{total} {self.unit} ({100 * done / total:.0f} %), {format_seconds(elapsed)}"
+            text += f"/{total}{unit} ({100 * done / total:.0f} %), {format_seconds(elapsed)}"
             if 0 < done < total:
                 text += f", about {format_seconds(elapsed * (total - done) / done)} left"
         else:
-            text += f" {self.unit}, {format_seconds(elapsed)}"
+            text += f"{unit}, {format_seconds(elapsed)}"
         self.console.print(text + (f"; {note}" if note else ""), markup=False, highlight=False)
         self.printed, self.shown = True, self.state
 

@@ -98,7 +98,18 @@ def _world(out: Path, budget: DemoBudget, seed: int, workers: int, log: _Log) ->
     data = out / "data"
     cfg = GenerateConfig(out=data, scenes=budget.scenes, seconds=budget.seconds, seed=seed,
                          workers=workers, networks=budget.networks)
-    summary = generate(cfg)
+    with log.stage("world", "scenes") as update:
+        count, done = [0], [0]
+
+        def on_plan(n: int) -> None:
+            count[0] = n
+
+        def on_scene(_result) -> None:
+            done[0] += 1
+            if update is not None:
+                update(done[0], count[0])
+
+        summary = generate(cfg, on_scene=on_scene, on_plan=on_plan)
     log(f"world: {summary.line()}")
     return data
 

@@ -219,7 +219,7 @@ def _prepare(request: TrainRequest) -> _Prepared:
     if not datamodule.has_targets and _is_global_zero_from_env():
         from rich.console import Console
 
-        Console(stderr=True).print(
+        Console(stderr=True, soft_wrap=True).print(  # one line in a log file
             f"[yellow]warning:[/] {data} has no target cache for vocabulary {vocab_path}: "
             "training without the sub-score terms; build it with `momworld targets`")
     return _Prepared(config, record, vocab, datamodule, resume_from)
