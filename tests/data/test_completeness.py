@@ -87,3 +87,57 @@ def test_vocab_on_one_shard_of_two_says_so(tmp_path, monkeypatch, capsys):
     assert "partial world: 8 of the 16 scenes" in warning[0]
     assert "shards made: 0/2; missing: 1/2" in warning[0]
     assert (tmp_path / "v.npy").is_file()  # still made, from the scenes present
+
+
+@pytest.mark.parametrize("with_net", [False, True])
+def test_the_rendered_generate_command_has_the_manifest_arguments(with_net, tmp_path,
+                                                                    monkeypatch):
+    """The command a message suggests, run through the real CLI, asks for the same world."""
+    import hashlib
+    import importlib
+    import shlex
+
+    from momworld.cli.main import main
+    from momworld.data.completeness import generate_command
+    from momworld.data.sumo.generate import GenerateConfig
+
+    generate_module = importlib.import_module("momworld.data.sumo.generate")
+    monkeypatch.chdir(tmp_path)
+    nets, hashes = (), []
+    if with_net:
+        Path("osm.net.xml").write_text("<net/>")
+        nets, hashes = ("osm.net.xml",), [hashlib.sha256(b"<net/>").hexdigest()]
+    made = GenerateConfig(out=tmp_path / "w", scenes=12, seconds=7.5, seed=3, nets=nets,
+                          networks=5, kinds=("grid", "random"), density=250.0,
+                          pedestrians=True, warmup=4.0, sumo_args=("--scale=2",))
+    arguments = made.arguments(hashes)
+    command = generate_command(tmp_path / "w", arguments, shard=(1, 2))
+    seen = []
+
+    def fake_generate(config, on_scene=None, on_plan=None):
+        seen.append(config)
+        raise generate_module.GenerateError("stop here")
+
+    monkeypatch.setattr(generate_module, "generate", fake_generate)
+    monkeypatch.setattr(sys, "argv", shlex.split(command))
+    with pytest.raises(SystemExit):
+        main()
+    assert len(seen) == 1 and seen[0].shard == (1, 2)
+    assert seen[0].arguments(hashes) == arguments
+    assert generate_command(tmp_path, {"source": "synthetic"}) is None
+
+
+def test_a_damaged_scene_names_the_command_that_repairs_it(tmp_path):
+    from momworld.data.scene_io import SceneFileError
+
+    folder = _world(tmp_path / "w", None)
+    manifest = read_manifest(folder)
+    manifest.arguments = {"scenes": 8, "seconds": 12.0, "seed": 0, "nets": [], "networks": 4,
+                          "kinds": ["grid"], "density": 400.0, "pedestrians": False,
+                          "warmup": 20.0, "sumo_args": []}
+    write_manifest(folder, manifest)
+    path = folder / manifest.scenes[0].file
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(SceneFileError, match=r"re-run `momworld generate --out .* --scenes 8 "
+                                             r"--seconds 12 --seed 0 --kinds grid"):
+        MomWorldDataset(folder, CFG, "train")

@@ -17,9 +17,11 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from momworld.data.errors import REPAIR_HINT
 from momworld.data.manifest import MANIFEST_NAME, Manifest
 
-__all__ = ["WorldCompleteness", "warn_if_partial", "world_completeness"]
+__all__ = ["WorldCompleteness", "generate_command", "repair_hint", "warn_if_partial",
+           "world_completeness"]
 
 log = logging.getLogger("momworld.data")
 _SHARD_FOLDER = re.compile(r"shard-(\d+)-of-(\d+)")
@@ -46,7 +48,8 @@ class WorldCompleteness:
         counts = sorted({n for _, n in self.shards})
         return [(i, n) for n in counts for i in range(n) if (i, n) not in made]
 
-    def message(self, folder: str | Path) -> str:
+    def message(self, folder: str | Path, arguments: dict | None = None) -> str:
+        """The warning line; with the manifest's `arguments`, the command that finishes it."""
         text = (f"{folder} is a partial world: {self.present} of the {self.expected} scenes "
                 "of its `momworld generate` arguments are present")
         missing = self.missing_shards
@@ -56,10 +59,50 @@ class WorldCompleteness:
             text += f"; missing: {', '.join(f'{i}/{n}' for i, n in missing)})" if missing \
                 else ")"
         if missing:
+            command = generate_command(folder, arguments or {}, missing[0])
+            more = f" (likewise --shard {', '.join(f'{i}/{n}' for i, n in missing[1:])})" \
+                if len(missing) > 1 else ""
             return (text + "; results cover only these scenes: make the missing shards with "
-                    "`momworld generate --shard i/n` and the same other arguments")
+                    + (f"`{command}`{more}" if command else
+                       "`momworld generate --shard i/n` and the same other arguments"))
+        command = generate_command(folder, arguments or {})
         return (text + " (the run stopped early or scenes failed); results cover only these "
-                "scenes: re-run `momworld generate` with the same arguments to finish it")
+                "scenes: re-run " + (f"`{command}`" if command else
+                                     "`momworld generate` with the same arguments")
+                + " to finish it")
+
+
+def generate_command(folder: str | Path, arguments: dict,
+                     shard: tuple[int, int] | None = None) -> str | None:
+    """The `momworld generate` command line with a manifest's arguments (None when the folder
+    was not made by `generate`). A user's network appears as `--net NAME` (its path is not
+    recorded: give the same file)."""
+    try:
+        parts = [f"momworld generate --out {folder} --scenes {int(arguments['scenes'])}",
+                 f"--seconds {float(arguments['seconds']):g} --seed {int(arguments['seed'])}"]
+        nets = [str(n).rsplit(":", 1)[0] for n in arguments.get("nets", [])]
+        parts += [f"--net {name}" for name in nets]
+        networks = int(arguments["networks"])
+        if networks != (0 if nets else 4):
+            parts.append(f"--networks {networks}")
+        parts.append(f"--kinds {','.join(arguments['kinds'])} --density "
+                     f"{float(arguments['density']):g} --warmup {float(arguments['warmup']):g}")
+        if arguments.get("pedestrians"):
+            parts.append("--pedestrians")
+        parts += [f"--sumo-arg={a}" for a in arguments.get("sumo_args", [])]
+    except (KeyError, TypeError, ValueError):
+        return None
+    if shard is not None:
+        parts.append(f"--shard {shard[0]}/{shard[1]}")
+    return " ".join(parts)
+
+
+def repair_hint(folder: str | Path, manifest: Manifest) -> str:
+    """How a damaged scene of this folder is repaired: the generate command that made it."""
+    command = generate_command(folder, manifest.arguments)
+    if command is None:
+        return REPAIR_HINT
+    return f"re-run `{command}` (the arguments in its manifest) to repair it"
 
 
 def world_completeness(folder: str | Path, manifest: Manifest) -> WorldCompleteness:
@@ -88,5 +131,5 @@ def warn_if_partial(folder: str | Path, manifest: Manifest) -> WorldCompleteness
     key = (str(Path(folder).resolve()), state.present)
     if state.partial and key not in _WARNED and _is_main_process():
         _WARNED.add(key)
-        log.warning("warning: %s", state.message(folder))
+        log.warning("warning: %s", state.message(folder, manifest.arguments))
     return state

@@ -22,7 +22,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from momworld.data.collate import Sample, SampleInputs, SampleMetaArrays, SampleTargets
-from momworld.data.completeness import warn_if_partial
+from momworld.data.completeness import repair_hint, warn_if_partial
 from momworld.data.config import DataConfig
 from momworld.data.features import encode_observations
 from momworld.data.integrity import verified_bytes, verify_scene_file
@@ -105,6 +105,7 @@ class MomWorldDataset(Dataset):
         manifest = read_manifest(self.folder)
         self.manifest = manifest
         self.completeness = warn_if_partial(self.folder, manifest)  # one line if partial
+        self._repair = repair_hint(self.folder, manifest)  # named by a damaged file's error
         self.train_networks, self.val_networks = split_networks(manifest.networks,
                                                                 config.val_fraction)
         if split == "val" and not self.val_networks:
@@ -119,7 +120,7 @@ class MomWorldDataset(Dataset):
         self._steps: list[_Steps] = []
         samples = []
         for scene_index, entry in enumerate(self.entries):
-            verify_scene_file(self.folder / entry.file, entry.sha256)  # before any work
+            verify_scene_file(self.folder / entry.file, entry.sha256, self._repair)
             dt, times = read_scene_header(self.folder / entry.file)
             steps = _Steps.of(config, dt)
             self._steps.append(steps)
@@ -178,7 +179,7 @@ class MomWorldDataset(Dataset):
             return hit
         entry = self.entries[scene_index]
         path = self.folder / entry.file
-        scene = scene_from_bytes(verified_bytes(path, entry.sha256), path)
+        scene = scene_from_bytes(verified_bytes(path, entry.sha256, self._repair), path)
         if scene.num_steps != entry.frames:
             raise DatasetError(f"{self.folder / entry.file}: {scene.num_steps} frames, the "
                                f"manifest says {entry.frames}; regenerate the data folder")

@@ -23,12 +23,12 @@ _VERIFIED: dict[str, tuple[int, int, str]] = {}
 _CHUNK = 1 << 20
 
 
-def _stat(path: Path) -> os.stat_result:
+def _stat(path: Path, repair: str) -> os.stat_result:
     try:
         return path.stat()
     except FileNotFoundError:
         raise SceneFileError(f"{path}: no such scene file (listed in the manifest); "
-                             f"{REPAIR_HINT}") from None
+                             f"{repair}") from None
     except OSError as exc:
         raise SceneFileError(f"{path}: cannot be read ({exc})") from exc
 
@@ -37,18 +37,19 @@ def _stamp(path: Path, st: os.stat_result, sha256: str) -> tuple[str, tuple[int,
     return str(path.resolve()), (st.st_size, st.st_mtime_ns, sha256)
 
 
-def _check(path: Path, size: int, digest: str, expected: str) -> None:
+def _check(path: Path, size: int, digest: str, expected: str, repair: str) -> None:
     if digest != expected:
         raise SceneFileError(
             f"{path}: content differs from the manifest ({size} bytes, sha256 {digest[:12]}, "
             f"manifest {expected[:12]}): the file is truncated, damaged or was replaced; "
-            f"{REPAIR_HINT}")
+            f"{repair}")
 
 
-def verify_scene_file(path: str | Path, sha256: str) -> None:
-    """Raise `SceneFileError` naming `path` unless its content hashes to `sha256`."""
+def verify_scene_file(path: str | Path, sha256: str, repair: str = REPAIR_HINT) -> None:
+    """Raise `SceneFileError` naming `path` (and saying `repair`, how to repair it) unless its
+    content hashes to `sha256`."""
     path = Path(path)
-    st = _stat(path)
+    st = _stat(path, repair)
     key, stamp = _stamp(path, st, sha256)
     if _VERIFIED.get(key) == stamp:
         return
@@ -59,21 +60,21 @@ def verify_scene_file(path: str | Path, sha256: str) -> None:
                 h.update(chunk)
     except OSError as exc:
         raise SceneFileError(f"{path}: cannot be read ({exc})") from exc
-    _check(path, st.st_size, h.hexdigest(), sha256)
+    _check(path, st.st_size, h.hexdigest(), sha256, repair)
     _VERIFIED[key] = stamp
 
 
-def verified_bytes(path: str | Path, sha256: str) -> bytes:
+def verified_bytes(path: str | Path, sha256: str, repair: str = REPAIR_HINT) -> bytes:
     """The bytes of `path`, checked against `sha256` (hashed unless already verified)."""
     path = Path(path)
-    st = _stat(path)
+    st = _stat(path, repair)
     try:
         data = path.read_bytes()
     except OSError as exc:
         raise SceneFileError(f"{path}: cannot be read ({exc})") from exc
     key, stamp = _stamp(path, st, sha256)
     if _VERIFIED.get(key) != stamp or len(data) != st.st_size:
-        _check(path, len(data), hashlib.sha256(data).hexdigest(), sha256)
+        _check(path, len(data), hashlib.sha256(data).hexdigest(), sha256, repair)
         _VERIFIED[key] = stamp
     return data
 
