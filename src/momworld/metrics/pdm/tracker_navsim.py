@@ -70,23 +70,34 @@ def navsim_fit_profiles(ref: np.ndarray, cfg: TrackerConfig) -> tuple[np.ndarray
     return speed, kappa
 
 
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    """navsim's normalize_angle, arctan2(sin, cos), to ~1e-16: the identity inside (-pi, pi],
+    which every heading and steering error here almost always is (3 transcendental calls saved
+    per value)."""
+    out = angle
+    far = np.abs(angle) > np.pi
+    if far.any():
+        out = np.where(far, np.arctan2(np.sin(angle), np.cos(angle)), angle)
+    return out
+
+
 def _lateral_rate(e: tuple[np.ndarray, ...], v: np.ndarray, accel_cmd: np.ndarray,
-                  kappa: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
+                  kappa_rows: list[np.ndarray], cfg: TrackerConfig) -> np.ndarray:
     """navsim's one-shot lateral LQR (N,): lateral state e = (e_lat, e_head, steer), dynamics
-    linearised around v_j = v + j dt a_cmd and the curvatures kappa (N, H) over the horizon."""
+    linearised around v_j = v + j dt a_cmd (their cumulative sum of a_cmd dt) and the
+    curvatures kappa_rows[j] (N,) over the horizon, propagated step by step as there."""
     dt, wb = cfg.dt, cfg.wheelbase
     f_lat, f_head, f_steer = e
     b_lat = b_head = np.zeros_like(v)
-    b_steer = np.zeros_like(v)
-    speed_gain = np.pad(np.cumsum(np.repeat((accel_cmd * dt)[:, None], cfg.tracking_horizon,
-                                            1), 1), ((0, 0), (1, 0)))  # (N, H+1)
+    b_steer = 0.0
+    gain, step = np.zeros_like(v), accel_cmd * dt
     for j in range(cfg.tracking_horizon):
-        vd = (v + speed_gain[:, j]) * dt
-        f_lat, f_head = f_lat + vd * f_head, f_head + vd / wb * f_steer - vd * kappa[:, j]
+        vd = (v + gain) * dt
+        gain = gain + step
+        f_lat, f_head = f_lat + vd * f_head, f_head + vd / wb * f_steer - vd * kappa_rows[j]
         b_lat, b_head = b_lat + vd * b_head, b_head + vd / wb * b_steer
         b_steer = b_steer + dt
-    f_head, f_steer = np.arctan2(np.sin(f_head), np.cos(f_head)), np.arctan2(np.sin(f_steer),
-                                                                             np.cos(f_steer))
+    f_head, f_steer = _wrap(f_head), _wrap(f_steer)
     q = cfg.q_lateral
     den = q[0] * b_lat * b_lat + q[1] * b_head * b_head + q[2] * b_steer * b_steer
     tail = q[0] * b_lat * f_lat + q[1] * b_head * f_head + q[2] * b_steer * f_steer
@@ -104,45 +115,43 @@ def navsim_simulate(ref: np.ndarray, start, cfg: TrackerConfig,
     n_cand, s_len, _ = ref.shape
     v_prof, k_prof = navsim_fit_profiles(ref, cfg)  # (N, S-1)
     last, horizon, dt = v_prof.shape[1] - 1, cfg.tracking_horizon, cfg.dt
-    pose = np.tile(np.zeros(3) if start_pose is None else np.asarray(start_pose, float),
-                   (n_cand, 1))
+    v_rows, k_rows = np.ascontiguousarray(v_prof.T), np.ascontiguousarray(k_prof.T)  # (S-1, N)
+    ref_t = np.ascontiguousarray(ref.transpose(2, 1, 0))  # (3, S, N)
+    cos_ref, sin_ref = np.cos(ref_t[2]), np.sin(ref_t[2])  # (S, N)
+    x0, y0, h0 = (0.0, 0.0, 0.0) if start_pose is None else map(float, start_pose)
+    x, y, h = np.full(n_cand, x0), np.full(n_cand, y0), np.full(n_cand, h0)
     v, acc = np.full(n_cand, float(start.speed)), np.full(n_cand, float(start.accel))
     steer, yaw = np.zeros(n_cand), np.zeros(n_cand)
-    out = {f: np.zeros((n_cand, s_len)) for f in ("speed", "accel", "steering", "yaw_rate",
-                                                  "yaw_accel")}
-    poses = np.zeros((n_cand, s_len, 3))
-    poses[:, 0], out["speed"][:, 0], out["accel"][:, 0] = pose, v, acc
+    out = np.zeros((8, s_len, n_cand))  # x, y, heading, speed, accel, steering, yaw, yaw_accel
+    out[:, 0] = x, y, h, v, acc, steer, yaw, np.zeros(n_cand)
     alpha_a = dt / (dt + cfg.accel_time_constant)
     alpha_s = dt / (dt + cfg.steering_time_constant)
     span = horizon * dt
+    gain_lqr = -1.0 / (span * cfg.q_longitudinal * span + cfg.r_longitudinal)
     for k in range(s_len - 1):
-        target = v_prof[:, min(k + horizon, last)]
+        target = v_rows[min(k + horizon, last)]
         stopping = (target <= cfg.stopping_speed) & (v <= cfg.stopping_speed)
         accel_cmd = np.where(stopping, -cfg.stopping_gain * (v - target),
-                             -1.0 / (span * cfg.q_longitudinal * span + cfg.r_longitudinal)
-                             * span * cfg.q_longitudinal * (v - target))
-        dx, dy = pose[:, 0] - ref[:, k, 0], pose[:, 1] - ref[:, k, 1]
-        c, s = np.cos(ref[:, k, 2]), np.sin(ref[:, k, 2])
-        e_head = np.arctan2(np.sin(pose[:, 2] - ref[:, k, 2]), np.cos(pose[:, 2] - ref[:, k, 2]))
-        kappa = k_prof[:, np.minimum(k + np.arange(horizon), last)]  # (N, H)
-        rate = _lateral_rate((-dx * s + dy * c, e_head, steer), v, accel_cmd, kappa, cfg)
+                             gain_lqr * span * cfg.q_longitudinal * (v - target))
+        dx, dy = x - ref_t[0, k], y - ref_t[1, k]
+        e_lat = -dx * sin_ref[k] + dy * cos_ref[k]
+        kappa = [k_rows[min(k + j, last)] for j in range(horizon)]
+        rate = _lateral_rate((e_lat, _wrap(h - ref_t[2, k]), steer), v, accel_cmd, kappa, cfg)
         rate = np.where(stopping, 0.0, rate)
         acc = alpha_a * (accel_cmd - acc) + acc
         new_steer = alpha_s * (dt * rate + steer - steer) + steer
         steer_rate = (new_steer - steer) / dt
         heading_rate = v * np.tan(steer) / cfg.wheelbase
-        pose = np.stack([pose[:, 0] + v * np.cos(pose[:, 2]) * dt,
-                         pose[:, 1] + v * np.sin(pose[:, 2]) * dt,
-                         _principal_value(pose[:, 2] + heading_rate * dt)], 1)
+        x, y = x + v * np.cos(h) * dt, y + v * np.sin(h) * dt
+        h = _principal_value(h + heading_rate * dt)
         v = v + acc * dt
         steer = np.clip(steer + steer_rate * dt, -cfg.max_steering, cfg.max_steering)
         new_yaw = v * np.tan(steer) / cfg.wheelbase
-        out["yaw_accel"][:, k + 1] = (new_yaw - yaw) / dt
+        out[:, k + 1] = x, y, h, v, acc, steer, new_yaw, (new_yaw - yaw) / dt
         yaw = new_yaw
-        poses[:, k + 1] = pose
-        for name, value in (("speed", v), ("accel", acc), ("steering", steer), ("yaw_rate", yaw)):
-            out[name][:, k + 1] = value
+    out = out.transpose(0, 2, 1)  # (8, N, S)
     lat = np.zeros((n_cand, s_len))
     lat[:, 0] = getattr(start, "lat_accel", 0.0)
-    return Rollout(poses, out["speed"], out["accel"], out["steering"], out["yaw_rate"],
-                   yaw_accel=out["yaw_accel"], lat_accel=lat)
+    poses = np.ascontiguousarray(out[:3].transpose(1, 2, 0))  # (N, S, 3)
+    speed, accel, steering, yaw_rate, yaw_accel = (np.ascontiguousarray(a) for a in out[3:])
+    return Rollout(poses, speed, accel, steering, yaw_rate, yaw_accel=yaw_accel, lat_accel=lat)
