@@ -23,8 +23,8 @@ __all__ = ["EgoController"]
 class EgoController:
     """Plan -> ego states at 0.1 s steps (see the module docstring).
 
-    horizon: seconds of the plan that are tracked (the tracker's reference fit uses them all;
-    4 s as the PDM scorer)."""
+    horizon: at most this many seconds of the plan are tracked (4 s, as the PDM scorer); the
+    reference is cut after the steps driven plus the tracker's look-ahead."""
 
     def __init__(self, config: TrackerConfig = TrackerConfig(), horizon: float = 4.0) -> None:
         self.config, self.horizon = config, horizon
@@ -40,8 +40,11 @@ class EgoController:
         if not np.isfinite(plan).all():
             raise ValueError("plan: contains NaN or inf")
         dt = self.config.dt
-        reference = max(int(round(min(self.horizon, plan.shape[0] * interval) / dt)),
-                        steps + self.config.tracking_horizon)
+        # the steps to drive plus the tracker's look-ahead: the states after them are never
+        # used, and the tracker's loop is the controller's cost
+        reference = min(int(round(min(self.horizon, plan.shape[0] * interval) / dt)),
+                        steps + self.config.tracking_horizon + 1)
+        reference = max(reference, steps + 1)
         start = EgoStart(float(ego.speed), float(ego.accel), float(ego.yaw_rate))
         out = track_plans(plan[None], interval, reference, start, self.config)
         poses = pose_to_global(out.poses[0, 1: steps + 1], ego.pose)  # (steps, 3)

@@ -93,18 +93,25 @@ class LiveObserver:
     def num_steps(self) -> int:
         return len(self.states)
 
-    def _agents(self, lo: int, hi: int) -> AgentTracks:
+    def _agents(self, lo: int, hi: int, radius: float | None) -> AgentTracks:
         if self.replay is not None:
             return _slice_agents(self.replay, lo, hi)
         rec = self.recorder
         first = self.row_end[lo - 1] if lo > 0 else 0
         window = copy.copy(rec)
         rows = rec.agent_rows[first: self.row_end[hi - 1]]
+        if radius is not None:  # only agents near the ego at the last step are converted
+            x, y = self.states[hi - 1][:2]
+            near = {r[1] for r in rows if r[0] >= hi - 1 - self.history_steps
+                    and (r[2] - x) ** 2 + (r[3] - y) ** 2 <= radius * radius}
+            rows = [r for r in rows if r[1] in near]
         window.agent_rows = [(r[0] - lo, *r[1:]) for r in rows]
         return window._agent_tracks(hi - lo)
 
-    def scene(self, lo: int = 0, hi: int | None = None) -> Scene:
-        """Steps lo..hi-1 of the drive as a `Scene` (hi: all steps so far)."""
+    def scene(self, lo: int = 0, hi: int | None = None, radius: float | None = None) -> Scene:
+        """Steps lo..hi-1 of the drive as a `Scene` (hi: all steps so far); radius: keep only
+        the agents within this distance of the ego in the last history interval (all agent
+        columns stay, the others never valid)."""
         hi = self.num_steps if hi is None else hi
         states = np.asarray(self.states[lo:hi], np.float64)  # (W, 4)
         length, width = self.recorder.ego_size
@@ -113,14 +120,19 @@ class LiveObserver:
         commands = route_commands(self.route, element, np.asarray(self.position[lo:hi]), self.map)
         meta = SceneMetadata(self.scene_id, self.network, 0, DT, "sumo-closed-loop",
                              {"first_step": lo})
-        return Scene(meta, ego_track(states, length, width), self._agents(lo, hi), self.map,
-                     lights, self.route, commands)
+        return Scene(meta, ego_track(states, length, width), self._agents(lo, hi, radius),
+                     self.map, lights, self.route, commands)
 
-    def window_scene(self) -> tuple[Scene, int]:
+    def window_scene(self, radius: float | None = None) -> tuple[Scene, int]:
         """The last `window` steps as a Scene and the index of the current step in it."""
         hi = self.num_steps
         lo = max(0, hi - self.window)
-        return self.scene(lo, hi), hi - 1 - lo
+        return self.scene(lo, hi, radius), hi - 1 - lo
+
+    def _radius(self, config: DataConfig) -> float:
+        """Agents farther than this from the ego cannot enter an observation (the encoder's
+        radius, plus what the ego and an agent cover in one history interval)."""
+        return float(config.agent_radius) + 40.0
 
     def map_arrays(self, scene: Scene) -> MapArrays:
         if self._map_arrays is None:  # depends on the map and the route only
@@ -129,7 +141,7 @@ class LiveObserver:
 
     def arrays(self, config: DataConfig) -> tuple[ObservationArrays, ObservationArrays, float]:
         """(current, history, v_t) observations of the current step, the dataset's way."""
-        scene, t = self.window_scene()
+        scene, t = self.window_scene(self._radius(config))
         valid = t - self.history_steps >= 0
         frames = np.array([t, t - self.history_steps if valid else t])
         obs, _ = encode_observations(scene, self.map_arrays(scene), frames, config)
@@ -138,7 +150,7 @@ class LiveObserver:
     def current(self, config: DataConfig) -> ObservationArrays:
         """The observation of the current step alone (for the streaming planner, which keeps
         the history itself)."""
-        scene, t = self.window_scene()
+        scene, t = self.window_scene(self._radius(config))
         obs, _ = encode_observations(scene, self.map_arrays(scene), np.array([t]), config)
         return obs[0]
 

@@ -18,20 +18,20 @@ planner is never called, the drive is only logged).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from momworld.data.schema import AgentIndex, AgentTracks, EgoTrack, Scene
+from momworld.data.schema import AgentIndex, AgentTracks, EgoTrack, MapData, Scene
 from momworld.metrics.pdm import build_pdm_scene, pdm_closed_plan
 from momworld.metrics.pdm.scene import SIM_DT
 from momworld.sim.observe import LiveObserver
 from momworld.sim.simulation import EgoState
 
 __all__ = ["PLANNERS", "ConstantVelocityDrivePlanner", "DrivePlanner", "ExpertDrivePlanner",
-           "ModelDrivePlanner", "PDMClosedDrivePlanner", "PlannerSpec", "forecast_scene",
+           "ModelDrivePlanner", "PDMClosedDrivePlanner", "PlannerSpec", "crop_map", "forecast_scene",
            "load_streaming", "make_planner"]
 
 PLANNERS = ("momworld", "base", "pdm-closed", "constant-velocity", "expert")
@@ -105,19 +105,40 @@ def forecast_scene(scene: Scene, t: int, horizon_steps: int) -> Scene:
                  scene.route, commands)
 
 
+def crop_map(scene: Scene, t: int, radius: float) -> Scene:
+    """`scene` with only the lanes, connectors and junctions within `radius` of the ego at
+    step t (and every route element), the light columns cut to match."""
+    m = scene.map
+    xy = scene.ego.states[t, :2]
+    route = set(scene.route)
+
+    def near(points: np.ndarray) -> bool:
+        return bool((np.hypot(*(points - xy).T) <= radius).any())
+
+    lanes = [x for x in m.lanes if x.id in route or near(x.centerline)]
+    keep = [k for k, c in enumerate(m.connectors) if c.id in route or near(c.centerline)]
+    junctions = [j for j in m.junctions if near(j.polygon)]
+    cropped = MapData(lanes, [m.connectors[k] for k in keep], junctions, m.name)
+    return replace(scene, map=cropped, light_states=scene.light_states[:, keep])
+
+
 class PDMClosedDrivePlanner(DrivePlanner):
-    """PDM-Closed on the live window (see the module docstring); plans at 10 Hz."""
+    """PDM-Closed on the live window (see the module docstring); plans at 10 Hz. The map is
+    cut to `map_radius` around the ego and agents beyond `agent_radius` are left out (the
+    horizon's reach at the speed limits is well inside both)."""
 
     name = "pdm-closed"
 
-    def __init__(self, interval: float = 0.5, horizon: float = 4.0) -> None:
+    def __init__(self, interval: float = 0.5, horizon: float = 4.0, map_radius: float = 120.0,
+                 agent_radius: float = 100.0) -> None:
         self.interval, self.horizon = interval, horizon
+        self.map_radius, self.agent_radius = map_radius, agent_radius
 
     def plan(self, observer: LiveObserver, ego: EgoState) -> tuple[np.ndarray, float]:
-        scene, t = observer.window_scene()
+        scene, t = observer.window_scene(self.agent_radius)
         steps = int(round(self.horizon / SIM_DT))
-        pdm = build_pdm_scene(forecast_scene(scene, t, steps), t, horizon=self.horizon)
-        return pdm_closed_plan(pdm), SIM_DT
+        scene = crop_map(forecast_scene(scene, t, steps), t, self.map_radius)
+        return pdm_closed_plan(build_pdm_scene(scene, t, horizon=self.horizon)), SIM_DT
 
 
 class ModelDrivePlanner(DrivePlanner):

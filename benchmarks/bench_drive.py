@@ -1,0 +1,134 @@
+"""Closed-loop speed: simulated seconds per wall second of one worker, for each planner.
+
+    python benchmarks/bench_drive.py [--routes 2] [--seconds 40] [--checkpoint RUN]
+                                     [--planners momworld,pdm-closed,constant-velocity,expert]
+
+Each planner drives the first `--routes` routes of sumo-routes-v1 (each cut to `--seconds`)
+in this process (one worker, one torch thread), reactive traffic, at its planning rate (2 Hz
+for the 0.5 s presets). Without `--checkpoint`, `momworld` is an untrained `sumo-6s` model
+(the same computation as a trained one) run in shadow mode: SUMO drives the ego while the
+planner plans and the controller tracks on the live observation at 2 Hz, so the drive is as
+long as a real one. Prints one JSON line per planner: realtime factor (target for momworld:
+>= 10x real time per worker), mean planner latency (observation + plan + tracking) and the
+SUMO share.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from momworld.data.sumo.mapping import read_map
+from momworld.sim.controller import EgoController
+from momworld.sim.drive import DriveConfig, drive_route
+from momworld.sim.observe import LiveObserver
+from momworld.sim.planners import ModelDrivePlanner, PlannerSpec, make_planner
+from momworld.sim.progress import RouteTracker, route_elements
+from momworld.sim.routes import load_route_set
+from momworld.sim.simulation import Simulation
+
+TARGET = 10.0
+
+
+def untrained_momworld(vocab_size: int = 256) -> ModelDrivePlanner:
+    from momworld.config import preset_config
+    from momworld.model import StreamingPlanner
+    from momworld.model.example_inputs import arc_vocabulary
+    from momworld.model.planner import MomWorld
+
+    cfg = preset_config("sumo-6s", [f"model.scorer.num_candidates={vocab_size}"])
+    torch.manual_seed(0)
+    vocab = arc_vocabulary(vocab_size, cfg.data.num_waypoints, cfg.data.waypoint_interval, 1)
+    return ModelDrivePlanner("momworld", StreamingPlanner(MomWorld(cfg, vocab).eval()))
+
+
+def shadow_drive(route, sim: Simulation, planner) -> tuple[float, list[float]]:
+    """SUMO drives; the planner plans and the controller tracks every planner interval on the
+    live observation. Returns (simulated seconds, per-call latencies)."""
+    elements = route_elements(route, sim.sumo_map)
+    frame = sim.reset(route, "reactive", 0, planner_driven=False)
+    tracker = RouteTracker(elements, sim.sumo_map.map, route.start_pos)
+    observer = LiveObserver(sim.recorder, elements, sim.sumo_map.map, route.route_id, "bench",
+                            planner.history_steps)
+    controller, every, latency = EgoController(), int(round(planner.interval / 0.1)), []
+    planner.reset()
+    try:
+        for k in range(int(round(route.time_limit / 0.1))):
+            j, _ = tracker.update(frame.ego.x, frame.ego.y)
+            observer.push(frame.ego, j, tracker.position_on_element(j, frame.ego.x, frame.ego.y))
+            if k % every == 0:
+                start = time.perf_counter()
+                plan, interval = planner.plan(observer, frame.ego)
+                controller.follow(plan, interval, frame.ego, every)
+                latency.append(time.perf_counter() - start)
+            frame = sim.step(None)
+            if frame.done:
+                break
+    finally:
+        sim.close()
+    return frame.step * 0.1, latency
+
+
+def bench(name: str, planner, routes, sims) -> dict:
+    sim_seconds, wall, latency, mode = 0.0, 0.0, [], "closed loop"
+    warm = replace(routes[0], time_limit=1.0)  # first calls import and allocate: not timed
+    if getattr(planner, "shadow", False):
+        shadow_drive(warm, sims[0], planner)
+    else:
+        drive_route(warm, sims[0], planner, "reactive", 0)
+    for route, sim in zip(routes, sims):
+        start = time.perf_counter()
+        if name == "momworld" and getattr(planner, "shadow", False):
+            seconds, lat = shadow_drive(route, sim, planner)
+            mode = "shadow (untrained model)"
+        else:
+            log = drive_route(route, sim, planner, "reactive", 0, config=DriveConfig())
+            seconds, lat = log.scene.num_steps * 0.1, list(log.planner_latency)
+        wall += time.perf_counter() - start
+        sim_seconds += seconds
+        latency += lat
+    factor = sim_seconds / max(wall, 1e-9)
+    return {"planner": name, "mode": mode, "routes": len(routes),
+            "simulated_s": round(sim_seconds, 1), "wall_s": round(wall, 2),
+            "realtime_factor_per_worker": round(factor, 2),
+            "planner_calls": len(latency),
+            "planner_latency_ms": round(1e3 * float(np.mean(latency)), 1) if latency else None,
+            "planner_share": round(float(np.sum(latency)) / max(wall, 1e-9), 3),
+            **({"target": TARGET, "meets_target": factor >= TARGET}
+               if name == "momworld" else {})}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--routes", type=int, default=2)
+    parser.add_argument("--seconds", type=float, default=40.0)
+    parser.add_argument("--checkpoint", default="")
+    parser.add_argument("--planners", default="momworld,pdm-closed,constant-velocity,expert")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    route_set = load_route_set("sumo-routes-v1")
+    routes = [replace(r, time_limit=min(r.time_limit, args.seconds))
+              for r in route_set.routes[: args.routes]]
+    maps = {}
+    sims = []
+    for r in routes:
+        path = route_set.network_path(r)
+        maps.setdefault(path, read_map(path, path.name))
+        sims.append(Simulation(maps[path], path))
+    for name in args.planners.split(","):
+        if name == "momworld" and not args.checkpoint:
+            planner = untrained_momworld()
+            planner.shadow = True
+        else:
+            planner = make_planner(PlannerSpec(name, args.checkpoint if name in (
+                "momworld", "base") else ""))
+        print(json.dumps(bench(name, planner, routes, sims)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
