@@ -14,7 +14,8 @@ from safetensors.torch import load_file, save
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.model.validation import ModelInputError
 
-__all__ = ["CheckpointError", "checkpoint_of", "config_path", "load_model", "load_weights", "save_model"]
+__all__ = ["CheckpointError", "checkpoint_of", "config_path", "load_model", "load_weights",
+           "save_model"]
 
 
 class CheckpointError(ModelInputError):
