@@ -46,7 +46,8 @@ def _replace(path: Path) -> None:
     save_scene(synthetic_scene("net-a", 77), path)
 
 
-DAMAGES = {"truncated": _truncate, "corrupt": _flip_byte, "replaced": _replace}
+DAMAGES = {"truncated": _truncate, "corrupt": _flip_byte, "replaced": _replace,
+           "deleted": Path.unlink}
 
 
 def _vocab_file(folder: Path) -> Path:
@@ -102,6 +103,7 @@ def test_every_command_names_a_damaged_scene_file(command, damage, data_dir, tmp
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert DAMAGED in err and "momworld generate" in err and "same arguments" in err
     assert not (tmp_path / "out").exists()  # refused before anything was written
+    assert not (folder / "targets").exists()
 
 
 @pytest.mark.parametrize("damage", ["truncated", "corrupt"])

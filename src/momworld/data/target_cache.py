@@ -134,9 +134,15 @@ class CacheSpec:
                                        "`momworld targets` to rebuild it")
             raw["vocab_shape"] = tuple(raw["vocab_shape"])
             raw["shard_keys"] = tuple(raw["shard_keys"])
-            return cls(**raw)
+            spec = cls(**raw)
         except (OSError, json.JSONDecodeError, TypeError, KeyError, AttributeError) as exc:
-            raise TargetCacheError(f"{path}: unreadable target cache description ({exc})") from exc
+            raise TargetCacheError(f"{path}: unreadable target cache description ({exc}); "
+                                   "rerun `momworld targets` to rebuild it") from exc
+        if len(spec.shard_keys) != spec.num_shards:
+            raise TargetCacheError(f"{path}: {len(spec.shard_keys)} shard keys for "
+                                   f"{spec.num_shards} shards; rerun `momworld targets` to "
+                                   "rebuild it")
+        return spec
 
     def differences(self, other: CacheSpec) -> list[str]:
         """Names of the fields where two specs disagree."""
