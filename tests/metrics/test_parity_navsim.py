@@ -258,3 +258,41 @@ def test_navsim_ec_cuts_before_filtering_and_compares_magnitudes():
     assert navsim_extended_comfort_ok(speed_up, brake, 5, 0.1).all()
     prof = lambda a: ComfortProfiles(a * one, z, z, z, z, z)  # noqa: E731
     assert not consistency_ok(prof(1.0), prof(-1.0), 5).any()
+
+
+# --- item 9: the rear-axle reference point ----------------------------------------------------
+
+def test_rear_axle_plans_put_the_box_centre_1461_mm_ahead():
+    """A box-centre pose (5, 2, pi/2) in the scene frame is the rear-axle pose (5 + 1.461, 2 -
+    1.461, pi/2) in the rear-axle frame (origin 1.461 m behind the logged centre); the scorer
+    maps it back to the same box centre."""
+    from momworld.metrics.pdm.context import centre_poses
+    from momworld.metrics.pdm.scorer import from_centre
+
+    centre = np.array([[5.0, 2.0, np.pi / 2]])
+    rear = from_centre(centre, "rear_axle")
+    np.testing.assert_allclose(rear, [[6.461, 0.539, np.pi / 2]], atol=1e-12)
+    back = centre_poses(rear - [1.461, 0.0, 0.0], "rear_axle")
+    np.testing.assert_allclose(back, centre, atol=1e-12)
+    np.testing.assert_array_equal(from_centre(centre, "centre"), centre)
+
+
+def test_rear_axle_convention_scores_a_straight_drive_like_the_centre_one():
+    """Driving straight, the rear axle and the box centre move alike in their own frames, so the
+    same numbers scored in either convention give the same sub-scores and progress. A static
+    box 0.7 m ahead of the front bumper at 4 s (10 m/s) is hit only if the rear-axle frame were
+    not moved 1.461 m back onto the scene's origin."""
+    from momworld.data.schema import AgentType
+    from momworld.metrics.pdm import build_pdm_scene, score_plans
+    from tests.metrics.conftest import road_scene, straight_plan
+
+    static = (40.0 + 5.176 / 2 + 0.7 + 4.5 / 2, 0.0, 0.0, 0.0, int(AgentType.STATIC))
+    ps = build_pdm_scene(road_scene(agents=[static]), 0)
+    plans = np.stack([straight_plan(10.0), straight_plan(6.0), straight_plan(10.0, y=1.2, ramp=2)])
+    a = score_plans(ps, plans, 0.1)
+    b = score_plans(ps, plans, 0.1, reference_point="rear_axle")
+    np.testing.assert_allclose(a.subscores()[:2], b.subscores()[:2], atol=1e-6)
+    np.testing.assert_allclose(a.progress[:2], b.progress[:2], atol=1e-6)
+    assert a.nc[0] == b.nc[0] == 1.0
+    with pytest.raises(ValueError, match="reference point"):
+        score_plans(ps, plans, 0.1, reference_point="nose")
