@@ -191,3 +191,30 @@ def test_standing_still_with_position_noise_is_not_wrong_way():
     assert wrong_way_events(log, cfg=InfractionConfig(wrong_way_distance=0.0)) == []
     s = score_drive(log)
     assert s.off_route == 0.0 and s.driving_score == pytest.approx(100.0)
+
+
+def _with_sibling(log, outgoing: str, end_y: float, red: bool):
+    """Add connector `jx` from in_0 (x 150 -> 170, y 0 -> end_y) into `outgoing` at junction J0,
+    its own light red or green; the other connectors keep theirs."""
+    from momworld.data.schema import LaneConnector, TurnDirection
+
+    xs = np.linspace(150.0, 170.0, 11)
+    c = np.stack([xs, np.linspace(0.0, end_y, 11)], -1)
+    sib = LaneConnector("jx", c, c + [0, 1.75], c - [0, 1.75], 3.5, 15.0, "j",
+                        incoming="in_0", outgoing=outgoing, turn=TurnDirection.RIGHT,
+                        junction_id="J0")
+    log.scene.map.connectors.append(sib)
+    col = np.full((log.scene.num_steps, 1), 2 if red else 0, np.int64)
+    log.scene.light_states = np.concatenate([log.scene.light_states, col], 1)
+    return log
+
+
+def test_grazing_the_red_sibling_of_a_green_connector_is_clean():
+    log = _with_sibling(drive_log(constant_speed(10.0, 25.0)), "out_1", -3.5, red=True)
+    assert red_light_events(log) == []  # drove through j_0 (green) into out_0, not into out_1
+
+
+def test_one_red_light_per_junction_entry():
+    log = _with_sibling(drive_log(constant_speed(10.0, 25.0), red=True), "out_0", 0.0, red=True)
+    events = red_light_events(log)
+    assert len(events) == 1 and events[0].other in ("j_0", "jx")

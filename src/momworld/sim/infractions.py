@@ -13,7 +13,9 @@ Each check is a pure function of a `DriveLog` (and its prepared `DriveGeometry`)
 - Off road: a corner of the ego box farther than `off_road_tolerance` from the drivable area
   (nuPlan's drivable-area compliance), one event per excursion.
 - Red light: the ego's front (less `red_light_margin`) enters a connector whose light is red
-  at that step, coming from that connector's incoming lane or along the route.
+  at that step, coming from that connector's incoming lane or along the route, and the ego then
+  drives through it (its centre reaches the connector's outgoing lane); consecutive red-light
+  entries at one junction count once.
 - Wrong way: the centre lies only in lanes whose direction opposes the ego's motion (at
   `wrong_way_speed` or faster), for more than `wrong_way_distance` metres in one excursion.
 - Off route: the centre on no route element (`DriveLog.ego_element == -1`) for at least
@@ -197,11 +199,25 @@ def _ensure_terminal(log: DriveLog, events: list[Event], kind: EventKind,
     return events
 
 
+def _takes(geo: DriveGeometry, lanes: dict[str, int], conn, step: int, on_route: bool) -> bool:
+    """The ego drives through `conn` entered at `step`: its centre reaches the connector's
+    outgoing lane later on (a sibling connector of the same lane, e.g. the left turn beside the
+    straight one, is only grazed by the front at the stop line). A drive that ends before
+    leaving the junction counts the route's connector."""
+    out = geo.occupancy.get(lanes.get(conn.outgoing, -1))
+    if out is not None and (out[0] > step).any():
+        return True
+    later = [st for k, (st, _) in geo.occupancy.items() if not geo.is_connector[k]
+             and (st > step).any()]
+    return on_route and not later
+
+
 def red_light_events(log: DriveLog, geo: DriveGeometry | None = None,
                      cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
-    """The ego's front entering a connector on red (see the module docstring)."""
+    """The ego's front entering, on red, a connector it then drives through (see the module
+    docstring); consecutive entries at one junction count once (CARLA counts a light once)."""
     geo = geo or drive_geometry(log.scene)
-    scene, events = log.scene, []
+    scene, found = log.scene, []
     red = scene.light_states == int(LightState.RED)  # (S, C)
     heading = np.stack([np.cos(geo.poses[:, 2]), np.sin(geo.poses[:, 2])], -1)
     probe = geo.front - cfg.red_light_margin * heading  # (S, 2)
@@ -209,16 +225,22 @@ def red_light_events(log: DriveLog, geo: DriveGeometry | None = None,
     n_lanes = len(scene.map.lanes)
     for c in np.flatnonzero(red.any(0)):
         conn = scene.map.connectors[c]
-        poly = geo.polygons[n_lanes + c]
-        inside = shapely.intersects_xy(poly, probe[:, 0], probe[:, 1])  # (S,)
+        inside = shapely.intersects_xy(geo.polygons[n_lanes + c], probe[:, 0], probe[:, 1])
         entries = np.flatnonzero(inside[1:] & ~inside[:-1]) + 1
         incoming = geo.occupancy.get(lanes.get(conn.incoming, -1), (np.zeros(0, int), None))[0]
+        on_route = conn.id in scene.route
         for s in entries:
-            approach = s in incoming or (s - 1) in incoming or conn.id in scene.route
-            if red[s, c] and approach:
-                events.append(_event(log, EventKind.RED_LIGHT, s, other=conn.id,
-                                     detail=f"entered at {geo.speed[s]:.1f} m/s"))
-    return sorted(events, key=lambda e: e.step)
+            approach = s in incoming or (s - 1) in incoming or on_route
+            if red[s, c] and approach and _takes(geo, lanes, conn, s, on_route):
+                found.append((int(s), conn))
+    events, last_junction = [], None
+    for s, conn in sorted(found, key=lambda x: x[0]):
+        if conn.junction_id and conn.junction_id == last_junction:
+            continue
+        last_junction = conn.junction_id
+        events.append(_event(log, EventKind.RED_LIGHT, s, other=conn.id,
+                             detail=f"entered at {geo.speed[s]:.1f} m/s"))
+    return events
 
 
 def _wrong_way_runs(log: DriveLog, geo: DriveGeometry, cfg: InfractionConfig
