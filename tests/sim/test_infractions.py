@@ -218,3 +218,35 @@ def test_one_red_light_per_junction_entry():
     log = _with_sibling(drive_log(constant_speed(10.0, 25.0), red=True), "out_0", 0.0, red=True)
     events = red_light_events(log)
     assert len(events) == 1 and events[0].other in ("j_0", "jx")
+
+
+def test_first_contacts_match_a_shapely_reference_on_random_drives():
+    import shapely
+
+    from momworld.data.geometry import box_corners
+    from momworld.sim.infractions import _first_contacts
+    from momworld.sim.log_geometry import drive_geometry
+
+    rng = np.random.default_rng(7)
+    for trial in range(5):
+        ego = constant_speed(rng.uniform(3.0, 12.0), 6.0)
+        ego[:, 1] = rng.uniform(-1.0, 1.0) * np.sin(np.linspace(0, 3, len(ego)))
+        agents = []
+        for _ in range(8):
+            xy = constant_speed(rng.uniform(-6.0, 6.0), 6.0, x0=rng.uniform(5.0, 70.0),
+                                y=rng.uniform(-4.0, 4.0))
+            agents.append(agent(xy, length=rng.uniform(0.5, 5.0), width=rng.uniform(0.5, 2.0)))
+        log = drive_log(ego, agents)
+        geo = drive_geometry(log.scene)
+        steps, ids = _first_contacts(log, geo)
+        fast = dict(zip(ids.tolist(), steps.tolist()))
+        st = log.scene.agents.states
+        ego_poly = shapely.polygons(geo.corners)  # (S,)
+        slow = {}
+        for a in range(st.shape[1]):
+            boxes = shapely.polygons(box_corners(st[:, a, 0], st[:, a, 1], st[:, a, 2],
+                                                 st[:, a, 5], st[:, a, 6]))
+            hit = np.flatnonzero(shapely.intersects(ego_poly, boxes))
+            if hit.size:
+                slow[a] = int(hit[0])
+        assert fast == slow, trial
