@@ -2,7 +2,6 @@
 
 from momworld.sim.drive_log import DriveLog, Termination
 from momworld.sim.infractions import Event, EventKind, InfractionConfig, detect_infractions
-from momworld.sim.route_gen import build_default_route_set, make_routes, route_tags
 from momworld.sim.routes import (DEFAULT_ROUTE_SET, Route, RouteError, RouteSet, load_route_set,
                                  validate_route, validate_route_set)
 from momworld.sim.scores import DriveScore, Estimate, NuPlanScore, score_drive, summarise
@@ -11,3 +10,15 @@ __all__ = ["DEFAULT_ROUTE_SET", "DriveLog", "DriveScore", "Estimate", "Event", "
            "InfractionConfig", "NuPlanScore", "Route", "RouteError", "RouteSet", "Termination",
            "build_default_route_set", "detect_infractions", "load_route_set", "make_routes",
            "route_tags", "score_drive", "summarise", "validate_route", "validate_route_set"]
+
+_LAZY = {"build_default_route_set", "make_routes", "route_tags"}
+
+
+def __getattr__(name: str):
+    # route generation is imported on first use, so `python -m momworld.sim.route_gen` runs
+    # the module without it being imported twice
+    if name in _LAZY:
+        from momworld.sim import route_gen
+
+        return getattr(route_gen, name)
+    raise AttributeError(f"module 'momworld.sim' has no attribute {name!r}")
