@@ -204,3 +204,24 @@ def test_reaching_the_destination_is_full_completion():
     timed_out = score_drive(drive_log(constant_speed(10.0, 30.0), route_length=310.0,
                                       termination=Termination.TIME_LIMIT))
     assert timed_out.completion == pytest.approx(log.completion) and not timed_out.success
+
+
+def test_paired_gap_and_traffic_table():
+    from dataclasses import replace
+
+    from momworld.sim.scores import paired_gap
+    from momworld.sim.tables import traffic_gap_markdown
+
+    reactive = _mixed_scores()
+    replay = [replace(s, driving_score=s.driving_score - 10.0 * k, route_id=s.route_id)
+              for k, s in enumerate(reactive)]
+    ids = [f"r{k}" for k in range(len(reactive))]
+    reactive = [replace(s, route_id=i) for s, i in zip(reactive, ids)]
+    replay = [replace(s, route_id=i) for s, i in zip(replay, ids)]
+    gap = paired_gap(reactive, replay[1:], "driving_score", samples=200)
+    assert gap.n == 3 and gap.mean == pytest.approx((10 + 20 + 30) / 3)
+    assert paired_gap(reactive, replay, "nuplan_score").mean == 0.0
+    md = traffic_gap_markdown({"expert": reactive}, {"expert": replay}, "sumo-routes-v1", 2.0,
+                              samples=100)
+    assert "Reactive vs replayed traffic" in md and "| expert |" in md and "| 4 |" in md
+    assert "15.0 [" in md  # DS gap: mean of 0, 10, 20, 30

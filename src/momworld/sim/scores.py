@@ -46,7 +46,7 @@ from momworld.sim.infractions import (COLLISIONS, Event, EventKind, InfractionCo
 from momworld.sim.log_geometry import DriveGeometry, drive_geometry
 
 __all__ = ["DriveScore", "Estimate", "NuPlanScore", "bootstrap", "bootstrap_ratio",
-           "driving_direction_score",
+           "driving_direction_score", "paired_gap",
            "nuplan_score", "route_record", "score_drive", "step_comfort", "summarise"]
 
 CHECKPOINT_SECONDS = 2.0
@@ -353,3 +353,22 @@ def _route_terms_names() -> list[str]:
              "infractions_per_km", "nuplan_score"]
     names += [f"per_km.{k.value}" for k in Infraction]
     return names + [f"nuplan.{n}" for n in NuPlanScore.__dataclass_fields__]
+
+
+def _value(score: DriveScore, key: str) -> float:
+    if key == "nuplan_score":
+        return score.nuplan.score
+    if key == "success":
+        return 100.0 * score.success
+    return float(getattr(score, key))
+
+
+def paired_gap(a: Sequence[DriveScore], b: Sequence[DriveScore], key: str = "driving_score",
+               samples: int = 1000, seed: int = 0) -> Estimate:
+    """Mean over the routes driven in both runs of `key` in `a` minus `key` in `b` (paired by
+    route id), with a bootstrap interval over those routes; e.g. reactive minus replay traffic.
+    key: a `DriveScore` field (driving_score, completion, ...), `success` or `nuplan_score`."""
+    b_by_id = {s.route_id: s for s in b}
+    diffs = np.array([_value(s, key) - _value(b_by_id[s.route_id], key) for s in a
+                      if s.route_id in b_by_id])
+    return bootstrap_ratio(diffs, np.ones(len(diffs)), samples, seed)

@@ -14,10 +14,11 @@ from dataclasses import dataclass
 
 from rich.table import Table
 
-from momworld.sim.scores import Estimate
+from momworld.sim.scores import DriveScore, Estimate, paired_gap, summarise
 
 __all__ = ["ABILITY_PREFIX", "DEFAULT_COLUMNS", "TableContext", "ability_markdown",
-           "format_estimate", "summary_markdown", "summary_rich_table", "summary_rows"]
+           "format_estimate", "summary_markdown", "summary_rich_table", "summary_rows",
+           "traffic_gap_markdown"]
 
 ABILITY_PREFIX = "ability."
 
@@ -106,3 +107,29 @@ def ability_markdown(summaries: Mapping[str, Mapping[str, Estimate]], context: T
     rows = [[planner] + [format_estimate(s.get(ABILITY_PREFIX + t), digits) for t in tags]
             for planner, s in summaries.items()]
     return _markdown(f"Ability success rate % · {context.caption()}", header, rows)
+
+
+def traffic_gap_markdown(reactive: Mapping[str, Sequence[DriveScore]],
+                         replay: Mapping[str, Sequence[DriveScore]], route_set: str,
+                         planning_hz: float, samples: int = 1000, seed: int = 0) -> str:
+    """Driving Score and nuPlan score per planner under reactive and replayed traffic, and
+    their gap (reactive - replay, paired by route, bootstrap interval): reactive agents yield
+    to anything, so a large positive gap says the planner leans on them."""
+    header = ["Planner", "DS reactive", "DS replay", "DS gap", "CLS-R", "CLS-NR", "CLS gap",
+              "routes"]
+    rows = []
+    for planner in reactive:
+        if planner not in replay:
+            continue
+        r, p = list(reactive[planner]), list(replay[planner])
+        sr, sp = summarise(r, samples, seed), summarise(p, samples, seed)
+        paired = len({s.route_id for s in r} & {s.route_id for s in p})
+        rows.append([planner, format_estimate(sr["driving_score"]),
+                     format_estimate(sp["driving_score"]),
+                     format_estimate(paired_gap(r, p, "driving_score", samples, seed)),
+                     format_estimate(sr["nuplan_score"]), format_estimate(sp["nuplan_score"]),
+                     format_estimate(paired_gap(r, p, "nuplan_score", samples, seed)),
+                     str(paired)])
+    caption = (f"Reactive vs replayed traffic · route set {route_set} · planning "
+               f"{planning_hz:g} Hz · gaps paired by route · mean [95% bootstrap CI]")
+    return _markdown(caption, header, rows)
