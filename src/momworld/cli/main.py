@@ -29,6 +29,7 @@ app = typer.Typer(
 COMMAND_MODULES = [
     "momworld.cli.demo",
     "momworld.cli.generate",
+    "momworld.cli.convert",
     "momworld.cli.viz",
     "momworld.cli.vocab",
     "momworld.cli.targets",

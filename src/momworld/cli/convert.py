@@ -1,0 +1,95 @@
+"""`momworld convert` (real datasets into a momworld data folder) and `momworld export`
+(a generated world written in a real dataset's layout, for tests and benchmarks).
+
+One sub-command per dataset; each converter lives in `momworld.data.<dataset>`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from momworld.cli.main import UsageError
+from momworld.cli.paths import check_output_dir, removed_if_refused
+from momworld.cli.progress import StageProgress, cli_console
+
+__all__ = ["convert_app", "export_app", "parse_shard", "register"]
+
+convert_app = typer.Typer(name="convert", no_args_is_help=True,
+                          help="Convert a real dataset (nuScenes, NAVSIM) into momworld scenes.")
+export_app = typer.Typer(name="export", no_args_is_help=True,
+                         help="Write a momworld data folder in a real dataset's layout.")
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """`--shard i/n` as (i, n), checked: 0 <= i < n."""
+    try:
+        index, count = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise UsageError(f"--shard: expected i/n such as 0/4, got {text!r}") from None
+    if count < 1 or not 0 <= index < count:
+        raise UsageError(f"--shard {text}: expected 0 <= i < n")
+    return index, count
+
+
+@convert_app.command("nuscenes")
+def convert_nuscenes_command(
+    dataroot: Path = typer.Option(..., "--dataroot",
+                                  help="nuScenes folder (holds v1.0-*/ and maps/)."),
+    version: str = typer.Option("v1.0-mini", "--version",
+                                help="v1.0-mini or v1.0-trainval (tables folder)."),
+    out: Path = typer.Option(..., "--out", help="Data folder to create or resume."),
+    workers: int = typer.Option(2, "--workers", help="Parallel worker processes."),
+    shard: str = typer.Option("0/1", "--shard", help="Convert only scenes with index mod n == i."),
+) -> None:
+    """nuScenes keyframes (2 Hz) through nuscenes-devkit into scenes, official train/val split."""
+    from momworld.data.nuscenes.convert import ConvertConfig, NuScenesError, convert
+
+    check_output_dir(out)
+    try:
+        config = ConvertConfig(dataroot=dataroot, version=version, out=out, workers=workers,
+                               shard=parse_shard(shard))
+        config.check()
+    except NuScenesError as exc:
+        raise UsageError(str(exc)) from None
+    console = cli_console(stderr=True)
+    with removed_if_refused(out) as state, \
+            StageProgress(console).stage("converting", "scenes") as update:
+        done = [0, 0]
+
+        def on_plan(count: int) -> None:
+            state["started"] = True
+            done[1] = count
+            update(0, count)
+
+        def on_scene(_name: str) -> None:
+            done[0] += 1
+            update(done[0], done[1])
+
+        try:
+            summary = convert(config, on_scene=on_scene, on_plan=on_plan)
+        except NuScenesError as exc:
+            raise UsageError(str(exc)) from None
+    typer.echo(summary.line())
+
+
+@export_app.command("nuscenes")
+def export_nuscenes_command(
+    data: Path = typer.Argument(..., help="A momworld data folder (e.g. from `generate`)."),
+    out: Path = typer.Option(..., "--out", help="nuScenes-layout folder to write."),
+    version: str = typer.Option("v1.0-mini", "--version", help="Tables folder name."),
+) -> None:
+    """A data folder's scenes as nuScenes tables plus a map-expansion JSON per map."""
+    from momworld.data.nuscenes.export import ExportError, export_nuscenes
+
+    check_output_dir(out)
+    try:
+        summary = export_nuscenes(data, out, version=version)
+    except ExportError as exc:
+        raise UsageError(str(exc)) from None
+    typer.echo(summary.line())
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(convert_app, name="convert")
+    app.add_typer(export_app, name="export")
