@@ -250,3 +250,26 @@ def test_first_contacts_match_a_shapely_reference_on_random_drives():
             if hit.size:
                 slow[a] = int(hit[0])
         assert fast == slow, trial
+
+
+def test_connector_speed_is_limited_by_its_lanes_not_its_turn_speed():
+    log = drive_log(constant_speed(14.0, 20.0))  # through the junction at 14 m/s
+    for c in log.scene.map.connectors:
+        c.speed_limit = 6.0  # SUMO's internal-lane (turn geometry) speed
+    assert speeding_stats(log)["time_over_percent"] == 0.0  # the lanes allow 15 m/s
+    for lane in log.scene.map.lanes:
+        lane.speed_limit = 10.0
+    assert speeding_stats(log)["max_excess"] == pytest.approx(4.0, abs=1e-6)
+
+
+def test_speeding_events_ignore_noise_at_the_limit_and_join_close_stretches():
+    from momworld.sim.infractions import speeding_events
+
+    t = np.arange(100) * 0.1
+    wobble = 15.0 + 0.05 * np.sin(7.0 * t)  # hovers at the 15 m/s limit
+    xy = np.stack([np.cumsum(wobble) * 0.1, np.zeros_like(t)], -1)
+    log = drive_log(xy)
+    assert speeding_events(log) == [] and speeding_stats(log)["time_over_percent"] > 0
+    fast = 15.0 + 2.0 * (np.sin(2.0 * np.pi * t / 1.2) > -0.5)  # over, with 0.4 s dips
+    xy = np.stack([np.cumsum(fast) * 0.1, np.zeros_like(t)], -1)
+    assert len(speeding_events(drive_log(xy))) == 1

@@ -21,8 +21,10 @@ Each check is a pure function of a `DriveLog` (and its prepared `DriveGeometry`)
 - Off route: the centre on no route element (`DriveLog.ego_element == -1`) for at least
   `off_route_seconds`.
 - Blocked: less than `blocked_distance` of route progress within `blocked_seconds`.
-- Speeding: faster than the most permissive speed limit of the elements under the ego, one
-  event per excursion (detail: the largest excess).
+- Speeding: faster than the most permissive speed limit of the elements under the ego (a
+  connector takes its lanes' limits), one event per stretch over it (stretches less than
+  `speeding_merge_seconds` apart joined) that exceeds it by more than `speeding_tolerance`;
+  `speeding_stats` and nuPlan's compliance use every excess.
 A drive the simulation ended as off-road / off-route / blocked always has that event (at the
 last step if the checks found none earlier).
 """
@@ -94,7 +96,8 @@ class InfractionConfig:
     off_route_seconds: float = 1.0
     blocked_seconds: float = 60.0
     blocked_distance: float = 0.5      # m of progress within the window that still count
-    speeding_tolerance: float = 0.0    # m/s over the limit before an event is raised
+    speeding_tolerance: float = 0.5    # m/s over the limit before an event is raised
+    speeding_merge_seconds: float = 1.0  # stretches over the limit closer than this are one
 
 
 DEFAULT_CONFIG = InfractionConfig()
@@ -295,14 +298,28 @@ def blocked_events(log: DriveLog, geo: DriveGeometry | None = None,
     return _ensure_terminal(log, events, EventKind.BLOCKED, Termination.BLOCKED)
 
 
+def _merge_runs(runs: list[tuple[int, int]], gap: int) -> list[tuple[int, int]]:
+    """Join runs separated by fewer than `gap` steps."""
+    out: list[tuple[int, int]] = []
+    for s, e in runs:
+        if out and s - out[-1][1] < gap:
+            out[-1] = (out[-1][0], e)
+        else:
+            out.append((s, e))
+    return out
+
+
 def speeding_events(log: DriveLog, geo: DriveGeometry | None = None,
                     cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
+    """One event per stretch over the limit (stretches under `speeding_merge_seconds` apart
+    joined) whose largest excess is above `speeding_tolerance`."""
     geo = geo or drive_geometry(log.scene)
     over = np.nan_to_num(geo.speed - geo.step_limits(), nan=0.0)
     dt = log.scene.dt
+    runs = _merge_runs(_runs(over > 0.0), max(int(round(cfg.speeding_merge_seconds / dt)), 1))
     return [_event(log, EventKind.SPEEDING, s,
                    detail=f"up to {over[s:e].max():.2f} m/s over for {(e - s) * dt:.1f} s")
-            for s, e in _runs(over > cfg.speeding_tolerance)]
+            for s, e in runs if over[s:e].max() > cfg.speeding_tolerance]
 
 
 def speeding_stats(log: DriveLog, geo: DriveGeometry | None = None) -> dict[str, float]:

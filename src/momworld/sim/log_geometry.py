@@ -47,7 +47,7 @@ def _union(polys: list) -> shapely.Geometry:
 class DriveGeometry:
     """poses (S, 3) x, y, heading; speed (S,); velocity (S, 2); corners (S, 4, 2);
     front (S, 2) centre of the front edge; elements: E map elements (lanes then connectors)
-    with polygons, is_connector (E,), speed_limit (E,); occupancy: element index ->
+    with polygons, is_connector (E,), speed_limit (E,) (see `_legal_limits`); occupancy: element index ->
     (steps (K,) int, along (K,) signed speed along the element's direction at those steps);
     drivable: the drivable area (prepared)."""
 
@@ -128,6 +128,18 @@ def _outlines(rings: list[np.ndarray]) -> list:
     return [p if ok else valid_polygon(r) for p, ok, r in zip(polys, valid, rings)]
 
 
+def _legal_limits(m) -> np.ndarray:
+    """(E,) speed limit of each element; a connector takes the highest of its incoming and
+    outgoing lanes (nuPlan's rule: SUMO's internal-lane speeds are turn-geometry limits, not
+    signed limits)."""
+    lanes = {ln.id: ln.speed_limit for ln in m.lanes}
+    conn = []
+    for c in m.connectors:
+        ends = [lanes[x] for x in (c.incoming, c.outgoing) if x in lanes]
+        conn.append(max(ends) if ends else c.speed_limit)
+    return np.array([ln.speed_limit for ln in m.lanes] + conn, np.float64)
+
+
 def drive_geometry(scene: Scene) -> DriveGeometry:
     """Prepare the ego track and map of `scene` (a `DriveLog.scene`)."""
     states = scene.ego.states
@@ -151,4 +163,4 @@ def drive_geometry(scene: Scene) -> DriveGeometry:
     return DriveGeometry(
         poses, speed, velocity, corners, front, elements, polygons,
         np.array([k >= len(m.lanes) for k in range(len(elements))], bool),
-        np.array([e.speed_limit for e in elements], np.float64), occupancy, drivable)
+        _legal_limits(m), occupancy, drivable)
