@@ -48,7 +48,8 @@ class DriveTask:
 
 @dataclass(frozen=True)
 class DriveRequest:
-    """routes: (route, network file) pairs of one route set named `route_set`."""
+    """routes: (route, network file) pairs of one route set named `route_set`; workers: worker
+    processes (0: drive in this process, one route after the other)."""
 
     route_set: str
     routes: tuple
@@ -221,7 +222,13 @@ def run_drives(request: DriveRequest, console=None) -> RunResult:
     done = {t.key: r for t in tasks if (r := _finished(t)) is not None}
     todo = [t for t in tasks if t.key not in done]
     with _progress(console, len(tasks), len(done)) as advance:
-        fresh = _run_pool(todo, request.workers, advance) if todo else []
+        if request.workers == 0:  # in this process, one route after the other
+            fresh = []
+            for t in todo:
+                fresh.append(run_task(t))
+                advance(fresh[-1])
+        else:
+            fresh = _run_pool(todo, request.workers, advance) if todo else []
     by_key = done | {r["key"]: r for r in fresh}
     results = [by_key[t.key] for t in tasks]
     return _write_run(request, out, results, skipped=len(done))

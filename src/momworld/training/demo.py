@@ -152,6 +152,7 @@ def run_demo(out: Path, budget: str = "default", workers: int = 2, seed: int = 0
              console=None, progress=None) -> Path:
     """Run the demo into `out`; returns the path of report.md. `progress` shows the long
     stages (targets, training, evaluation); see `_Log`."""
+    from momworld.training.demo_drive import closed_loop_section
     from momworld.training.demo_report import write_report
 
     if budget not in BUDGETS:
@@ -175,6 +176,8 @@ def run_demo(out: Path, budget: str = "default", workers: int = 2, seed: int = 0
     }
     with log.stage("evaluation", ""):
         report = write_report(out, data, runs, results, vocab_path, b, log)
+    with log.stage("closed loop", ""):
+        closed_loop_section(out, runs, b.name, workers, seed, log)
     meta = {"budget": asdict(b), "seed": seed, "preset": PRESET, "overrides": list(common),
             "seconds": time.perf_counter() - log.start}
     atomic_write_bytes(out / "demo.json", (json.dumps(meta, indent=1) + "\n").encode())
