@@ -19,6 +19,7 @@ __all__ = [
     "FlowConfig",
     "MemoryConfig",
     "ModelConfig",
+    "Precision",
     "QueryLoss",
     "RefineConfig",
     "ScorerConfig",
@@ -51,6 +52,17 @@ class CandidateInteraction(str, Enum):
 
     INDUCED = "induced"
     NONE = "none"
+
+
+class Precision(str, Enum):
+    """Matrix-product precision of the candidate decoder at inference (training is set by
+    `train.precision`). FP32: exact (bitwise the plain forward). BF16: bfloat16 products
+    (AMX / AVX-512-BF16 CPUs, GPUs); FP16: float16 (GPUs). Norms, softmax statistics, the
+    residual stream and the score S stay fp32."""
+
+    FP32 = "fp32"
+    BF16 = "bf16"
+    FP16 = "fp16"
 
 
 class FlowConditioning(str, Enum):
@@ -136,8 +148,15 @@ class ScorerConfig:
     imitation_weight: float = 0.03
     # BCE weights in SubScore order: NC, DAC, TTC, EP, DDC, LK, TLC
     subscore_weights: tuple[float, ...] = (3.0, 3.0, 4.0, 2.0, 1.0, 2.0, 3.0)
+    # inference only: the decoder's matrix-product precision, and candidates per chunk on CPU
+    precision: Precision = Precision.FP32
+    inference_chunk: int = 1024  # a multiple of 256, >= 768
 
     def __post_init__(self) -> None:
+        if self.inference_chunk < 768 or self.inference_chunk % 256:
+            raise ValueError("model.scorer.inference_chunk must be a multiple of 256 and >= 768 "
+                             "(where the fp32 chunks split the candidates as the unchunked "
+                             f"kernels do), got {self.inference_chunk}")
         if self.num_candidates < 1 or self.decoder_layers < 1 or self.inducing_points < 1:
             raise ValueError("model.scorer.num_candidates, decoder_layers and inducing_points "
                              "must be >= 1")
@@ -174,10 +193,13 @@ class FlowConfig:
 class RefineConfig:
     """HARF (Eqs. bounded_residual, residual_fusion).
 
-    enabled=False and direct_replacement=True compute the same thing: the refined plan is the
-    flow output tau_hat (the component table's "+MGRF" row and the design table's "direct
-    replacement" row).
+    enabled=False (the component table's "+MGRF" row, MGRF without HARF): the flow output
+    enters through the learned global gate alone, tau~ = tau0 + sigma(b) (tau_hat - tau0)
+    (heading difference wrapped), without the residual clip and the horizon factor.
+    direct_replacement=True (the design table's "direct replacement" row): tau~ = tau_hat,
+    no gate, no clip, no horizon factor.
     learned_gate=False: sigma(b) replaced by 1.
+    gate_init: b at initialisation (the paper's -4: sigma(b) = 0.018, conservative corrections).
     """
 
     enabled: bool = True

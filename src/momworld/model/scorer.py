@@ -1,9 +1,12 @@
 """Candidate planning (Algorithm 2, Eqs. app_fwm_cross_attention, app_candidate_score) and its
 losses (PROTOCOLS.md section 4).
 
-The scene-independent part (f_tau and the candidate interaction) is computed once at
-inference and cached; the cache is dropped on `train()` and whenever a parameter or the
-vocabulary changes in place (optimizer steps, `load_state_dict`).
+The scene-independent part (f_tau, the candidate interaction and the first decoder layer's
+query projection of E_tau) is computed once at inference and cached; the cache is dropped on
+`train()` and whenever a parameter or the vocabulary changes in place (optimizer steps,
+`load_state_dict`). Inference without gradients decodes the candidates in chunks
+(`momworld.model.decoder_inference`): bitwise the plain forward's scores in fp32, or with
+bf16 / fp16 matrix products when `model.scorer.precision` asks for them.
 """
 
 from __future__ import annotations
@@ -14,7 +17,8 @@ import torch
 from torch import nn
 
 from momworld.data.batch import SubScore
-from momworld.model.config import CandidateInteraction, ModelConfig
+from momworld.model.config import CandidateInteraction, ModelConfig, Precision
+from momworld.model.decoder_inference import decode_candidates, first_layer_queries
 from momworld.model.encoder import EGO_FEATURES, mlp
 from momworld.model.moflow import phi
 
@@ -116,6 +120,11 @@ class _DecoderLayer(nn.Module):
         return h + self.ffn(self.n2(h))
 
 
+def _is_identity(index: torch.Tensor, n: int) -> bool:
+    """Whether `index` (N',) is 0, 1, ..., n - 1."""
+    return index.shape[0] == n and bool((index == torch.arange(n, device=index.device)).all())
+
+
 class CandidateScorer(nn.Module):
     def __init__(self, cfg: ModelConfig, num_waypoints: int) -> None:
         super().__init__()
@@ -132,7 +141,7 @@ class CandidateScorer(nn.Module):
         # ego status could never change the ranking; the non-linearity lets it interact with
         # each candidate's features.
         self.heads = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, NUM_HEADS))
-        self._cache: tuple[tuple, torch.Tensor] | None = None
+        self._cache: tuple[tuple, torch.Tensor, torch.Tensor] | None = None
 
     def train(self, mode: bool = True) -> CandidateScorer:
         self._cache = None
@@ -148,26 +157,54 @@ class CandidateScorer(nn.Module):
         """E_tau (N, D); cached outside training."""
         if self.training:
             return self._embed(vocab)
-        params = [*self.candidate_encoder.parameters(), *self.interaction.parameters()]
+        return self._cached(vocab)[0]
+
+    def _cached(self, vocab: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(E_tau (N, D), the first decoder layer's queries W_q LN_1(E_tau) + b_q (N, D))."""
+        first = self.decoder[0]
+        params = [*self.candidate_encoder.parameters(), *self.interaction.parameters(),
+                  first.n1.weight, first.n1.bias, first.cross_attn.in_proj_weight,
+                  first.cross_attn.in_proj_bias]
         key = (vocab.data_ptr(), vocab._version, tuple(vocab.shape),
                tuple((p.data_ptr(), p._version) for p in params))
         if self._cache is None or self._cache[0] != key:
             with torch.no_grad():
-                self._cache = (key, self._embed(vocab))
-        return self._cache[1]
+                e = self._embed(vocab)
+                self._cache = (key, e, first_layer_queries(first, e))
+        return self._cache[1], self._cache[2]
+
+    def _decode(self, e: torch.Tensor, context: torch.Tensor,
+                status: torch.Tensor) -> torch.Tensor:
+        """The plain forward (training, and whenever gradients are on): head logits
+        (B, N', 8) from E_tau (N', D), C_t (B, C, D) and s_t (B, 9)."""
+        h = e.unsqueeze(0).expand(context.shape[0], -1, -1)  # (B, N', D)
+        for layer in self.decoder:
+            h = layer(h, context)
+        h = self.out_norm(h) + self.status(status).unsqueeze(1)  # h_{t,i} = H + W_s s_t
+        return self.heads(h)  # (B, N', 8)
+
+    def _decode_inference(self, vocab: torch.Tensor, candidate_index: torch.Tensor,
+                          context: torch.Tensor, status: torch.Tensor) -> torch.Tensor:
+        """Head logits (B, N', 8) of the rows `candidate_index`, chunked, at `cfg.precision`."""
+        e, first_queries = self._cached(vocab)
+        if not _is_identity(candidate_index, e.shape[0]):
+            e, first_queries = e[candidate_index], first_queries[candidate_index]
+        n = e.shape[0]
+        chunk = min(n, self.cfg.inference_chunk) if e.device.type == "cpu" else n
+        dtype = {Precision.FP32: None, Precision.BF16: torch.bfloat16,
+                 Precision.FP16: torch.float16}[self.cfg.precision]
+        return decode_candidates(self, e, context, status, first_queries, chunk, dtype)
 
     def forward(self, vocab: torch.Tensor, context: torch.Tensor, status: torch.Tensor,
                 candidate_index: torch.Tensor) -> ScoreOutput:
         """vocab (N, T, 3); context C_t (B, C, D); status s_t (B, 9); candidate_index (N',)."""
         if self.training:
-            e = self._embed(vocab[candidate_index])  # (N', D)
+            logits = self._decode(self._embed(vocab[candidate_index]), context, status)
+        elif not torch.is_grad_enabled():
+            logits = self._decode_inference(vocab, candidate_index, context, status)
         else:
-            e = self.candidate_features(vocab)[candidate_index]
-        h = e.unsqueeze(0).expand(context.shape[0], -1, -1)  # (B, N', D)
-        for layer in self.decoder:
-            h = layer(h, context)
-        h = self.out_norm(h) + self.status(status).unsqueeze(1)  # h_{t,i} = H + W_s s_t
-        logits = self.heads(h)  # (B, N', 8)
+            logits = self._decode(self.candidate_features(vocab)[candidate_index], context,
+                                  status)
         imitation, sub = logits[..., 0], logits[..., 1:]
         scores = aggregate_score(imitation, sub, self.cfg.imitation_weight)
         best = candidate_index[scores.argmax(dim=-1)]  # (B,)
