@@ -224,7 +224,7 @@ def test_first_contacts_match_a_shapely_reference_on_random_drives():
     import shapely
 
     from momworld.data.geometry import box_corners
-    from momworld.sim.infractions import _first_contacts
+    from momworld.sim.collisions import first_contacts
     from momworld.sim.log_geometry import drive_geometry
 
     rng = np.random.default_rng(7)
@@ -238,7 +238,7 @@ def test_first_contacts_match_a_shapely_reference_on_random_drives():
             agents.append(agent(xy, length=rng.uniform(0.5, 5.0), width=rng.uniform(0.5, 2.0)))
         log = drive_log(ego, agents)
         geo = drive_geometry(log.scene)
-        steps, ids = _first_contacts(log, geo)
+        steps, ids = first_contacts(log, geo)
         fast = dict(zip(ids.tolist(), steps.tolist()))
         st = log.scene.agents.states
         ego_poly = shapely.polygons(geo.corners)  # (S,)

@@ -1,7 +1,8 @@
 """Infractions of a driven route, found at every simulation step with the project's geometry.
 
 Each check is a pure function of a `DriveLog` (and its prepared `DriveGeometry`) returning
-`Event`s; `detect_infractions` runs them all. Rules:
+`Event`s (`sim.events`); `detect_infractions` runs them all. Collisions and TTC live in
+`sim.collisions` and are re-exported here. Rules:
 
 - Collisions (vehicle / pedestrian / layout): the ego box overlaps an agent box; an agent counts
   once, at its first contact. At-fault rule (nuPlan's, checked in this order at that step): ego
@@ -31,156 +32,20 @@ last step if the checks found none earlier).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from enum import Enum
-
 import numpy as np
 import shapely
 
-from momworld.data.geometry import wrap_angle
-from momworld.data.schema import AgentIndex, AgentType, LightState
-from momworld.metrics.pdm.boxes import box_overlap
+from momworld.data.schema import LightState
+from momworld.sim.collisions import collision_events, ttc_violations
 from momworld.sim.drive_log import DriveLog, Termination
+from momworld.sim.events import (COLLISIONS, DEFAULT_CONFIG, Event, EventKind, InfractionConfig,
+                                 make_event, true_runs)
 from momworld.sim.log_geometry import DriveGeometry, drive_geometry
 
-__all__ = ["Event", "EventKind", "InfractionConfig", "blocked_events", "collision_events",
-           "detect_infractions", "off_road_events", "off_route_distance", "off_route_events",
-           "red_light_events",
-           "speeding_events", "speeding_stats", "ttc_violations", "wrong_way_distance",
-           "wrong_way_events"]
-
-
-class EventKind(str, Enum):
-    COLLISION_VEHICLE = "collision_vehicle"
-    COLLISION_PEDESTRIAN = "collision_pedestrian"
-    COLLISION_LAYOUT = "collision_layout"
-    OFF_ROAD = "off_road"
-    RED_LIGHT = "red_light"
-    WRONG_WAY = "wrong_way"
-    OFF_ROUTE = "off_route"
-    BLOCKED = "blocked"
-    SPEEDING = "speeding"
-
-
-COLLISIONS = (EventKind.COLLISION_VEHICLE, EventKind.COLLISION_PEDESTRIAN,
-              EventKind.COLLISION_LAYOUT)
-
-
-@dataclass(frozen=True)
-class Event:
-    """One infraction: kind, the step and time (s) it began, the other party (agent id,
-    connector id, ...), whether the ego is at fault, and a short description."""
-
-    kind: EventKind
-    step: int
-    time: float
-    other: str = ""
-    at_fault: bool = True
-    detail: str = ""
-    other_type: str = ""
-
-    def to_dict(self) -> dict:
-        out = asdict(self)
-        out["kind"] = self.kind.value
-        return out
-
-
-@dataclass(frozen=True)
-class InfractionConfig:
-    stopped_speed: float = 0.05        # m/s: at or below, a vehicle is stopped (nuPlan)
-    behind_angle_deg: float = 150.0    # bearing beyond which an agent is behind the ego
-    off_road_tolerance: float = 0.3    # m outside the drivable area tolerated (nuPlan)
-    red_light_margin: float = 0.3      # m the front may pass the stop line on red
-    wrong_way_distance: float = 2.0    # m driven against the lane before it counts (nuPlan)
-    wrong_way_speed: float = 0.5       # m/s: slower motion is position noise, not driving
-    off_route_seconds: float = 1.0
-    blocked_seconds: float = 60.0
-    blocked_distance: float = 0.5      # m of progress within the window that still count
-    speeding_tolerance: float = 0.5    # m/s over the limit before an event is raised
-    speeding_merge_seconds: float = 1.0  # stretches over the limit closer than this are one
-
-
-DEFAULT_CONFIG = InfractionConfig()
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[start, end) of each run of True in a (S,) mask."""
-    padded = np.r_[False, mask.astype(bool), False]
-    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
-    return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
-
-
-def _event(log: DriveLog, kind: EventKind, step: int, **kw) -> Event:
-    return Event(kind, int(step), round(float(step * log.scene.dt), 6), **kw)
-
-
-def _first_contacts(log: DriveLog, geo: DriveGeometry) -> tuple[np.ndarray, np.ndarray]:
-    """(steps, agents) of each agent's first overlap with the ego box."""
-    agents = log.scene.agents
-    st = agents.states  # (S, A, 7)
-    if st.shape[1] == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    ego_half = np.array([log.scene.ego.length, log.scene.ego.width]) / 2.0
-    half = st[..., [AgentIndex.LENGTH, AgentIndex.WIDTH]] / 2.0  # (S, A, 2)
-    reach = np.hypot(*ego_half) + np.hypot(half[..., 0], half[..., 1])
-    d = st[..., :2] - geo.poses[:, None, :2]
-    s, a = np.nonzero(agents.valid & ((d * d).sum(-1) <= reach ** 2))
-    hit = box_overlap(geo.poses[s, :2], geo.poses[s, 2], ego_half,
-                      st[s, a, :2], st[s, a, AgentIndex.HEADING], half[s, a])
-    s, a = s[hit], a[hit]
-    order = np.lexsort((s, a))
-    s, a = s[order], a[order]
-    first = np.r_[True, a[1:] != a[:-1]] if a.size else np.zeros(0, bool)
-    return s[first], a[first]
-
-
-def _straddles_or_off(geo: DriveGeometry, step: int, cfg: InfractionConfig) -> bool:
-    corners = geo.corners[step]
-    off = not shapely.intersects_xy(geo.drivable_buffered(cfg.off_road_tolerance),
-                                    corners[:, 0], corners[:, 1]).all()
-    lanes = [p for p, conn in zip(geo.polygons, geo.is_connector) if not conn]
-    held = sum(bool(shapely.intersects_xy(p, corners[:, 0], corners[:, 1]).any())
-               for p in lanes if not p.is_empty)
-    return off or held > 1
-
-
-def _classify(log: DriveLog, geo: DriveGeometry, step: int, agent: int,
-              cfg: InfractionConfig) -> tuple[bool, str]:
-    st = log.scene.agents.states[step, agent]
-    kind = AgentType(int(log.scene.agents.types[agent]))
-    if geo.speed[step] <= cfg.stopped_speed:
-        return False, "stopped ego"
-    if kind == AgentType.STATIC or np.hypot(st[AgentIndex.VX], st[AgentIndex.VY]) \
-            <= cfg.stopped_speed:
-        return True, "stopped agent"
-    rel = st[[AgentIndex.X, AgentIndex.Y]] - geo.poses[step, :2]
-    bearing = np.arctan2(rel[1], rel[0])
-    if abs(wrap_angle(bearing - geo.poses[step, 2])) > np.deg2rad(cfg.behind_angle_deg):
-        return False, "hit from behind"
-    fl, fr = geo.corners[step, 0], geo.corners[step, 1]
-    front_centre, front_half = (fl + fr) / 2.0, np.array([0.0, log.scene.ego.width / 2.0])
-    if bool(box_overlap(front_centre[None], geo.poses[step:step + 1, 2], front_half,
-                        st[None, :2], st[None, AgentIndex.HEADING],
-                        st[None, [AgentIndex.LENGTH, AgentIndex.WIDTH]] / 2.0)[0]):
-        return True, "front"
-    if _straddles_or_off(geo, step, cfg):
-        return True, "lateral while straddling lanes or off road"
-    return False, "lateral"
-
-
-def collision_events(log: DriveLog, geo: DriveGeometry | None = None,
-                     cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
-    """One event per agent the ego touched (see the module docstring for the fault rule)."""
-    geo = geo or drive_geometry(log.scene)
-    events = []
-    for step, agent in zip(*_first_contacts(log, geo)):
-        kind = AgentType(int(log.scene.agents.types[agent]))
-        ek = {AgentType.PEDESTRIAN: EventKind.COLLISION_PEDESTRIAN,
-              AgentType.STATIC: EventKind.COLLISION_LAYOUT}.get(kind, EventKind.COLLISION_VEHICLE)
-        at_fault, why = _classify(log, geo, int(step), int(agent), cfg)
-        events.append(_event(log, ek, step, other=log.scene.agents.ids[agent],
-                             at_fault=at_fault, detail=why, other_type=kind.name.lower()))
-    return events
+__all__ = ["COLLISIONS", "DEFAULT_CONFIG", "Event", "EventKind", "InfractionConfig",
+           "blocked_events", "collision_events", "detect_infractions", "off_road_events",
+           "off_route_distance", "off_route_events", "red_light_events", "speeding_events",
+           "speeding_stats", "ttc_violations", "wrong_way_distance", "wrong_way_events"]
 
 
 def off_road_events(log: DriveLog, geo: DriveGeometry | None = None,
@@ -189,15 +54,15 @@ def off_road_events(log: DriveLog, geo: DriveGeometry | None = None,
     area = geo.drivable_buffered(cfg.off_road_tolerance)
     c = geo.corners.reshape(-1, 2)
     on = shapely.intersects_xy(area, c[:, 0], c[:, 1]).reshape(-1, 4).all(-1)  # (S,)
-    events = [_event(log, EventKind.OFF_ROAD, s, detail=f"{(e - s) * log.scene.dt:.1f} s off")
-              for s, e in _runs(~on)]
+    events = [make_event(log, EventKind.OFF_ROAD, s, detail=f"{(e - s) * log.scene.dt:.1f} s off")
+              for s, e in true_runs(~on)]
     return _ensure_terminal(log, events, EventKind.OFF_ROAD, Termination.OFF_ROAD)
 
 
 def _ensure_terminal(log: DriveLog, events: list[Event], kind: EventKind,
                      termination: Termination) -> list[Event]:
     if log.termination == termination and not events:
-        events.append(_event(log, kind, log.scene.num_steps - 1,
+        events.append(make_event(log, kind, log.scene.num_steps - 1,
                              detail=f"drive ended: {log.reason or termination.value}"))
     return events
 
@@ -241,7 +106,7 @@ def red_light_events(log: DriveLog, geo: DriveGeometry | None = None,
         if conn.junction_id and conn.junction_id == last_junction:
             continue
         last_junction = conn.junction_id
-        events.append(_event(log, EventKind.RED_LIGHT, s, other=conn.id,
+        events.append(make_event(log, EventKind.RED_LIGHT, s, other=conn.id,
                              detail=f"entered at {geo.speed[s]:.1f} m/s"))
     return events
 
@@ -250,14 +115,14 @@ def _wrong_way_runs(log: DriveLog, geo: DriveGeometry, cfg: InfractionConfig
                     ) -> list[tuple[int, float]]:
     """(start step, metres) of each wrong-way excursion longer than `wrong_way_distance`."""
     back = geo.backward_speed(cfg.wrong_way_speed)  # (S,)
-    runs = [(s, float(back[s:e].sum() * log.scene.dt)) for s, e in _runs(back > 0.0)]
+    runs = [(s, float(back[s:e].sum() * log.scene.dt)) for s, e in true_runs(back > 0.0)]
     return [(s, d) for s, d in runs if d > cfg.wrong_way_distance]
 
 
 def wrong_way_events(log: DriveLog, geo: DriveGeometry | None = None,
                      cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
     geo = geo or drive_geometry(log.scene)
-    return [_event(log, EventKind.WRONG_WAY, s, detail=f"{d:.1f} m against")
+    return [make_event(log, EventKind.WRONG_WAY, s, detail=f"{d:.1f} m against")
             for s, d in _wrong_way_runs(log, geo, cfg)]
 
 
@@ -271,8 +136,8 @@ def wrong_way_distance(log: DriveLog, geo: DriveGeometry | None = None,
 def off_route_events(log: DriveLog, geo: DriveGeometry | None = None,
                      cfg: InfractionConfig = DEFAULT_CONFIG) -> list[Event]:
     min_steps = max(int(round(cfg.off_route_seconds / log.scene.dt)), 1)
-    events = [_event(log, EventKind.OFF_ROUTE, s, detail=f"{(e - s) * log.scene.dt:.1f} s off")
-              for s, e in _runs(log.ego_element < 0) if e - s >= min_steps]
+    events = [make_event(log, EventKind.OFF_ROUTE, s, detail=f"{(e - s) * log.scene.dt:.1f} s off")
+              for s, e in true_runs(log.ego_element < 0) if e - s >= min_steps]
     return _ensure_terminal(log, events, EventKind.OFF_ROUTE, Termination.OFF_ROUTE)
 
 
@@ -282,7 +147,7 @@ def off_route_distance(log: DriveLog, geo: DriveGeometry | None = None,
     geo = geo or drive_geometry(log.scene)
     step_len = np.r_[np.linalg.norm(np.diff(geo.poses[:, :2], axis=0), axis=1), 0.0]
     min_steps = max(int(round(cfg.off_route_seconds / log.scene.dt)), 1)
-    return float(sum(step_len[s:e].sum() for s, e in _runs(log.ego_element < 0)
+    return float(sum(step_len[s:e].sum() for s, e in true_runs(log.ego_element < 0)
                      if e - s >= min_steps))
 
 
@@ -294,7 +159,7 @@ def blocked_events(log: DriveLog, geo: DriveGeometry | None = None,
     if len(p) > window:
         stuck[window:] = p[window:] - p[:-window] < cfg.blocked_distance
     why = f"no progress for {cfg.blocked_seconds:.0f} s"
-    events = [_event(log, EventKind.BLOCKED, s, detail=why) for s, _ in _runs(stuck)]
+    events = [make_event(log, EventKind.BLOCKED, s, detail=why) for s, _ in true_runs(stuck)]
     return _ensure_terminal(log, events, EventKind.BLOCKED, Termination.BLOCKED)
 
 
@@ -316,8 +181,8 @@ def speeding_events(log: DriveLog, geo: DriveGeometry | None = None,
     geo = geo or drive_geometry(log.scene)
     over = np.nan_to_num(geo.speed - geo.step_limits(), nan=0.0)
     dt = log.scene.dt
-    runs = _merge_runs(_runs(over > 0.0), max(int(round(cfg.speeding_merge_seconds / dt)), 1))
-    return [_event(log, EventKind.SPEEDING, s,
+    runs = _merge_runs(true_runs(over > 0.0), max(int(round(cfg.speeding_merge_seconds / dt)), 1))
+    return [make_event(log, EventKind.SPEEDING, s,
                    detail=f"up to {over[s:e].max():.2f} m/s over for {(e - s) * dt:.1f} s")
             for s, e in runs if over[s:e].max() > cfg.speeding_tolerance]
 
@@ -331,43 +196,6 @@ def speeding_stats(log: DriveLog, geo: DriveGeometry | None = None) -> dict[str,
     return {"time_over_percent": 100.0 * float(fast.mean()) if over.size else 0.0,
             "mean_excess": float(over[fast].mean()) if fast.any() else 0.0,
             "max_excess": float(over.max()) if over.size else 0.0, "over": over}
-
-
-def ttc_violations(log: DriveLog, geo: DriveGeometry | None = None,
-                   times: tuple[float, ...] = (0.3, 0.6, 0.9), min_speed: float = 5e-3,
-                   cfg: InfractionConfig = DEFAULT_CONFIG) -> np.ndarray:
-    """(S,) bool: ego and agents moved on at constant velocity for each of `times` seconds
-    overlap (time to collision under ~0.95 s), counting agents ahead of the ego that it is not
-    touching already, while the ego moves (nuPlan's TTC within bound)."""
-    geo = geo or drive_geometry(log.scene)
-    st, valid = log.scene.agents.states, log.scene.agents.valid
-    out = np.zeros(geo.num_steps, bool)
-    if st.shape[1] == 0:
-        return out
-    ego_half = np.array([log.scene.ego.length, log.scene.ego.width]) / 2.0
-    half = st[..., [AgentIndex.LENGTH, AgentIndex.WIDTH]] / 2.0
-    rel = st[..., :2] - geo.poses[:, None, :2]  # (S, A, 2)
-    bearing = np.arctan2(rel[..., 1], rel[..., 0]) - geo.poses[:, None, 2]
-    ahead = np.abs(wrap_angle(bearing)) <= np.deg2rad(cfg.behind_angle_deg)
-    moving = geo.speed > min_speed
-    speed_sum = geo.speed[:, None] + np.hypot(st[..., AgentIndex.VX], st[..., AgentIndex.VY])
-    reach_all = np.hypot(*ego_half) + np.hypot(half[..., 0], half[..., 1])  # (S, A)
-    close = (rel * rel).sum(-1) <= (reach_all + speed_sum * max(times)) ** 2
-    s, a = np.nonzero(valid & ahead & close & moving[:, None])
-    now = box_overlap(geo.poses[s, :2], geo.poses[s, 2], ego_half, st[s, a, :2],
-                      st[s, a, AgentIndex.HEADING], half[s, a])
-    s, a = s[~now], a[~now]  # agents the ego touches already are a collision, not a TTC
-    reach = reach_all[s, a]
-    vel_rel = st[s, a, AgentIndex.VX:AgentIndex.VY + 1] - geo.velocity[s]
-    for t in times:
-        d = rel[s, a] + vel_rel * t
-        near = (d * d).sum(-1) <= reach ** 2
-        hit = box_overlap(geo.poses[s[near], :2] + geo.velocity[s[near]] * t,
-                          geo.poses[s[near], 2], ego_half,
-                          st[s[near], a[near], :2] + st[s[near], a[near], 3:5] * t,
-                          st[s[near], a[near], AgentIndex.HEADING], half[s[near], a[near]])
-        out[s[near][hit]] = True
-    return out
 
 
 CHECKS = (collision_events, off_road_events, red_light_events, wrong_way_events,

@@ -47,8 +47,9 @@ def _union(polys: list) -> shapely.Geometry:
 class DriveGeometry:
     """poses (S, 3) x, y, heading; speed (S,); velocity (S, 2); corners (S, 4, 2);
     front (S, 2) centre of the front edge; elements: E map elements (lanes then connectors)
-    with polygons, is_connector (E,), speed_limit (E,) (see `_legal_limits`); occupancy: element index ->
-    (steps (K,) int, along (K,) signed speed along the element's direction at those steps);
+    with polygons, is_connector (E,), speed_limit (E,) (see `_legal_limits`); occupancy:
+    element index -> (steps (K,) int, along (K,) signed speed along the element's direction
+    at those steps);
     drivable: the drivable area (prepared)."""
 
     poses: np.ndarray

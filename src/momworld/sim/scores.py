@@ -25,12 +25,13 @@ ratio >= 0.2} x (5 progress ratio + 5 TTC within bound + 4 speed-limit complianc
 unless given (e.g. the expert's progress on the same route). Speed-limit compliance = 1 -
 integral of the excess speed / (2.23 m/s x duration).
 
-Every mean of `summarise` carries a percentile bootstrap 95% interval over routes (seeded).
+Every mean of `summarise` carries a percentile bootstrap 95% interval over routes (seeded,
+`sim.bootstrap`; `Estimate`, `bootstrap` and `bootstrap_ratio` are re-exported here).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -39,6 +40,7 @@ from momworld.data.schema import AgentIndex, AgentType
 from momworld.metrics.closed_loop import (INFRACTION_PENALTIES, Infraction, RouteRecord,
                                           comfort, efficiency, route_score, success_rate)
 from momworld.metrics.pdm.comfort import ComfortBounds, comfort_profiles
+from momworld.sim.bootstrap import Estimate, bootstrap, bootstrap_ratio, finite
 from momworld.sim.drive_log import DriveLog, Termination
 from momworld.sim.infractions import (COLLISIONS, Event, EventKind, InfractionConfig,
                                       detect_infractions, off_route_distance, speeding_stats,
@@ -46,8 +48,8 @@ from momworld.sim.infractions import (COLLISIONS, Event, EventKind, InfractionCo
 from momworld.sim.log_geometry import DriveGeometry, drive_geometry
 
 __all__ = ["DriveScore", "Estimate", "NuPlanScore", "bootstrap", "bootstrap_ratio",
-           "driving_direction_score", "paired_gap",
-           "nuplan_score", "route_record", "score_drive", "step_comfort", "summarise"]
+           "driving_direction_score", "nuplan_score", "paired_gap", "route_record",
+           "score_drive", "step_comfort", "summarise"]
 
 CHECKPOINT_SECONDS = 2.0
 EFFICIENCY_RADIUS = 50.0
@@ -217,7 +219,7 @@ class DriveScore:
         out["comfort"] = comfort([self.record])
         out["nuplan"] = asdict(self.nuplan) | {"multiplier": self.nuplan.multiplier,
                                                "score": self.nuplan.score}
-        return _finite(out)
+        return finite(out)
 
 
 def score_drive(log: DriveLog, tags: Sequence[str] = (), reference_progress: float | None = None,
@@ -240,71 +242,6 @@ def score_drive(log: DriveLog, tags: Sequence[str] = (), reference_progress: flo
 def _penalty(record: RouteRecord) -> float:
     """Product of penalty ** count of the record's infractions."""
     return float(np.prod([INFRACTION_PENALTIES[k] ** n for k, n in record.infractions.items()]))
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """A mean over routes with its bootstrap interval (lo, hi) and the number of routes."""
-
-    mean: float
-    lo: float
-    hi: float
-    n: int
-
-    def to_dict(self) -> dict:
-        """Fields as a dict; NaN (no data) becomes None, so the dict is valid JSON."""
-        return _finite(asdict(self))
-
-
-def _finite(value):
-    """`value` with every non-finite float replaced by None (recursively)."""
-    if isinstance(value, float):
-        return value if np.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
-
-
-def bootstrap(items: Sequence, statistic: Callable[[list], float], samples: int = 1000,
-              seed: int = 0, level: float = 0.95) -> Estimate:
-    """`statistic(items)` with a percentile bootstrap interval: `samples` resamples of the
-    items (routes) with replacement, drawn from `seed`."""
-    items = list(items)
-    value = float(statistic(items)) if items else float("nan")
-    if len(items) < 2:
-        return Estimate(value, value, value, len(items))
-    rng = np.random.default_rng(seed)
-    draws = rng.integers(0, len(items), size=(samples, len(items)))
-    stats = np.array([statistic([items[i] for i in row]) for row in draws], np.float64)
-    stats = stats[np.isfinite(stats)]
-    if stats.size == 0:
-        return Estimate(value, float("nan"), float("nan"), len(items))
-    alpha = (1.0 - level) / 2.0
-    lo, hi = np.quantile(stats, [alpha, 1.0 - alpha])
-    return Estimate(value, float(lo), float(hi), len(items))
-
-
-def bootstrap_ratio(numerator: np.ndarray, denominator: np.ndarray, samples: int = 1000,
-                    seed: int = 0, level: float = 0.95) -> Estimate:
-    """sum(numerator) / sum(denominator) over routes, (R,) each, with a percentile bootstrap
-    interval over routes (vectorised; a plain mean has denominator 1 per route). Resamples
-    whose denominator is 0 are dropped."""
-    num, den = np.asarray(numerator, np.float64), np.asarray(denominator, np.float64)
-    n = len(num)
-    value = float(num.sum() / den.sum()) if n and den.sum() > 0 else float("nan")
-    if n < 2:
-        return Estimate(value, value, value, n)
-    draws = np.random.default_rng(seed).integers(0, n, size=(samples, n))  # (B, R)
-    d = den[draws].sum(1)
-    keep = d > 0
-    if not keep.any():
-        return Estimate(value, float("nan"), float("nan"), n)
-    stats = num[draws].sum(1)[keep] / d[keep]
-    alpha = (1.0 - level) / 2.0
-    lo, hi = np.quantile(stats, [alpha, 1.0 - alpha])
-    return Estimate(value, float(lo), float(hi), n)
 
 
 def _route_terms(s: DriveScore) -> dict[str, tuple[float, float]]:
