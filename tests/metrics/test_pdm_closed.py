@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import shapely
 
-from momworld.data.schema import EgoTrack
+from momworld.data.schema import AgentIndex, EgoTrack
 from momworld.data.synthetic import ego_states_from_xy, straight_road_scene
 from momworld.metrics.pdm import build_pdm_scene, pdm_closed_plan
 from momworld.metrics.pdm.centreline import ego_lane_chain
@@ -38,3 +38,45 @@ def test_pdm_closed_first_waypoints_follow_the_ego_lane():
         assert plan[4, 0] > 2.0
     route_line = build_pdm_scene(_two_lane_scene(1), 20).route_line
     assert route_line.distance(shapely.Point(0.0, 0.0)) > 3.0  # the route line is the other lane
+
+
+def _stopped_scene():
+    """The two-lane scene with the ego standing in the left lane (y = 0) behind a stopped car
+    in each lane, 7.5 m ahead."""
+    scene = straight_road_scene(num_lanes=2, num_agents=2, seed=1)
+    xy = np.zeros((scene.num_steps, 2))
+    states = np.zeros_like(scene.agents.states)
+    states[..., AgentIndex.X] = 7.5
+    states[:, 1, AgentIndex.Y] = -3.5
+    states[..., AgentIndex.LENGTH], states[..., AgentIndex.WIDTH] = 4.5, 1.8
+    agents = replace(scene.agents, states=states)
+    return replace(scene, ego=EgoTrack(ego_states_from_xy(xy, scene.dt), 4.6, 1.9),
+                   agents=agents, route=["in_0", "in_1", "j_0", "j_1", "out_0", "out_1"])
+
+
+def test_pdm_closed_keeps_the_centreline_when_proposals_tie():
+    """Standing still every proposal makes no progress and scores the same PDMS: the first best
+    must be the centreline proposal, not the -1 m offset one (which jumps 1 m to the side at
+    its first waypoint)."""
+    from momworld.metrics.pdm.closed import idm_proposals
+
+    ps = build_pdm_scene(_stopped_scene(), 20)
+    proposals = idm_proposals(ps)
+    assert np.abs(proposals[0, :, 1]).max() < 1e-9  # the centreline comes first
+    plan = pdm_closed_plan(ps)
+    assert np.abs(plan[:, 1]).max() < 0.05
+
+
+def test_pdm_closed_ranks_with_lane_keeping():
+    """navsim main's PDM-Closed ranks by NC DAC DDC TLC (5 EP + 5 TTC + 2 LK + 2 HC) / 14: a 1 m
+    offset proposal that progresses 1% more still loses to the centreline through LK."""
+    from momworld.metrics.pdm.closed import selection_score
+
+    class R:  # two proposals: centreline, 1 m offset (fails LK, 1% more progress)
+        nc = dac = ddc = tlc = ttc = np.ones(2)
+        ep = np.array([0.99, 1.0])
+        lk = np.array([1.0, 0.0])
+        pdms = nc * dac * (5 * ep + 5 * ttc + 2) / 12
+
+    assert np.argmax(R.pdms) == 1 and np.argmax(selection_score(R)) == 0
+    np.testing.assert_allclose(selection_score(R), [(5 * 0.99 + 5 + 2 + 2) / 14, 12 / 14])

@@ -1,9 +1,9 @@
 """PDM-Closed: 15 IDM proposals along the centreline of the ego's lane continued along the route
-(`centreline.py`), the best by PDMS.
+(`centreline.py`), the best by navsim main's proposal score (`selection_score`).
 
 PROTOCOLS.md section 2: target speeds 0.2, 0.4, 0.6, 0.8, 1.0 x the speed limit, lateral offsets
--1, 0, +1 m; IDM with maximum acceleration 1.5 m/s^2, comfortable deceleration 3.0 m/s^2 (also the
-braking limit), time headway 1.5 s and minimum gap 1 m. Leaders: replayed agents whose centre is
+0 (first), -1, +1 m; IDM with maximum acceleration 1.5 m/s^2, comfortable deceleration
+3.0 m/s^2 (also the braking limit), time headway 1.5 s and minimum gap 1 m. Leaders: replayed agents whose centre is
 within half a lane of the proposal's path, and the entry of an on-route connector while its light
 is red. Used as a planner and as the EP normaliser of `score_plans`.
 """
@@ -19,13 +19,16 @@ from momworld.metrics.pdm.boxes import PACIFICA
 from momworld.metrics.pdm.conventions import DEFAULT_CONVENTION, Convention
 from momworld.metrics.pdm.scene import SIM_DT, PDMScene
 
-__all__ = ["IDMConfig", "closed_reference", "idm_proposals", "pdm_closed_plan"]
+__all__ = ["IDMConfig", "closed_reference", "idm_proposals", "pdm_closed_plan",
+           "selection_score"]
 
 
 @dataclass(frozen=True)
 class IDMConfig:
     speed_fractions: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)
-    lateral_offsets: tuple[float, ...] = (-1.0, 0.0, 1.0)
+    # the centreline first, as NAVSIM's proposal paths: ties (a stopped ego, equal progress)
+    # go to the first best proposal, which must be the centreline, not the -1 m offset
+    lateral_offsets: tuple[float, ...] = (0.0, -1.0, 1.0)
     max_accel: float = 1.5
     decel: float = 3.0
     headway: float = 1.5
@@ -133,12 +136,23 @@ def idm_proposals(scene: PDMScene, cfg: IDMConfig = IDMConfig()) -> np.ndarray:
     return np.stack(out)  # (15, H, 3)
 
 
+def selection_score(r) -> np.ndarray:
+    """(P,) the score PDM-Closed ranks its proposals by (a `PDMResult`): navsim main's
+    `PDMScorer._aggregate_pdm_scores` without EC and, as in its planner, without a history (HC
+    = 1): NC x DAC x DDC x TLC x (5 EP + 5 TTC + 2 LK + 2 HC) / 14. Ranking by v1 PDMS instead
+    has no lane keeping, so a +-1 m offset proposal won whenever its projected progress was
+    larger (the inside of every curve) or tied (a stopped ego): PDM-Closed's waypoints then ran
+    1 m beside the lane."""
+    weighted = (5.0 * r.ep + 5.0 * r.ttc + 2.0 * r.lk + 2.0) / 14.0
+    return r.nc * r.dac * r.ddc * r.tlc * weighted
+
+
 def _select(scene: PDMScene, convention: str) -> tuple[np.ndarray, float, float]:
     from momworld.metrics.pdm.scorer import compose, multiplicative, score_raw
 
     proposals = idm_proposals(scene)
     raw = score_raw(scene, proposals, SIM_DT, convention=convention)
-    best = int(np.argmax(compose(raw).pdms))
+    best = int(np.argmax(selection_score(compose(raw))))
     v1, v2 = multiplicative(raw)
     return proposals[best], float(raw.progress[best] * v1[best]), float(raw.progress[best] *
                                                                          v2[best])
