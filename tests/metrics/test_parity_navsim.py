@@ -296,3 +296,20 @@ def test_rear_axle_convention_scores_a_straight_drive_like_the_centre_one():
     assert a.nc[0] == b.nc[0] == 1.0
     with pytest.raises(ValueError, match="reference point"):
         score_plans(ps, plans, 0.1, reference_point="nose")
+
+
+def test_scene_keeps_navsims_2hz_past_and_hc_needs_it():
+    """HC (navsim) pads with the logged ego at t-1.5, t-1, t-0.5 and t; a log shorter than
+    1.5 s gives no history (navsim always has it), so HC is invalid (value 1) there."""
+    from momworld.metrics.pdm import build_pdm_scene, score_plans
+    from tests.metrics.conftest import road_scene, straight_plan
+
+    scene = road_scene()
+    early, later = build_pdm_scene(scene, 5), build_pdm_scene(scene, 20)
+    assert early.past_keyframes is None
+    np.testing.assert_allclose(later.past_keyframes[:, 0], [-15.0, -10.0, -5.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(later.past_keyframes[:, 3], 10.0, atol=1e-9)  # own-frame v_x
+    plan = straight_plan(10.0)[None]
+    assert not score_plans(early, plan, 0.1).valid["hc"][0]
+    r = score_plans(later, plan, 0.1)
+    assert r.valid["hc"][0] and r.hc[0] == 1.0
