@@ -124,6 +124,8 @@ def test_summary_matches_the_closed_loop_functions():
     abilities = ability_scores(recs)
     assert summary["ability.junction_straight"].mean == abilities["junction_straight"] == 50.0
     assert summary["ability.give_way"].mean == 0.0
+    assert summary["b2d.traffic_signs"].mean == 0.0 and summary["b2d.traffic_signs"].n == 1
+    assert summary["b2d.give_way"].n == 1 and "b2d.merging" not in summary
     assert summary["nuplan_score"].mean == pytest.approx(np.mean([s.nuplan.score for s in scores]))
     for est in summary.values():
         if np.isfinite(est.mean):

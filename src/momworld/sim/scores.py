@@ -47,7 +47,7 @@ from momworld.sim.infractions import (COLLISIONS, Event, EventKind, InfractionCo
                                       ttc_violations, wrong_way_distance)
 from momworld.sim.log_geometry import DriveGeometry, drive_geometry
 
-__all__ = ["DriveScore", "Estimate", "NuPlanScore", "bootstrap", "bootstrap_ratio",
+__all__ = ["BENCH2DRIVE_ABILITIES", "DriveScore", "Estimate", "NuPlanScore", "bootstrap", "bootstrap_ratio",
            "driving_direction_score", "nuplan_score", "paired_gap", "route_record",
            "score_drive", "step_comfort", "summarise"]
 
@@ -59,6 +59,11 @@ MAX_OVERSPEED = 2.23  # m/s, nuPlan's speed-limit compliance scale
 MIN_PROGRESS_RATIO = 0.2
 MIN_REFERENCE_PROGRESS = 10.0
 NUPLAN_WEIGHTS = {"progress": 5.0, "ttc": 5.0, "speed_limit": 4.0, "comfort": 2.0}
+# Bench2Drive's ability groups a static route can test, from the route tags (overtaking and
+# emergency braking need scripted events, which static routes do not have)
+BENCH2DRIVE_ABILITIES = {"merging": ("merging", "lane_change"),
+                         "give_way": ("give_way", "unprotected_left"),
+                         "traffic_signs": ("traffic_light",)}
 
 _B2D = {EventKind.COLLISION_PEDESTRIAN: Infraction.COLLISION_PEDESTRIAN,
         EventKind.COLLISION_VEHICLE: Infraction.COLLISION_VEHICLE,
@@ -268,7 +273,8 @@ def summarise(scores: Sequence[DriveScore], samples: int = 1000, seed: int = 0
               ) -> dict[str, Estimate]:
     """Means over routes with bootstrap intervals: Bench2Drive (driving_score,
     route_completion, success_rate, efficiency, comfort, infractions_per_km and per_km.<kind>,
-    ability.<tag> = success rate of the routes with that tag) and nuPlan (nuplan_score,
+    ability.<tag> = success rate of the routes with that tag, b2d.<group> = the same over the
+    routes with any tag of a Bench2Drive ability group) and nuPlan (nuplan_score,
     nuplan.<sub-score>). Pooled metrics (efficiency, comfort, per km) are ratios of sums over
     routes, as `metrics.closed_loop` defines them."""
     scores = list(scores)
@@ -282,6 +288,11 @@ def summarise(scores: Sequence[DriveScore], samples: int = 1000, seed: int = 0
         sub = [s for s in scores if tag in s.tags]
         out[f"ability.{tag}"] = bootstrap_ratio(np.array([100.0 * s.success for s in sub]),
                                                 np.ones(len(sub)), samples, seed)
+    for group, tags in BENCH2DRIVE_ABILITIES.items():
+        sub = [s for s in scores if set(tags) & set(s.tags)]
+        if sub:
+            out[f"b2d.{group}"] = bootstrap_ratio(np.array([100.0 * s.success for s in sub]),
+                                                  np.ones(len(sub)), samples, seed)
     return out
 
 
