@@ -180,6 +180,7 @@ def test_summary_tables_state_the_setting():
     assert md.count("\n| ") == 3  # header + two planners
     abilities = ability_markdown(summaries, ctx)
     assert "junction_straight (n=2)" in abilities and "give_way (n=1)" in abilities
+    assert "B2D traffic_signs (n=1)" in abilities
     console = Console(record=True, width=200)
     console.print(summary_rich_table(summaries, ctx))
     text = console.export_text()

@@ -21,6 +21,7 @@ __all__ = ["ABILITY_PREFIX", "DEFAULT_COLUMNS", "TableContext", "ability_markdow
            "traffic_gap_markdown"]
 
 ABILITY_PREFIX = "ability."
+B2D_PREFIX = "b2d."
 
 # (summary key, column header, digits)
 DEFAULT_COLUMNS: tuple[tuple[str, str, int], ...] = (
@@ -97,14 +98,15 @@ def summary_rich_table(summaries: Mapping[str, Mapping[str, Estimate]], context:
 
 def ability_markdown(summaries: Mapping[str, Mapping[str, Estimate]], context: TableContext,
                      digits: int = 1) -> str:
-    """Ability scores (success rate % of the routes with each tag) per planner; the header
-    gives each ability's number of routes."""
-    tags = sorted({k[len(ABILITY_PREFIX):] for s in summaries.values() for k in s
-                   if k.startswith(ABILITY_PREFIX)})
-    counts = {t: max((s[ABILITY_PREFIX + t].n for s in summaries.values()
-                      if ABILITY_PREFIX + t in s), default=0) for t in tags}
-    header = ["Planner"] + [f"{t} (n={counts[t]})" for t in tags]
-    rows = [[planner] + [format_estimate(s.get(ABILITY_PREFIX + t), digits) for t in tags]
+    """Ability scores (success rate % of the routes with each tag) per planner, Bench2Drive's
+    ability groups (`B2D ...`) first; the header gives each column's number of routes."""
+    keys = sorted({k for s in summaries.values() for k in s if k.startswith(B2D_PREFIX)})
+    keys += sorted({k for s in summaries.values() for k in s if k.startswith(ABILITY_PREFIX)})
+    counts = {k: max((s[k].n for s in summaries.values() if k in s), default=0) for k in keys}
+    names = {k: ("B2D " + k[len(B2D_PREFIX):] if k.startswith(B2D_PREFIX)
+                 else k[len(ABILITY_PREFIX):]) for k in keys}
+    header = ["Planner"] + [f"{names[k]} (n={counts[k]})" for k in keys]
+    rows = [[planner] + [format_estimate(s.get(k), digits) for k in keys]
             for planner, s in summaries.items()]
     return _markdown(f"Ability success rate % · {context.caption()}", header, rows)
 
