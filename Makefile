@@ -31,6 +31,8 @@ setup: venv
 	@echo "setup: installing momworld and its dependencies (Lightning, SUMO, shapely, ...;"\
 	      "about a minute)"
 	$(PY) -m pip install --disable-pip-version-check --progress-bar off -e ".[test]"
+	$(PY) -m pip install --disable-pip-version-check --progress-bar off --no-deps \
+		"nuscenes-devkit==1.2.0"  # its metadata pins numpy<2 (see pyproject's nuscenes extra)
 	@echo "setup: done; momworld is $(BIN)/momworld"
 
 demo: setup

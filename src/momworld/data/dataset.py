@@ -108,7 +108,8 @@ class MomWorldDataset(Dataset):
         self._repair = repair_hint(self.folder, manifest)  # named by a damaged file's error
         self.train_networks, self.val_networks = split_networks(manifest.networks,
                                                                 config.val_fraction)
-        if split == "val" and not self.val_networks:
+        own_split = bool(manifest.scenes) and all(e.split for e in manifest.scenes)
+        if split == "val" and not self.val_networks and not own_split:
             raise DatasetError(
                 f"{self.folder}: {len(manifest.networks)} network(s) "
                 f"({', '.join(manifest.networks) or 'none'}), no validation split by network "
@@ -117,6 +118,8 @@ class MomWorldDataset(Dataset):
         keep = {"train": set(self.train_networks), "val": set(self.val_networks),
                 "all": set(manifest.networks)}[split]
         self.entries: list[SceneEntry] = [e for e in manifest.scenes if e.network in keep]
+        if own_split:  # the source's official split (nuScenes), not one by network
+            self.entries = [e for e in manifest.scenes if split in ("all", e.split)]
         self._steps: list[_Steps] = []
         samples = []
         for scene_index, entry in enumerate(self.entries):

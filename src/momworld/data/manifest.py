@@ -30,6 +30,7 @@ class SceneEntry:
     sha256: str
     seed: int = 0
     agents_per_frame: float = 0.0
+    split: str = ""  # "train" / "val" where the source fixes it (nuScenes); "" splits by network
 
 
 @dataclass

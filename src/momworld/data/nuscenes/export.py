@@ -1,0 +1,238 @@
+"""`momworld export nuscenes`: a momworld data folder written in the nuScenes table layout.
+
+For tests and benchmarks of the converter without the real download. Each scene is cut to
+2 Hz keyframes; each keyframe gets one LIDAR_TOP sample_data with its ego_pose (the rear axle,
+`LIDAR_OFFSET` behind the momworld ego point, so that converting back gives that point) and one
+sample_annotation per agent present. Networks become the nuScenes locations in order (the
+devkit knows only those four names) with a map-expansion JSON each and a 1 x 1 raster; scene
+names are official split names (every fifth scene a validation one), so the official splits
+apply. Tables tokens are hashes of what they name (deterministic); map tokens are momworld ids.
+The folder is written beside OUT and renamed into place: never half-written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from momworld.data.manifest import ManifestError, read_manifest
+from momworld.data.nuscenes.expansion import expansion_json
+from momworld.data.nuscenes.tables import NuScenesError
+from momworld.data.scene_io import load_scene
+from momworld.data.schema import AgentIndex, AgentType, EgoIndex, Scene
+
+__all__ = ["CATEGORIES", "LIDAR_OFFSET", "ExportError", "ExportSummary", "export_nuscenes",
+           "token"]
+
+LOCATIONS = ("boston-seaport", "singapore-onenorth", "singapore-queenstown",
+             "singapore-hollandvillage")
+LIDAR_OFFSET = (0.943713, 0.0, 1.84023)  # LIDAR_TOP in the vehicle frame (nuScenes' car)
+CATEGORIES = {AgentType.VEHICLE: "vehicle.car", AgentType.PEDESTRIAN: "human.pedestrian.adult",
+              AgentType.BICYCLE: "vehicle.bicycle", AgentType.STATIC: "movable_object.barrier"}
+_HEIGHT = {AgentType.VEHICLE: 1.6, AgentType.PEDESTRIAN: 1.75, AgentType.BICYCLE: 1.3,
+           AgentType.STATIC: 1.0}
+_SPLIT_KEYS = {"v1.0-mini": ("mini_train", "mini_val"), "v1.0-trainval": ("train", "val")}
+
+
+class ExportError(NuScenesError):
+    """Bad export input (one line)."""
+
+
+@dataclass
+class ExportSummary:
+    scenes: int
+    keyframes: int
+    annotations: int
+    out: Path
+
+    def line(self) -> str:
+        return (f"{self.scenes} scenes, {self.keyframes} keyframes, {self.annotations} "
+                f"annotations written to {self.out} in the nuScenes layout")
+
+
+def token(*parts) -> str:
+    """A 32-hex token naming `parts` (deterministic)."""
+    return hashlib.md5("/".join(map(str, parts)).encode()).hexdigest()
+
+
+def _quaternion(yaw: float) -> list[float]:
+    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
+
+
+def _chain(records: list[dict]) -> None:
+    for a, b in zip(records[:-1], records[1:]):
+        a["next"], b["prev"] = b["token"], a["token"]
+
+
+class _Tables:
+    def __init__(self) -> None:
+        self.t: dict[str, list] = {name: [] for name in (
+            "scene", "sample", "sample_data", "ego_pose", "sample_annotation", "instance", "log",
+            "map", "calibrated_sensor", "sensor")}
+        self.sensor = token("sensor", "LIDAR_TOP")
+        self.calib = token("calibrated_sensor", "LIDAR_TOP")
+        self.t["sensor"].append({"token": self.sensor, "channel": "LIDAR_TOP",
+                                 "modality": "lidar"})
+        self.t["calibrated_sensor"].append({
+            "token": self.calib, "sensor_token": self.sensor, "translation": list(LIDAR_OFFSET),
+            "rotation": _quaternion(-np.pi / 2), "camera_intrinsic": []})
+
+    def keyframes(self, name: str, scene: Scene, steps: np.ndarray, start_us: int) -> list[str]:
+        ego = scene.ego.states
+        samples, datas = [], []
+        for k, t in enumerate(steps):
+            stamp = start_us + int(round(float(t) * scene.dt * 1e6))
+            sample = token(name, "sample", k)
+            yaw = float(ego[t, EgoIndex.HEADING])
+            rear = ego[t, :2] - LIDAR_OFFSET[0] * np.array([np.cos(yaw), np.sin(yaw)])
+            pose = token(name, "ego_pose", k)
+            self.t["ego_pose"].append({"token": pose, "timestamp": stamp,
+                                       "rotation": _quaternion(yaw),
+                                       "translation": [float(rear[0]), float(rear[1]), 0.0]})
+            samples.append({"token": sample, "timestamp": stamp, "prev": "", "next": "",
+                            "scene_token": token(name, "scene")})
+            datas.append({"token": token(name, "sample_data", k), "sample_token": sample,
+                          "ego_pose_token": pose, "calibrated_sensor_token": self.calib,
+                          "timestamp": stamp, "fileformat": "pcd", "is_key_frame": True,
+                          "height": 0, "width": 0, "prev": "", "next": "",
+                          "filename": f"samples/LIDAR_TOP/{name}__{k}.pcd.bin"})
+        _chain(samples)
+        _chain(datas)
+        self.t["sample"] += samples
+        self.t["sample_data"] += datas
+        return [s["token"] for s in samples]
+
+    def agents(self, name: str, scene: Scene, steps: np.ndarray, samples: list[str]) -> int:
+        states, valid = scene.agents.states[steps], scene.agents.valid[steps]  # (K, A, 7)
+        count = 0
+        for a, agent_id in enumerate(scene.agents.ids):
+            rows = np.flatnonzero(valid[:, a])
+            if not rows.size:
+                continue
+            kind = AgentType(int(scene.agents.types[a]))
+            instance = token(name, "instance", agent_id)
+            anns = [{"token": token(name, "ann", agent_id, k), "sample_token": samples[k],
+                     "instance_token": instance, "attribute_tokens": [],
+                     "visibility_token": "4", "prev": "", "next": "",
+                     "translation": [float(states[k, a, AgentIndex.X]),
+                                     float(states[k, a, AgentIndex.Y]), _HEIGHT[kind] / 2],
+                     "size": [float(states[k, a, AgentIndex.WIDTH]),
+                              float(states[k, a, AgentIndex.LENGTH]), _HEIGHT[kind]],
+                     "rotation": _quaternion(float(states[k, a, AgentIndex.HEADING])),
+                     "num_lidar_pts": 10, "num_radar_pts": 0} for k in rows]
+            _chain(anns)
+            self.t["sample_annotation"] += anns
+            self.t["instance"].append({"token": instance, "category_token": token(
+                "category", CATEGORIES[kind]), "nbr_annotations": len(anns),
+                "first_annotation_token": anns[0]["token"],
+                "last_annotation_token": anns[-1]["token"]})
+            count += len(anns)
+        return count
+
+
+def _static_tables() -> dict[str, list]:
+    categories = [{"token": token("category", n), "name": n, "description": n, "index": i}
+                  for i, n in enumerate(CATEGORIES.values())]
+    attributes = [{"token": token("attribute", n), "name": n, "description": n}
+                  for n in ("vehicle.moving", "vehicle.stopped", "pedestrian.moving")]
+    visibility = [{"token": "4", "level": "v80-100", "description": "visible"}]
+    return {"category": categories, "attribute": attributes, "visibility": visibility}
+
+
+def _scene_names(version: str, count: int) -> list[tuple[str, str]]:
+    from nuscenes.utils.splits import create_splits_scenes
+
+    lists = create_splits_scenes()
+    train, val = (list(lists[k]) for k in _SPLIT_KEYS[version])
+    names = []
+    for k in range(count):
+        pool, split = (val, "val") if (k % 5 == 4 and val) or not train else (train, "train")
+        if not pool:
+            raise ExportError(f"{count} scenes do not fit the {len(lists[_SPLIT_KEYS[version][0]])}"
+                              f" + {len(lists[_SPLIT_KEYS[version][1]])} scene names of "
+                              f"{version}: use --version v1.0-trainval or fewer scenes")
+        names.append((pool.pop(0), split))
+    return names
+
+
+def _write(tables: dict, maps: dict[str, dict], root: Path, version: str) -> None:
+    from PIL import Image
+
+    (root / version).mkdir(parents=True)
+    (root / "maps" / "expansion").mkdir(parents=True)
+    for name, records in tables.items():
+        (root / version / f"{name}.json").write_text(json.dumps(records, indent=0))
+    for location, expansion in maps.items():
+        (root / "maps" / "expansion" / f"{location}.json").write_text(json.dumps(expansion))
+        Image.new("L", (1, 1)).save(root / "maps" / f"{token('map', location)}.png")
+
+
+def _maps_and_logs(tables: _Tables, entries, locations: dict[str, str], scenes: list[Scene]
+                   ) -> dict[str, dict]:
+    maps: dict[str, dict] = {}
+    for entry, scene in zip(entries, scenes):
+        location = locations[entry.network]
+        if location not in maps:
+            maps[location] = expansion_json(scene.map)
+    for location in maps:
+        logs = [token("log", e.scene_id) for e in entries if locations[e.network] == location]
+        tables.t["map"].append({"token": token("map", location), "log_tokens": logs,
+                                "category": "semantic_prior",
+                                "filename": f"maps/{token('map', location)}.png"})
+    return maps
+
+
+def export_nuscenes(data: Path, out: Path, version: str = "v1.0-mini") -> ExportSummary:
+    """Write `data`'s scenes under `out` (must not exist or be empty) in the nuScenes layout."""
+    if version not in _SPLIT_KEYS:
+        raise ExportError(f"--version {version}: expected one of {', '.join(_SPLIT_KEYS)}")
+    try:
+        manifest = read_manifest(data)
+    except ManifestError as exc:
+        raise ExportError(str(exc)) from None
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ExportError(f"--out {out}: exists and is not an empty folder")
+    networks = sorted({e.network for e in manifest.scenes})
+    if len(networks) > len(LOCATIONS):
+        raise ExportError(f"{data}: {len(networks)} networks, the nuScenes layout has "
+                          f"{len(LOCATIONS)} locations")
+    locations = dict(zip(networks, LOCATIONS))
+    entries = sorted(manifest.scenes, key=lambda e: e.scene_id)
+    scenes = [load_scene(Path(data) / e.file) for e in entries]
+    tables = _Tables()
+    names = _scene_names(version, len(entries))
+    keyframes = annotations = 0
+    for k, (entry, scene, (name, _split)) in enumerate(zip(entries, scenes, names)):
+        stride = max(1, int(round(0.5 / scene.dt)))
+        steps = np.arange(0, scene.num_steps, stride)
+        samples = tables.keyframes(name, scene, steps, 1_533_000_000_000_000 + k * 10**9)
+        annotations += tables.agents(name, scene, steps, samples)
+        keyframes += len(steps)
+        log = token("log", entry.scene_id)
+        tables.t["log"].append({"token": log, "logfile": entry.scene_id, "vehicle": "momworld",
+                                "date_captured": "2018-08-01",
+                                "location": locations[entry.network]})
+        tables.t["scene"].append({"token": token(name, "scene"), "log_token": log,
+                                  "nbr_samples": len(samples), "first_sample_token": samples[0],
+                                  "last_sample_token": samples[-1], "name": name,
+                                  "description": f"momworld {entry.scene_id}"})
+    maps = _maps_and_logs(tables, entries, locations, scenes)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        _write({**tables.t, **_static_tables()}, maps, staging, version)
+        if out.exists():
+            out.rmdir()
+        os.replace(staging, out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return ExportSummary(len(entries), keyframes, annotations, out)
