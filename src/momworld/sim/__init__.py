@@ -12,6 +12,14 @@ __all__ = ["DEFAULT_ROUTE_SET", "DriveLog", "DriveScore", "Estimate", "Event", "
            "route_tags", "score_drive", "summarise", "validate_route", "validate_route_set"]
 
 _LAZY = {"build_default_route_set", "make_routes", "route_tags"}
+# the closed loop (SUMO, torch) is imported on first use too
+_LOOP = {"Simulation": "simulation", "SimConfig": "simulation", "EgoState": "simulation",
+         "EgoController": "controller", "LiveObserver": "observe", "DrivePlanner": "planners",
+         "PlannerSpec": "planners", "make_planner": "planners", "DriveConfig": "drive",
+         "drive_route": "drive", "expert_log": "drive", "DriveRequest": "runner",
+         "run_drives": "runner", "load_drive_log": "log_io", "save_drive_log": "log_io",
+         "render_drive_clip": "clip"}
+__all__ += sorted(_LOOP)
 
 
 def __getattr__(name: str):
@@ -21,4 +29,8 @@ def __getattr__(name: str):
         from momworld.sim import route_gen
 
         return getattr(route_gen, name)
+    if name in _LOOP:
+        import importlib
+
+        return getattr(importlib.import_module(f"momworld.sim.{_LOOP[name]}"), name)
     raise AttributeError(f"module 'momworld.sim' has no attribute {name!r}")
