@@ -1,0 +1,107 @@
+"""Open-loop robustness to corrupted observations: the same samples planned clean and under each
+corruption setting, the planners' inputs corrupted (`momworld.data.corruptions`), the targets
+and the scoring untouched.
+
+Per setting and planner, three per-sample metrics with seeded bootstrap 95% intervals over the
+samples: L2 (m, mean over the plan's waypoints, samples with a whole future), collision (% of
+those samples whose plan touches a ground-truth box at any waypoint, "forward" yaw rule) and
+EPDMS (x 100, NAVSIM v2, when scored).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from momworld.data.batch import Batch
+from momworld.data.corruptions import Corruption, corrupt_inputs
+from momworld.sim.bootstrap import Estimate, bootstrap_ratio
+from momworld.training.evaluate import EvalResult, MethodResult, evaluate_planners
+
+__all__ = ["CLEAN", "CorruptedPlanner", "RobustnessResult", "evaluate_robustness",
+           "method_metrics", "setting_label"]
+
+CLEAN = "clean"
+METRICS = ("l2", "collision", "epdms")
+
+
+def setting_label(setting: Sequence[Corruption]) -> str:
+    return "+".join(c.label for c in setting) if setting else CLEAN
+
+
+class CorruptedPlanner:
+    """A planner that sees corrupted inputs: each batch's `inputs` corrupted sample by sample,
+    keyed by (scene index, log step) so that the draws do not depend on batching."""
+
+    def __init__(self, planner, corruptions: Sequence[Corruption], seed: int = 0) -> None:
+        self.planner, self.corruptions, self.seed = planner, tuple(corruptions), int(seed)
+        self.name = planner.name
+        self.device = getattr(planner, "device", "cpu")
+        self.costs_nothing = getattr(planner, "costs_nothing", False)
+
+    def plan(self, batch: Batch) -> np.ndarray:
+        keys = np.stack([batch.meta.scene_index.numpy(), batch.meta.time_index.numpy()], 1)
+        inputs = corrupt_inputs(batch.inputs, self.corruptions, self.seed, keys)
+        return self.planner.plan(replace(batch, inputs=inputs))
+
+
+def method_metrics(m: MethodResult, samples: int = 1000, seed: int = 0) -> dict[str, Estimate]:
+    """L2, collision and EPDMS of one planner's result (see the module docstring)."""
+    ol = m.open_loop
+    valid = ol.valid.astype(np.float64)  # (S,)
+    l2 = np.where(ol.valid, np.nanmean(ol.l2, axis=1), 0.0)
+    hit = np.where(ol.valid, ol.collided.any(axis=1), False).astype(np.float64)
+    out = {"l2": bootstrap_ratio(l2, valid, samples, seed=seed),
+           "collision": _scaled(bootstrap_ratio(hit, valid, samples, seed=seed), 100.0)}
+    if m.pdm_v2 is not None:
+        epdms = np.asarray(m.pdm_v2["epdms"], np.float64)
+        out["epdms"] = _scaled(bootstrap_ratio(epdms, np.ones_like(epdms), samples, seed=seed),
+                               100.0)
+    return out
+
+
+def _scaled(e: Estimate, k: float) -> Estimate:
+    return Estimate(e.mean * k, e.lo * k, e.hi * k, e.n)
+
+
+@dataclass
+class RobustnessResult:
+    """metrics[setting label][planner name][metric] -> Estimate; settings in run order, the
+    clean run first."""
+
+    settings: list[str]
+    planners: list[str]
+    metrics: dict[str, dict[str, dict[str, Estimate]]]
+    seed: int
+    num_samples: int
+    split: str
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"settings": self.settings, "planners": self.planners, "seed": self.seed,
+                "samples": self.num_samples, "split": self.split, "notes": self.notes,
+                "metrics": {s: {p: {k: e.to_dict() for k, e in per.items()}
+                                for p, per in rows.items()} for s, rows in self.metrics.items()}}
+
+
+def evaluate_robustness(planners: Sequence, dataset, settings: Sequence[Sequence[Corruption]],
+                        *, seed: int = 0, batch_size: int = 16, pdm: bool = True,
+                        workers: int = 2, progress: Callable[[str, int, int], None] | None = None
+                        ) -> RobustnessResult:
+    """Evaluate `planners` (batch planners: they plan from the inputs) clean and under each
+    setting (corruptions applied together) on the same samples of `dataset`."""
+    runs = [()] + [tuple(s) for s in settings]
+    metrics, notes = {}, []
+    for run in runs:
+        label = setting_label(run)
+        wrapped = [CorruptedPlanner(p, run, seed) if run else p for p in planners]
+        cb = (lambda what, i, n, label=label: progress(f"{label}: {what}", i, n)) \
+            if progress else None
+        result: EvalResult = evaluate_planners(wrapped, dataset, batch_size=batch_size, pdm=pdm,
+                                               workers=workers, progress=cb)
+        metrics[label] = {m.name: method_metrics(m, seed=seed) for m in result.methods}
+        notes += [n for n in result.notes if n not in notes]
+    return RobustnessResult([setting_label(r) for r in runs], [p.name for p in planners],
+                            metrics, seed, len(dataset), dataset.split, notes)
