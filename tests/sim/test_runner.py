@@ -59,3 +59,49 @@ def test_another_seed_or_planner_is_another_key(pairs, tmp_path):
                tmp_path)
     keys = [{t.key for t in x} for x in (a, b, c)]
     assert all(len(k) == 2 for k in keys) and not (keys[0] & keys[1] or keys[1] & keys[2])
+
+
+def _session(sid: int) -> list[int]:
+    import os
+    from pathlib import Path
+
+    alive = []
+    for entry in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            fields = Path(f"/proc/{entry}/stat").read_bytes().rsplit(b")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[3]) == sid and fields[0] not in (b"Z", b"X"):
+            alive.append(int(entry))
+    return alive
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["ctrl-c", "kill"])
+def test_no_process_outlives_an_interrupted_or_killed_run(pairs, tmp_path, how):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    net = pairs[0][1]
+    log = open(tmp_path / "log", "wb")
+    proc = subprocess.Popen([sys.executable, "-c", "from momworld.cli.main import main; main()",
+                             "drive", str(net), "--planner", "expert", "--routes", "2",
+                             "--workers", "2", "--out", str(tmp_path / "run")], stdout=log,
+                            stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while len(_session(proc.pid)) < 4 and time.monotonic() < deadline:  # run, server, workers
+        time.sleep(0.2)
+    assert len(_session(proc.pid)) >= 4, (tmp_path / "log").read_text()
+    if how == "ctrl-c":
+        os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
+        assert proc.wait(30) == 130
+    else:
+        proc.kill()
+        proc.wait(10)
+    deadline = time.monotonic() + 30
+    while _session(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _session(proc.pid)
