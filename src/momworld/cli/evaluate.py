@@ -32,6 +32,10 @@ def eval_command(
     max_steps: int = typer.Option(300, "--max-steps", min=1, help="with --ablations: training "
                                   "steps per row"),
     overrides: list[str] = typer.Option([], "--set", help="with --ablations: config overrides"),
+    corrupt: list[str] = typer.Option([], "--corrupt", help="KIND:LEVEL[+KIND:LEVEL], "
+                                      "repeatable: evaluate clean and under each corruption of "
+                                      "the planners' inputs (momworld.data.corruptions)"),
+    corrupt_seed: int = typer.Option(0, "--corrupt-seed", help="seed of the corruptions"),
 ) -> None:
     """Evaluate MomWorld and the baselines (open loop, TPC, PDMS / EPDMS) on one split.
 
@@ -44,6 +48,7 @@ def eval_command(
 
     if split not in ("val", "train", "all"):
         raise UsageError(f"--split {split!r}: choose val, train or all")
+    settings = _corruption_settings(corrupt)  # a bad --corrupt is named before anything runs
     check_output_dir(out)  # before the evaluation, not after it
     console = cli_console()
     try:
@@ -56,6 +61,15 @@ def eval_command(
         else:
             if checkpoint is None:
                 raise UsageError("give --checkpoint RUN (or --ablations)")
+            if corrupt:
+                from momworld.training.robustness import robustness_checkpoint
+
+                with StageProgress(console).stage("robustness", "") as update:
+                    md = robustness_checkpoint(data, checkpoint, base, out, split, settings,
+                                               corrupt_seed, batch_size, pdm, console,
+                                               lambda label, i, n: update(i, n, label))
+                console.print(md)
+                return
             from momworld.training.eval_run import evaluate_checkpoint
 
             with StageProgress(console).stage("evaluation", "") as update:
@@ -64,6 +78,16 @@ def eval_command(
     except (ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from None
     console.print(md)
+
+
+def _corruption_settings(texts: list[str]) -> list:
+    from momworld.cli.main import UsageError
+    from momworld.data.corruptions import CorruptionError, parse_corruptions
+
+    try:
+        return [parse_corruptions(t) for t in texts]
+    except CorruptionError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def register(app: typer.Typer) -> None:

@@ -21,7 +21,7 @@ from momworld.sim.bootstrap import Estimate, bootstrap_ratio
 from momworld.training.evaluate import EvalResult, MethodResult, evaluate_planners
 
 __all__ = ["CLEAN", "CorruptedPlanner", "RobustnessResult", "evaluate_robustness",
-           "method_metrics", "setting_label"]
+           "method_metrics", "robustness_checkpoint", "setting_label"]
 
 CLEAN = "clean"
 METRICS = ("l2", "collision", "epdms")
@@ -105,3 +105,48 @@ def evaluate_robustness(planners: Sequence, dataset, settings: Sequence[Sequence
         notes += [n for n in result.notes if n not in notes]
     return RobustnessResult([setting_label(r) for r in runs], [p.name for p in planners],
                             metrics, seed, len(dataset), dataset.split, notes)
+
+
+def robustness_checkpoint(data, checkpoint, base, out, split: str,
+                          settings: Sequence[Sequence[Corruption]], seed: int = 0,
+                          batch_size: int = 16, pdm: bool = True, console=None,
+                          progress=None) -> str:
+    """`momworld eval --corrupt`: MomWorld, the base planner (when given) and constant velocity
+    clean and under each setting; writes OUT/robustness.json, robustness.md and
+    degradation.png; returns the Markdown."""
+    import json
+    from pathlib import Path
+
+    from momworld.data.dataset import MomWorldDataset
+    from momworld.data.manifest import read_manifest
+    from momworld.data.scene_io import atomic_write_bytes
+    from momworld.model.io import load_weights
+    from momworld.training.baselines import ConstantVelocityPlanner, ModelPlanner
+    from momworld.viz.robustness import degradation_markdown, plot_degradation
+
+    read_manifest(data)
+    model = load_weights(checkpoint)
+    dataset = MomWorldDataset(data, model.config.data, split)
+    planners = [ModelPlanner("MomWorld", model)]
+    if base is not None:
+        base_model = load_weights(base)
+        if base_model.config.data != model.config.data:
+            raise ValueError(f"{base}: the base planner was trained with another data config "
+                             "than the checkpoint; they cannot share samples")
+        planners.append(ModelPlanner("Base planner", base_model))
+    planners.append(ConstantVelocityPlanner(model.config.data))
+    if console is not None:
+        console.print(f"robustness: {len(planners)} planners x {len(settings) + 1} settings on "
+                      f"{len(dataset)} {split} samples")
+    result = evaluate_robustness(planners, dataset, settings, seed=seed, batch_size=batch_size,
+                                 pdm=pdm, progress=progress)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    md = f"## Robustness of {checkpoint}\n\n" + degradation_markdown(result)
+    md += "".join(f"\n> {n}\n" for n in result.notes)
+    if plot_degradation(result, out / "degradation.png") is not None:
+        md += "\n![degradation](degradation.png)\n"
+    atomic_write_bytes(out / "robustness.md", md.encode())
+    atomic_write_bytes(out / "robustness.json",
+                       (json.dumps(result.to_dict(), indent=1) + "\n").encode())
+    return md

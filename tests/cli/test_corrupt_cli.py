@@ -1,0 +1,61 @@
+"""`momworld eval --corrupt`: a clean run and one per setting, table and curves written; a bad
+corruption is one line, exit 2, nothing written."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+
+from momworld.cli.main import main
+from momworld.config import preset_config
+from momworld.model.example_inputs import arc_vocabulary
+from momworld.model.io import save_model
+from momworld.model.planner import MomWorld
+
+
+def _run(argv: list[str]) -> int:
+    saved, sys.argv = sys.argv, ["momworld", *argv]
+    try:
+        main()
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    finally:
+        sys.argv = saved
+    return 0
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    cfg = preset_config("tiny")
+    d = cfg.data
+    vocab = arc_vocabulary(cfg.model.scorer.num_candidates, d.num_waypoints, d.waypoint_interval)
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.safetensors"
+    save_model(MomWorld(cfg, vocab), path)
+    return path
+
+
+@pytest.mark.slow  # ~30 s on 2 cores: three evaluations of the tiny model
+def test_eval_corrupt_writes_table_and_curves(data_dir, checkpoint, tmp_path, capsys):
+    out = tmp_path / "rob"
+    code = _run(["eval", str(data_dir), "--checkpoint", str(checkpoint), "--out", str(out),
+                 "--no-pdm", "--corrupt", "agent_dropout:0.5", "--corrupt",
+                 "map_dropout:0.5+dropped_frame:1", "--corrupt-seed", "4"])
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((out / "robustness.json").read_text())
+    assert summary["settings"] == ["clean", "agent_dropout:0.5", "map_dropout:0.5+dropped_frame:1"]
+    assert summary["seed"] == 4 and set(summary["planners"]) == {"MomWorld", "Constant velocity"}
+    mom = summary["metrics"]
+    assert mom["clean"]["MomWorld"]["l2"]["mean"] != mom["agent_dropout:0.5"]["MomWorld"]["l2"]["mean"]
+    assert "| agent_dropout:0.5 | MomWorld |" in (out / "robustness.md").read_text()
+    assert (out / "degradation.png").exists()
+
+
+def test_eval_bad_corruption_is_one_line(data_dir, checkpoint, tmp_path, capsys):
+    out = tmp_path / "bad"
+    code = _run(["eval", str(data_dir), "--checkpoint", str(checkpoint), "--out", str(out),
+                 "--corrupt", "ghosts:1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "unknown kind 'ghosts'" in err and "Traceback" not in err
+    assert not out.exists()
