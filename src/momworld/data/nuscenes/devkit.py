@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from momworld.data.nuscenes.map_reader import index_map
 from momworld.data.nuscenes.tables import (TABLES, NuScenesError, check_keyframe_gaps,
                                            check_maps, check_tables_present, check_tokens,
                                            load_tables)
@@ -74,6 +75,7 @@ def load_devkit(dataroot: Path, version: str) -> tuple[object, dict[str, object]
         path = dataroot / "maps" / "expansion" / f"{location}.json"
         try:
             maps[location] = _quiet(NuScenesMap, dataroot=str(dataroot), map_name=location)
+            index_map(maps[location])  # before the workers fork: they share it
         except Exception as exc:
             raise NuScenesError(f"{path}: nuscenes-devkit cannot read this map expansion "
                                 f"({type(exc).__name__}: {exc})") from None

@@ -15,12 +15,49 @@ import numpy as np
 
 from momworld.data.schema import Junction, Lane, LaneConnector, MapData, TurnDirection
 
-__all__ = ["DEFAULT_SPEED_LIMIT", "MAP_MARGIN", "RESOLUTION", "read_map_region"]
+__all__ = ["DEFAULT_SPEED_LIMIT", "MAP_MARGIN", "RESOLUTION", "index_map", "read_map_region"]
 
 DEFAULT_SPEED_LIMIT = 50.0 / 3.6
 MAP_MARGIN = 60.0  # metres of map kept around the ego's path
 RESOLUTION = 0.5  # metres between centreline points (devkit discretisation)
 _POLYGON_LAYERS = ("ped_crossing", "stop_line", "drivable_area")
+_LAYERS = ("lane", "lane_connector", "road_segment", *_POLYGON_LAYERS)
+_INDEX = "_momworld_bounds"
+
+
+def _record_bounds(nusc_map, record: dict, node_xy: dict) -> list[float]:
+    polygons = record.get("polygon_tokens") or [record["polygon_token"]]
+    xy = np.array([node_xy[n] for p in polygons
+                   for n in nusc_map.get("polygon", p)["exterior_node_tokens"]])
+    return [*xy.min(axis=0), *xy.max(axis=0)]
+
+
+def index_map(nusc_map) -> dict[str, tuple[list[str], np.ndarray]]:
+    """Bounding boxes of every record of the layers read, once per map (kept on the map object,
+    so workers forked after it share it): {layer: (tokens, (K, 4) x/y min, x/y max)}."""
+    if not hasattr(nusc_map, _INDEX):
+        node_xy = {n["token"]: (n["x"], n["y"]) for n in nusc_map.node}
+        index = {}
+        for layer in _LAYERS:
+            records = getattr(nusc_map, layer)
+            bounds = [_record_bounds(nusc_map, r, node_xy) for r in records]
+            index[layer] = ([r["token"] for r in records],
+                            np.asarray(bounds, np.float64).reshape(-1, 4))
+        setattr(nusc_map, _INDEX, index)
+    return getattr(nusc_map, _INDEX)
+
+
+def _records_in_patch(nusc_map, patch: tuple, layers) -> dict[str, list[str]]:
+    """Tokens of the records whose bounding box overlaps `patch` (x/y min, x/y max): the
+    devkit's `get_records_in_patch` builds every record's polygon on each call."""
+    index = index_map(nusc_map)
+    out = {}
+    for layer in layers:
+        tokens, bounds = index[layer]
+        hit = ((bounds[:, 0] <= patch[2]) & (bounds[:, 2] >= patch[0])
+               & (bounds[:, 1] <= patch[3]) & (bounds[:, 3] >= patch[1]))
+        out[layer] = [tokens[k] for k in np.flatnonzero(hit)]
+    return out
 
 
 def _dedupe(points: np.ndarray) -> np.ndarray:
@@ -48,25 +85,26 @@ def _turn(centerline: np.ndarray) -> TurnDirection:
     return TurnDirection.LEFT if change > 0 else TurnDirection.RIGHT
 
 
-def _lane_parts(nusc_map, token: str, poses: list) -> tuple[np.ndarray, float] | None:
+def _lane_parts(nusc_map, layer: str, token: str, poses: list
+                ) -> tuple[np.ndarray, float] | None:
     centerline = _dedupe(np.asarray(poses, np.float64).reshape(-1, 3)[:, :2])
     if len(centerline) < 2:
         return None
     length = float(np.linalg.norm(np.diff(centerline, axis=0), axis=1).sum())
-    polygon = nusc_map.extract_polygon(nusc_map.get(
-        "lane" if token in nusc_map._token2ind["lane"] else "lane_connector", token)["polygon_token"])
+    polygon = nusc_map.extract_polygon(nusc_map.get(layer, token)["polygon_token"])
     width = float(np.clip(polygon.area / max(length, 1e-6), 2.0, 6.0)) if polygon.area else 3.5
     return centerline, width
 
 
 def _lanes(nusc_map, patch: tuple) -> tuple[list[Lane], list[LaneConnector]]:
-    records = nusc_map.get_records_in_patch(patch, ["lane", "lane_connector"], mode="intersect")
+    records = _records_in_patch(nusc_map, patch, ["lane", "lane_connector"])
     connector_tokens = set(records["lane_connector"])
     tokens = list(records["lane"]) + list(records["lane_connector"])
     poses = nusc_map.discretize_lanes(tokens, RESOLUTION)
     lanes, connectors = [], []
     for token in tokens:
-        parts = _lane_parts(nusc_map, token, poses[token])
+        layer = "lane_connector" if token in connector_tokens else "lane"
+        parts = _lane_parts(nusc_map, layer, token, poses[token])
         if parts is None:
             continue
         centerline, width = parts
@@ -92,8 +130,7 @@ def _polygon_coords(polygon) -> list[list[float]]:
 
 
 def _polygons(nusc_map, patch: tuple) -> tuple[list[Junction], dict[str, list]]:
-    records = nusc_map.get_records_in_patch(patch, ["road_segment", *_POLYGON_LAYERS],
-                                            mode="intersect")
+    records = _records_in_patch(nusc_map, patch, ["road_segment", *_POLYGON_LAYERS])
     junctions = []
     for token in records["road_segment"]:
         record = nusc_map.get("road_segment", token)
