@@ -178,3 +178,17 @@ def test_batch_inputs_change_targets_do_not(data_dir):
     # one sample alone is corrupted as inside the batch
     single = corrupt_inputs(collate([dataset[1]]).inputs, spec, 0, keys[1:2])
     assert torch.equal(single.current.agents[0], out.current.agents[1])
+
+
+def test_live_corruptor_for_a_streaming_planner():
+    live = LiveCorruptor(parse_corruptions("dropped_frame:1+agent_dropout:1"), seed=1)
+    obs, drop = live.current(_obs(1))
+    assert drop and not obs.agent_mask.any()
+    keep = LiveCorruptor(parse_corruptions("dropped_frame:0"), seed=1)
+    obs, drop = keep.current(_obs(1))
+    assert not drop and _same(obs, _obs(1))
+    # the same seed gives the same drive
+    a = LiveCorruptor(parse_corruptions("dropped_frame:0.5"), seed=2)
+    b = LiveCorruptor(parse_corruptions("dropped_frame:0.5"), seed=2)
+    flags = [a.current(_obs(k))[1] for k in range(20)]
+    assert flags == [b.current(_obs(k))[1] for k in range(20)] and 0 < sum(flags) < 20

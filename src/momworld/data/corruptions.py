@@ -351,3 +351,11 @@ class LiveCorruptor:
         out = corrupt_frame(current, history, valid, self.corruptions, self.seed, key, previous)
         self.previous, self.step = out[0], self.step + 1
         return out
+
+    def current(self, obs: ObservationArrays) -> tuple[ObservationArrays, bool]:
+        """For a planner that keeps its history itself (`StreamingPlanner`): the corrupted
+        current observation and whether this frame's history is dropped (the caller then
+        calls the planner's `reset()` before `step`, so that v_t = 0 for this call)."""
+        valid = 1.0
+        out, _, valid = self(obs, obs, valid)
+        return out, valid == 0.0
