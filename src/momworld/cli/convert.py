@@ -90,6 +90,69 @@ def export_nuscenes_command(
     typer.echo(summary.line())
 
 
+@convert_app.command("navsim")
+def convert_navsim_command(
+    logs: Path = typer.Option(..., "--logs", help="OpenScene logs (navsim_logs/<split>/*.pkl)."),
+    maps: Path = typer.Option(..., "--maps", help="nuPlan maps (<location>/<version>/map.gpkg)."),
+    split: str = typer.Option("all", "--split",
+                              help="navtest, navtrain, ... (a navsim scene filter), a YAML "
+                                   "file, or all."),
+    filters: Path = typer.Option(None, "--filters",
+                                 help="navsim checkout (or its scene_filter folder) holding "
+                                      "the --split YAML files."),
+    out: Path = typer.Option(..., "--out", help="Data folder to create or resume."),
+    workers: int = typer.Option(2, "--workers", help="Parallel worker processes."),
+    shard: str = typer.Option("0/1", "--shard", help="Convert only logs with index mod n == i."),
+) -> None:
+    """navsim scenes (OpenScene logs at 2 Hz, nuPlan maps) into scenes, one per token."""
+    from momworld.data.navsim.convert import ConvertConfig, NavsimError, convert
+    from momworld.data.navsim.filters import load_filter
+
+    check_output_dir(out)
+    try:
+        config = ConvertConfig(logs=logs, maps=maps, out=out, workers=workers,
+                               scene_filter=load_filter(split, filters), shard=parse_shard(shard))
+        config.check()
+    except NavsimError as exc:
+        raise UsageError(str(exc)) from None
+    console = cli_console(stderr=True)
+    with removed_if_refused(out) as state, \
+            StageProgress(console).stage("converting", "logs") as update:
+        total = [0]
+
+        def on_plan(count: int) -> None:
+            total[0] = count
+            update(0, count)
+
+        def on_log(done: int) -> None:
+            state["started"] = True  # a finished log's scenes are kept for a re-run
+            update(done, total[0])
+
+        try:
+            summary = convert(config, on_log=on_log, on_plan=on_plan)
+        except NavsimError as exc:
+            raise UsageError(str(exc)) from None
+    typer.echo(summary.line())
+
+
+@export_app.command("navsim")
+def export_navsim_command(
+    data: Path = typer.Argument(..., help="A momworld data folder (e.g. from `generate`)."),
+    out: Path = typer.Option(..., "--out", help="OpenScene-layout folder to write."),
+    split: str = typer.Option("trainval", "--split", help="navsim_logs/<split> folder name."),
+) -> None:
+    """A data folder's scenes as OpenScene log pickles plus a nuPlan GeoPackage per map."""
+    from momworld.data.navsim.export import export_navsim
+    from momworld.data.navsim.logs import NavsimError
+
+    check_output_dir(out)
+    try:
+        summary = export_navsim(data, out, split=split)
+    except NavsimError as exc:
+        raise UsageError(str(exc)) from None
+    typer.echo(summary.line())
+
+
 def register(app: typer.Typer) -> None:
     app.add_typer(convert_app, name="convert")
     app.add_typer(export_app, name="export")
