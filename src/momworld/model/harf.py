@@ -35,7 +35,14 @@ def horizon_weights(num_steps: int, enabled: bool = True, device=None) -> torch.
 
 
 class ResidualFusion(nn.Module):
-    """Eq. residual_fusion: tau~_k = tau0_k + sigma(b) gamma_k Delta tau_k, b a global scalar."""
+    """Eq. residual_fusion: tau~_k = tau0_k + sigma(b) gamma_k Delta tau_k, b a global scalar.
+
+    The ablation rows (see `RefineConfig`):
+    - full HARF: Delta tau clipped to [-delta, delta], gamma_k the horizon ramp;
+    - HARF off (`enabled=False`, the component table's "+MGRF" row): the plain gated residual
+      tau~ = tau0 + sigma(b) (tau_hat - tau0), heading difference wrapped, no clip, gamma = 1;
+    - direct replacement (`direct_replacement=True`): tau~ = tau_hat, no gate at all.
+    """
 
     def __init__(self, cfg: RefineConfig) -> None:
         super().__init__()
@@ -50,10 +57,12 @@ class ResidualFusion(nn.Module):
 
     def forward(self, flow_plan: torch.Tensor, base_plan: torch.Tensor) -> torch.Tensor:
         """(B, T, 3) flow output tau_hat and base plan tau0 -> refined plan (B, T, 3)."""
-        if not self.cfg.enabled or self.cfg.direct_replacement:
+        if self.cfg.direct_replacement:
             return flow_plan
-        delta = self.cfg.clip_delta if self.cfg.residual_clip else None
+        harf = self.cfg.enabled
+        delta = self.cfg.clip_delta if harf and self.cfg.residual_clip else None
         residual = bounded_residual(flow_plan, base_plan, delta)
-        gamma = horizon_weights(base_plan.shape[-2], self.cfg.horizon_factor, base_plan.device)
+        gamma = horizon_weights(base_plan.shape[-2], harf and self.cfg.horizon_factor,
+                                base_plan.device)
         fused = base_plan + self.gate() * gamma.to(base_plan.dtype)[:, None] * residual
         return torch.cat([fused[..., :2], wrap_angle(fused[..., 2:3])], dim=-1)

@@ -161,7 +161,8 @@ class MoLWM(nn.Module):
     def loss(self, rollout: WorldRollout, queries_now: torch.Tensor,
              future_queries: torch.Tensor, future_ego: torch.Tensor,
              future_agents: torch.Tensor, future_presence: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Eqs. app_future_loss, app_momentum_loss, app_auxiliary_loss, each averaged over H.
+        """Eqs. app_future_loss, app_momentum_loss, app_auxiliary_loss, each averaged over H
+        (and B); the reduction of every term is tabled in `MomWorld.loss`.
 
         queries_now (B, Q, D) = Q_t, detached here (Q*_t = sg(Q_t)); future_queries
         (B, H, Q, D) = Q*_{t+k} (already detached); future_ego (B, H, 4); future_agents
@@ -179,7 +180,8 @@ class MoLWM(nn.Module):
             future = nn.functional.smooth_l1_loss(pred_q, future_queries)
         pooled = torch.cat([queries_now.detach().mean(1, keepdim=True),
                             future_queries.mean(2)], dim=1)  # (B, H + 1, D)
-        momentum = (self.delta_head(p) - (pooled[:, 1:] - pooled[:, :-1])).abs().mean()
+        # Eq. app_momentum_loss: an L1 norm over D per step, averaged over H (and B)
+        momentum = (self.delta_head(p) - (pooled[:, 1:] - pooled[:, :-1])).abs().sum(-1).mean()
         return {"future": future, "momentum": momentum,
                 "aux": self._aux_loss(zp, future_ego, future_agents, future_presence)}
 

@@ -144,7 +144,25 @@ class MomWorld(nn.Module):
     def loss(self, batch: Batch, output: MomWorldOutput) -> tuple[torch.Tensor, dict]:
         """Eq. total_loss: L = L_percep + L_plan + L_world + L_MoFlow. Returns the total and
         every term (sub-score BCE terms absent when the batch has no candidate targets;
-        `subscores_present` says which)."""
+        `subscores_present` says which).
+
+        How each term is reduced (the one place where this is written down):
+
+        | term | paper | per element | reduction | note |
+        |---|---|---|---|---|
+        | percep | L_percep | - | 0 for the vector encoder | no perception heads |
+        | imitation | L_plan | CE over the N' scored rows | sum over N', mean over B | |
+        | bce_* | L_plan | BCE per (sample, row) | mean over B, N'; x subscore weight | |
+        | future | Eq. app_future_loss | smooth-L1 (or 1 - cos) per channel | mean over B, H, Q, D | d_Q is left open by the paper; a mean keeps it independent of Q, D |
+        | momentum | Eq. app_momentum_loss | L1 norm over D | mean over B, H | as the paper: summed over D |
+        | aux ego | Eq. app_auxiliary_loss | L1 over (x, y, sin, cos, v) | mean over B, H | |
+        | aux agent | Eq. app_auxiliary_loss | L1 over 6 states | mean over present agents | absent slots carry no error |
+        | aux presence | Eq. app_auxiliary_loss | BCE per slot | mean over B, H, A | |
+        | fm | Eq. flow_loss | squared L2 over phi's 4 channels | mean over B, T | the paper's norm is over X (T, 4); per waypoint, as L_tau, so it does not grow with T |
+        | traj | Eq. app_trajectory_loss | L1 over (x, y, psi) | mean over B, T | as the paper |
+
+        world = future + 0.5 momentum + 0.2 aux (Eq. world_loss), moflow = fm + traj
+        (Eq. moflow_loss), total = percep + plan + world + moflow (Eq. total_loss)."""
         tg = batch.targets
         check_targets(tg, self.config)
         m = self.config.model
