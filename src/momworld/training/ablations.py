@@ -17,7 +17,7 @@ from momworld.training.evaluate import evaluate_planners
 from momworld.training.report import markdown_table
 from momworld.training.run import TrainRequest, train
 
-__all__ = ["ablation_markdown", "run_ablations"]
+__all__ = ["BASE_ROW_NOTE", "ablation_markdown", "run_ablations"]
 
 COMPONENTS = ("FWM", "LWR", "SMD", "MGRF", "HARF")
 
@@ -37,6 +37,10 @@ def _cells(method) -> list[str]:
     return [f"{l2:.3f}", f"{col:.2f}", f"{tpc:.3f}", *pdm]
 
 
+BASE_ROW_NOTE = ("Base row (no component ticked): candidate scoring on the current scene "
+                 "queries Q_t alone, every MomWorld part off. The paper's base row is MomAD, "
+                 "which is not reimplemented here.")
+
 METRIC_HEADER = ["L2 Avg (m, stp3, shown)", "Col Avg (%, stp3, sparsedrive, shown)",
                  "TPC Avg 4-6 s (m, aligned)", "PDMS", "EPDMS"]
 
@@ -45,14 +49,16 @@ def ablation_markdown(rows, result) -> str:
     parts = []
     for table in dict.fromkeys(r.table for r in rows):
         mine = [r for r in rows if r.table == table]
+        note = ""
         if table == "component":
             header = [*COMPONENTS, *METRIC_HEADER]
             body = [["x" if k < i else "" for k in range(len(COMPONENTS))]
                     + _cells(result.method(r.name)) for i, r in enumerate(mine)]
+            note = "\n" + BASE_ROW_NOTE + "\n"
         else:
             header = ["Variant", *METRIC_HEADER]
             body = [[r.name, *_cells(result.method(r.name))] for r in mine]
-        parts.append(f"### Ablation: {table}\n\n" + markdown_table(header, body))
+        parts.append(f"### Ablation: {table}\n\n" + markdown_table(header, body) + note)
     return "\n".join(parts)
 
 
