@@ -27,8 +27,8 @@ class PDMResult:
     """Scores of N candidates. Sub-metrics (N,): nc, dac, ttc, c, ep (v2 normaliser: progress x
     NC x DAC x DDC x TLC), ep_v1 (v1 normaliser: progress x NC x DAC), ddc, tlc, lk, hc, ec;
     progress (N,) raw metres; pdms (with ep_v1), epdms (with ep) (N,); valid: name -> (N,) bool
-    (False: not computable, value 1); trajectory (N, H+1, 3) simulated box-centre poses in the
-    ego frame at t (the plans' convention)."""
+    (False: not computable, value 1); trajectory (N, H+1, 3) simulated poses in the plans'
+    convention (box centres in the ego frame at t, or rear axles in the rear-axle frame)."""
 
     nc: np.ndarray
     dac: np.ndarray
