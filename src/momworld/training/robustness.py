@@ -21,7 +21,8 @@ from momworld.sim.bootstrap import Estimate, bootstrap_ratio
 from momworld.training.evaluate import EvalResult, MethodResult, evaluate_planners
 
 __all__ = ["CLEAN", "CorruptedPlanner", "RobustnessResult", "evaluate_robustness",
-           "method_metrics", "robustness_checkpoint", "setting_label"]
+           "method_metrics", "robustness_checkpoint", "setting_label", "subset_metrics",
+           "subsets_markdown"]
 
 CLEAN = "clean"
 METRICS = ("l2", "collision", "epdms")
@@ -150,3 +151,39 @@ def robustness_checkpoint(data, checkpoint, base, out, split: str,
     atomic_write_bytes(out / "robustness.json",
                        (json.dumps(result.to_dict(), indent=1) + "\n").encode())
     return md
+
+
+def subset_metrics(result: EvalResult, masks: dict[str, np.ndarray], seed: int = 0
+                   ) -> dict[str, dict[str, dict[str, Estimate]]]:
+    """subset -> planner -> metric (as `method_metrics`) over the samples of each subset mask
+    (S,) bool; a subset without samples is left out."""
+    out = {}
+    for name, mask in masks.items():
+        if mask.any():
+            out[name] = {m.name: method_metrics(m.subset(mask), seed=seed) for m in result.methods}
+    return out
+
+
+def subsets_markdown(result: EvalResult, masks: dict[str, np.ndarray], seed: int = 0) -> str:
+    """One table per metric: a row per planner, a column per subset (its sample count in the
+    header), mean [95% bootstrap interval over the subset's samples]."""
+    from momworld.viz.robustness import METRIC_TEXT, _cell
+
+    values = subset_metrics(result, masks, seed)
+    names = list(values)
+    empty = [n for n, m in masks.items() if not m.any()]
+    parts = [f"Subsets of the `{result.split}` split chosen by rules on the expert's future and "
+             "the map (`momworld.metrics.subsets`), bootstrap seed "
+             f"{seed}; mean [95% interval over the subset's samples].\n"]
+    if empty:
+        parts.append(f"No sample in: {', '.join(empty)}.\n")
+    for key in METRICS:
+        if not names or key not in next(iter(values[names[0]].values())):
+            continue
+        header = ["Method"] + [f"{n} ({int(masks[n].sum())})" for n in names]
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for m in result.methods:
+            lines.append("| " + " | ".join([m.name] + [_cell(values[n][m.name].get(key))
+                                                     for n in names]) + " |")
+        parts.append(f"{METRIC_TEXT[key]}:\n\n" + "\n".join(lines) + "\n")
+    return "\n".join(parts)
