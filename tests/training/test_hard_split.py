@@ -46,3 +46,30 @@ def test_two_stage_scores_on_the_split(data_dir):
     stage1 = result.method(cv.name).pdm_v2["epdms"][:n]
     direct = two_stage_score(stage1, np.zeros((n, 2)), [np.ones(1)] * n, [np.zeros((1, 2))] * n)
     assert centre["scores"][cv.name] <= 100.0 * direct + 1e-9
+
+
+def test_subsets_report_tables_side_by_side(tmp_path):
+    from scene_factories import synthetic_scenes, write_data_folder
+
+    from momworld.data.schema import EgoTrack
+    from momworld.data.synthetic import ego_states_from_xy
+    from momworld.training.hard_split import subsets_report
+
+    scenes = synthetic_scenes()
+    t = np.arange(scenes[0].num_steps) * 0.1
+    speed = np.clip(10.0 - 6.0 * np.clip(t - 5.0, 0, None), 1.0, None)  # hard brake at 5 s
+    x = np.concatenate([[0.0], np.cumsum(speed[:-1] * 0.1)])
+    for scene in scenes:
+        scene.ego = EgoTrack(ego_states_from_xy(np.stack([x, 0 * x], -1), 0.1), 4.6, 1.9)
+    cfg = DataConfig()
+    dataset = MomWorldDataset(write_data_folder(tmp_path, scenes), cfg, "val")
+    cv = ConstantVelocityPlanner(cfg)
+    result = evaluate_planners([cv], dataset, pdm=False, workers=1)
+    md, summary = subsets_report([cv], dataset, result)
+    assert set(summary["samples"]) == {"turning", "braking", "junction_turn", "lane_change",
+                                       "yield", "hard"}
+    present = [k for k, n in summary["samples"].items() if n]
+    assert "braking" in present and "hard" in present
+    header = next(line for line in md.splitlines() if line.startswith("| Method"))
+    assert all(f"{k} ({summary['samples'][k]})" in header for k in present)
+    assert "two_stage" not in summary  # no PDM scores: no two-stage EPDMS

@@ -36,6 +36,8 @@ def eval_command(
                                       "repeatable: evaluate clean and under each corruption of "
                                       "the planners' inputs (momworld.data.corruptions)"),
     corrupt_seed: int = typer.Option(0, "--corrupt-seed", help="seed of the corruptions"),
+    subsets: bool = typer.Option(False, "--subsets", help="also the turning, braking, "
+                                 "lane-change, yield and hard-split tables (two-stage EPDMS)"),
 ) -> None:
     """Evaluate MomWorld and the baselines (open loop, TPC, PDMS / EPDMS) on one split.
 
@@ -74,7 +76,8 @@ def eval_command(
 
             with StageProgress(console).stage("evaluation", "") as update:
                 md = evaluate_checkpoint(data, checkpoint, base, out, split, batch_size, pdm,
-                                         console, lambda label, i, n: update(i, n, label))
+                                         console, lambda label, i, n: update(i, n, label),
+                                         subsets=subsets)
     except (ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from None
     console.print(md)

@@ -18,7 +18,7 @@ __all__ = ["evaluate_checkpoint", "load_weights"]
 
 def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Path,
                         split: str = "val", batch_size: int = 16, pdm: bool = True,
-                        console=None, progress=None) -> str:
+                        console=None, progress=None, subsets: bool = False) -> str:
     """Evaluate; writes OUT/results.json and OUT/results.md; returns the Markdown.
     `progress(label, done, total)` as in `evaluate_planners`."""
     read_manifest(data)  # a bad data folder is named before any checkpoint is read
@@ -39,8 +39,13 @@ def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Pa
     result = evaluate_planners(planners, dataset, batch_size=batch_size, pdm=pdm,
                                progress=progress)
     md = eval_markdown(result, f"Evaluation of {checkpoint}")
+    summary = eval_summary(result)
+    if subsets:  # turning, braking, lane-change, yield and hard-split tables (`hard_split`)
+        from momworld.training.hard_split import subsets_report
+
+        sub_md, summary["subsets"] = subsets_report(planners, dataset, result)
+        md += "\n" + sub_md
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "results.md", md.encode())
-    atomic_write_bytes(out / "results.json",
-                       (json.dumps(eval_summary(result), indent=1) + "\n").encode())
+    atomic_write_bytes(out / "results.json", (json.dumps(summary, indent=1) + "\n").encode())
     return md

@@ -27,7 +27,7 @@ from momworld.metrics.pdm import build_pdm_scene, pdm_closed_plan, score_each, t
 from momworld.metrics.pdm.scene import SIM_DT
 from momworld.training.evaluate import PDM_HORIZON, EvalResult
 
-__all__ = ["STAGE2_OFFSETS", "hard_split_scores", "moved_scene"]
+__all__ = ["STAGE2_OFFSETS", "hard_split_scores", "moved_scene", "subsets_report"]
 
 STAGE2_OFFSETS = np.array([[0.0, 0.0], [2.0, 0.0], [-2.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
 
@@ -99,3 +99,28 @@ def hard_split_scores(planners: Sequence, dataset, result: EvalResult, hard: np.
                                             stage2[p.name], starts) if starts else float("nan"))
            for p in planners}
     return {"samples": len(starts), "starts_per_sample": len(offsets), "scores": out}
+
+
+def subsets_report(planners: Sequence, dataset, result: EvalResult, seed: int = 0
+                   ) -> tuple[str, dict]:
+    """`momworld eval --subsets`: the turning, braking, junction-turn, lane-change, yield and
+    hard tables side by side, and the two-stage EPDMS of the hard split when PDM was scored.
+    Returns (Markdown, JSON-ready dict)."""
+    from momworld.metrics.subsets import sample_subsets
+    from momworld.training.robustness import subset_metrics, subsets_markdown
+
+    masks = sample_subsets(dataset)
+    md = "### Hard scenes\n\n" + subsets_markdown(result, masks, seed)
+    summary = {"samples": {k: int(v.sum()) for k, v in masks.items()},
+               "metrics": {s: {p: {k: e.to_dict() for k, e in per.items()}
+                               for p, per in rows.items()}
+                           for s, rows in subset_metrics(result, masks, seed).items()}}
+    if result.methods and result.methods[0].pdm_v2 is not None and masks["hard"].any():
+        two = hard_split_scores(planners, dataset, result, masks["hard"])
+        summary["two_stage"] = two
+        rows = "\n".join(f"| {name} | {score:.1f} |" for name, score in two["scores"].items())
+        md += (f"\nTwo-stage EPDMS of the hard split (x 100; {two['samples']} stage-one samples,"
+               f" {two['starts_per_sample']} stage-two starts each: the ego 4 s on moved by "
+               "0 / +-2 m along and +-1 m across its heading; navhard weighting, sigma^2 = "
+               "0.1 m^2):\n\n| Method | two-stage EPDMS |\n|---|---|\n" + rows + "\n")
+    return md, summary
