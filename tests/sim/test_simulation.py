@@ -92,6 +92,9 @@ def test_replay_traffic_plays_the_expert_log(world):
                                atol=1e-6)
     n = replayed.scene.num_steps
     np.testing.assert_array_equal(replayed.scene.agents.valid, log.scene.agents.valid[:n])
+    # the same clock: the signals are in the phase the logged agents saw
+    assert replayed.extra["sumo_time0"] == log.extra["sumo_time0"]
+    np.testing.assert_array_equal(replayed.scene.light_states, log.scene.light_states[:n])
     assert score_drive(replayed, routes[0].tags).infractions == {}
     planner = drive_route(routes[0], sim, ConstantVelocityDrivePlanner(), "replay", 0, log,
                           config=LOOP)

@@ -132,8 +132,9 @@ def drive_route(route, sim: Simulation, planner: DrivePlanner, traffic: str = "r
         raise ValueError("replay traffic needs the expert's log of the route (expert_log)")
     own_log = replay if (traffic == "replay" and planner.sumo_drives) else None
     driven_by_sumo = planner.sumo_drives and own_log is None
+    start = None if replay is None else replay.extra.get("sumo_time0")
     frame = sim.reset(route, traffic, seed, replay_agents, planner_driven=not driven_by_sumo,
-                      agent_radius=agent_radius)
+                      agent_radius=agent_radius, start_time=start)
     try:
         return _loop(route, sim, planner, traffic, seed, elements, replay_agents, own_log,
                      frame, config, wall)
@@ -190,6 +191,7 @@ def _loop(route, sim, planner, traffic, seed, elements, replay_agents, own_log, 
         termination=ending[0], reason=ending[1], wall_seconds=time.perf_counter() - wall,
         extra={"seed": int(seed), "sumo_seed": sumo_seed(route.traffic_seed, seed),
                "network": sim.sumo_map.map.name, "planning_interval": planner.interval,
+               "sumo_time0": sim.start_time,
                "sumo_collisions": int(sim.recorder.collisions),
                **({"plans_xy": _stack_plans(loop.plans)} if loop.plans else {})})
 

@@ -202,11 +202,13 @@ class Simulation:
 
     def reset(self, route, traffic: str = "reactive", seed: int = 0,
               replay_agents: AgentTracks | None = None, planner_driven: bool = True,
-              agent_radius: float | None = None) -> Frame:
+              agent_radius: float | None = None, start_time: float | None = None) -> Frame:
         """Start a drive of `route`. traffic: reactive or replay (replay needs
         `replay_agents`, the agents of the expert's log of this route with the same seed).
         planner_driven: False lets SUMO drive the ego (the expert). agent_radius: log agents
-        within this distance (default the config's). Returns frame 0."""
+        within this distance (default the config's). start_time: SUMO's clock at frame 0 of
+        the replayed log: the drive starts at the same clock, so the signals are in the phase
+        the logged agents saw. Returns frame 0."""
         import libsumo
 
         if traffic not in TRAFFIC_MODES:
@@ -221,6 +223,10 @@ class Simulation:
             if planner_driven:
                 libsumo.vehicle.setSpeedMode(EGO_ID, 0)
                 libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)
+            if start_time is not None:  # hold the ego until the clock of the replayed log
+                libsumo.vehicle.setSpeed(EGO_ID, 0.0)
+                while libsumo.simulation.getTime() < start_time - 1e-6:
+                    libsumo.simulationStep()
             radius = self.config.agent_radius if agent_radius is None else agent_radius
             recorder = Recorder(self.sumo_map, radius, EGO_ID)
             recorder.subscribe()
@@ -304,6 +310,11 @@ class Simulation:
         return self._record(ego)
 
     # ---------------------------------------------------------------- what was logged
+    @property
+    def start_time(self) -> float:
+        """SUMO's clock at frame 0 of the current drive."""
+        return float(self._state.recorder.step_times[0])
+
     @property
     def recorder(self) -> Recorder:
         return self._state.recorder
