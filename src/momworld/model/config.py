@@ -181,10 +181,15 @@ class FlowConfig:
     euler_steps: int = 4  # J
     layers: int = 2
     pos_scale: float = 50.0  # s_pos of Eq. trajectory_state
+    # training recipe, not the method: the vector field's learning rate is train.lr x lr_scale
+    # (1 in the paper presets; short CPU runs may raise it so that v_theta learns in time)
+    lr_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.euler_steps < 1 or self.layers < 1:
             raise ValueError("model.flow.euler_steps and model.flow.layers must be >= 1")
+        if self.lr_scale <= 0:
+            raise ValueError(f"model.flow.lr_scale must be > 0, got {self.lr_scale}")
         if self.pos_scale <= 0:
             raise ValueError(f"model.flow.pos_scale must be > 0, got {self.pos_scale}")
 
@@ -200,6 +205,10 @@ class RefineConfig:
     no gate, no clip, no horizon factor.
     learned_gate=False: sigma(b) replaced by 1.
     gate_init: b at initialisation (the paper's -4: sigma(b) = 0.018, conservative corrections).
+    gate_lr_scale: the learning rate of b is train.lr x gate_lr_scale (a training recipe field,
+    1 in the paper presets). Adam moves a scalar by about its learning rate per step whatever
+    its gradient, so b travels at most ~steps x lr: 0.1 in 500 steps at 2e-4, which leaves
+    sigma(b) at its initial value in a short run.
     """
 
     enabled: bool = True
@@ -209,10 +218,13 @@ class RefineConfig:
     horizon_factor: bool = True
     learned_gate: bool = True
     gate_init: float = -4.0
+    gate_lr_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.clip_delta <= 0:
             raise ValueError(f"model.refine.clip_delta must be > 0, got {self.clip_delta}")
+        if self.gate_lr_scale <= 0:
+            raise ValueError(f"model.refine.gate_lr_scale must be > 0, got {self.gate_lr_scale}")
 
 
 @dataclass(frozen=True)

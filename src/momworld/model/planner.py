@@ -212,6 +212,20 @@ class MomWorld(nn.Module):
         traj = diff.abs().sum(-1).mean()  # Eq. app_trajectory_loss
         return {"fm": fm, "traj": traj, "moflow": fm + traj}
 
+    # --- optimisation -----------------------------------------------------------------------
+
+    def optimizer_groups(self, lr: float) -> list[dict]:
+        """Parameter groups for the optimiser: the vector field at lr x model.flow.lr_scale,
+        the HARF gate b at lr x model.refine.gate_lr_scale, everything else at lr."""
+        m = self.config.model
+        field = list(self.vector_field.parameters())
+        gate = [self.fusion.gate_logit]
+        special = {id(p) for p in field + gate}
+        rest = [p for p in self.parameters() if id(p) not in special]
+        return [{"params": rest, "lr": lr, "name": "model"},
+                {"params": field, "lr": lr * m.flow.lr_scale, "name": "vector_field"},
+                {"params": gate, "lr": lr * m.refine.gate_lr_scale, "name": "harf_gate"}]
+
     # --- checkpoints ------------------------------------------------------------------------
 
     def save(self, path) -> None:

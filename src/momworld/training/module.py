@@ -51,4 +51,6 @@ class MomWorldModule(L.LightningModule):
     def configure_optimizers(self) -> torch.optim.Optimizer:
         cfg = self.train_config
         optim = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
-        return optim(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        groups = getattr(self.model, "optimizer_groups", None)  # per-part learning rates
+        params = groups(cfg.lr) if groups is not None else self.model.parameters()
+        return optim(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
