@@ -32,6 +32,7 @@ from momworld.data.target_cache import (
     SAMPLE_FIELDS,
     SCORE_SCALE,
     SPEC_NAME,
+    TARGET_CONVENTION,
     CacheSpec,
     TargetCacheError,
     cache_folder,
@@ -55,7 +56,8 @@ def pdm_subscores(scene: Scene, t: int, vocab: np.ndarray, interval: float) -> n
     from momworld.metrics.pdm.scene import build_pdm_scene
     from momworld.metrics.pdm.scorer import score_plans
 
-    return np.asarray(score_plans(build_pdm_scene(scene, t), vocab, interval).subscores())
+    result = score_plans(build_pdm_scene(scene, t), vocab, interval, convention=TARGET_CONVENTION)
+    return np.asarray(result.subscores())
 
 
 def imitation_distance(vocab: np.ndarray, gt: np.ndarray, interval: float) -> np.ndarray:
