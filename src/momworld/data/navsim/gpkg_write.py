@@ -54,7 +54,19 @@ def _polygon(left: np.ndarray, right: np.ndarray):
 
 
 def write_nuplan_map(map_data: MapData, path: Path) -> MapIds:
-    """Write every layer of `gpkg_read` to `path` (a new file)."""
+    """Write every layer of `gpkg_read` to `path` (a new file). SQLite's per-layer fsync is
+    turned off while writing (16x faster; `export` writes into a staging folder it renames)."""
+    import pyogrio
+
+    saved = pyogrio.get_gdal_config_option("OGR_SQLITE_SYNCHRONOUS")
+    pyogrio.set_gdal_config_options({"OGR_SQLITE_SYNCHRONOUS": "OFF"})
+    try:
+        return _write_layers(map_data, Path(path))
+    finally:
+        pyogrio.set_gdal_config_options({"OGR_SQLITE_SYNCHRONOUS": saved})
+
+
+def _write_layers(map_data: MapData, path: Path) -> MapIds:
     ids = MapIds(map_data)
     lanes, conns = map_data.lanes, map_data.connectors
     ways = lanes + conns

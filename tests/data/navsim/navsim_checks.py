@@ -1,0 +1,63 @@
+"""Helpers of the NAVSIM tests: the rigid move of a scene, the CLI runner, paths."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from momworld.cli.main import main
+from momworld.data.schema import AgentIndex, EgoIndex, Scene
+
+TURN, SHIFT = 0.7, np.array([664_000.0, 3_996_000.0])
+
+
+def _move(xy: np.ndarray) -> np.ndarray:
+    cos, sin = np.cos(TURN), np.sin(TURN)
+    return np.stack([cos * xy[..., 0] - sin * xy[..., 1],
+                     sin * xy[..., 0] + cos * xy[..., 1]], -1) + SHIFT
+
+
+def _turn(v: np.ndarray) -> np.ndarray:
+    cos, sin = np.cos(TURN), np.sin(TURN)
+    return np.stack([cos * v[..., 0] - sin * v[..., 1], sin * v[..., 0] + cos * v[..., 1]], -1)
+
+
+def moved(scene: Scene) -> Scene:
+    """The scene turned by TURN and shifted by SHIFT (a rigid motion of the whole world)."""
+    ego = scene.ego.states.copy()
+    ego[:, :2] = _move(ego[:, :2])
+    ego[:, EgoIndex.HEADING] = np.angle(np.exp(1j * (ego[:, EgoIndex.HEADING] + TURN)))
+    ego[:, 3:5], ego[:, 5:7] = _turn(ego[:, 3:5]), _turn(ego[:, 5:7])
+    scene.ego.states = ego
+    agents = scene.agents.states.copy()
+    valid = scene.agents.valid
+    agents[..., :2] = np.where(valid[..., None], _move(agents[..., :2]), 0.0)
+    agents[..., AgentIndex.HEADING] = np.where(
+        valid, np.angle(np.exp(1j * (agents[..., AgentIndex.HEADING] + TURN))), 0.0)
+    agents[..., 3:5] = np.where(valid[..., None], _turn(agents[..., 3:5]), 0.0)
+    scene.agents.states = agents
+    for way in scene.map.lanes + scene.map.connectors:
+        way.centerline, way.left_boundary, way.right_boundary = (
+            _move(way.centerline), _move(way.left_boundary), _move(way.right_boundary))
+    for junction in scene.map.junctions:
+        junction.polygon = _move(junction.polygon)
+    scene.validate()
+    return scene
+
+
+def run_cli(argv: list[str]) -> int:
+    saved = sys.argv
+    sys.argv = ["momworld", *map(str, argv)]
+    try:
+        main()
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    finally:
+        sys.argv = saved
+    return 0
+
+
+def logs_of(root: Path) -> Path:
+    return root / "navsim_logs" / "trainval"
