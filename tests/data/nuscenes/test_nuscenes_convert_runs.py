@@ -81,3 +81,15 @@ def test_dataset_uses_the_official_split(nusc_root, tmp_path):
     train = MomWorldDataset(out, config, split="train")
     assert {e.split for e in val.entries} == {"val"} and len(val.entries) == 1
     assert {e.split for e in train.entries} == {"train"} and len(train.entries) == 7
+
+
+def test_small_exports_hold_a_validation_scene(tmp_path):
+    from scene_factories import synthetic_scenes, write_data_folder
+
+    from momworld.data.nuscenes import export_nuscenes
+
+    source = write_data_folder(tmp_path / "src", synthetic_scenes(per_network=1)[:2])
+    export_nuscenes(source, tmp_path / "nuscenes")
+    out = tmp_path / "converted"
+    convert(ConvertConfig(tmp_path / "nuscenes", "v1.0-mini", out, workers=1))
+    assert sorted(e.split for e in read_manifest(out).scenes) == ["train", "val"]

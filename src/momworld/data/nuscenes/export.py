@@ -5,9 +5,9 @@ For tests and benchmarks of the converter without the real download. Each scene 
 `LIDAR_OFFSET` behind the momworld ego point, so that converting back gives that point) and one
 sample_annotation per agent present. Networks become the nuScenes locations in order (the
 devkit knows only those four names) with a map-expansion JSON each and a 1 x 1 raster; scene
-names are official split names (every fifth scene a validation one), so the official splits
-apply. Tables tokens are hashes of what they name (deterministic); map tokens are momworld ids.
-The folder is written beside OUT and renamed into place: never half-written.
+names are official split names (every fifth scene a validation one, and one of any two or
+more), so the official splits apply. Table tokens are hashes of what they name
+(deterministic); map tokens are momworld ids. The folder is written beside OUT and renamed into place: never half-written.
 """
 
 from __future__ import annotations
@@ -152,8 +152,9 @@ def _scene_names(version: str, count: int) -> list[tuple[str, str]]:
     lists = create_splits_scenes()
     train, val = (list(lists[k]) for k in _SPLIT_KEYS[version])
     names = []
+    held = {k for k in range(count) if k % 5 == 4} or ({count - 1} if count > 1 else set())
     for k in range(count):
-        pool, split = (val, "val") if (k % 5 == 4 and val) or not train else (train, "train")
+        pool, split = (val, "val") if (k in held and val) or not train else (train, "train")
         if not pool:
             raise ExportError(f"{count} scenes do not fit the {len(lists[_SPLIT_KEYS[version][0]])}"
                               f" + {len(lists[_SPLIT_KEYS[version][1]])} scene names of "
