@@ -7,7 +7,8 @@ sample_annotation per agent present. Networks become the nuScenes locations in o
 devkit knows only those four names) with a map-expansion JSON each and a 1 x 1 raster; scene
 names are official split names (every fifth scene a validation one, and one of any two or
 more), so the official splits apply. Table tokens are hashes of what they name
-(deterministic); map tokens are momworld ids. The folder is written beside OUT and renamed into place: never half-written.
+(deterministic); map tokens are momworld ids. The folder is written beside OUT and renamed
+into place: never half-written.
 """
 
 from __future__ import annotations
