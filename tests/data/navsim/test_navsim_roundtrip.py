@@ -45,7 +45,7 @@ def test_every_window_converted(converted):
     manifest = read_manifest(out)
     # 8 logs of 24 frames, windows of 4 + 10 frames every frame: 11 a log
     assert summary.scenes == len(manifest.scenes) == 8 * 11
-    assert {e.split for e in manifest.scenes} == {"all"}
+    assert {e.split for e in manifest.scenes} == {""}  # `all`: split by map location
     assert all(e.frames == 14 for e in manifest.scenes)
 
 
@@ -128,3 +128,22 @@ def test_token_filter_and_interval(navsim_root, tmp_path):
     convert(ConvertConfig(logs_of(navsim_root), navsim_root / "maps", out, sparse, workers=1))
     # windows of 12 frames starting at 0, 4, 8, 12 in 24 frames: 0, 4, 8, 12 fit
     assert len(read_manifest(out).scenes) == 8 * 4
+
+
+def test_splits_follow_navsim_filters(navsim_root, tmp_path):
+    """navtrain's scenes are the training split, navtest's the validation split, and both make
+    samples through the ordinary dataset (8 waypoints at 0.5 s: NAVSIM's 4 s plan)."""
+    from momworld.data.dataset import MomWorldDataset
+    from momworld.data.presets import data_config
+
+    config = data_config("3s-2hz", num_waypoints=8, rollout_steps=8)
+    for name, split in (("navtrain", "train"), ("navtest", "val")):
+        out = tmp_path / name
+        scene_filter = SceneFilter(name=name, log_names=("net-a-000",))
+        convert(ConvertConfig(logs_of(navsim_root), navsim_root / "maps", out, scene_filter,
+                              workers=1))
+        assert {e.split for e in read_manifest(out).scenes} == {split}
+        dataset = MomWorldDataset(out, config, split=split)
+        # 11 scenes of 14 frames; planning times 0..5 have a 4 s future
+        assert len(dataset) == 11 * 6
+        assert dataset[3].targets.trajectory.shape == (8, 3)

@@ -147,7 +147,7 @@ def convert_log(path: Path, maps: Path, out: Path, scene_filter: SceneFilter,
                                   sha256=hashlib.sha256(data).hexdigest(),
                                   agents_per_frame=float(scene.agents.valid.sum()
                                                          / max(scene.num_steps, 1)),
-                                  split=scene_filter.name))
+                                  split=scene_filter.dataset_split))
     return entries
 
 

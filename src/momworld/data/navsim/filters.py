@@ -40,6 +40,15 @@ class SceneFilter:
     source: str = ""
 
     @property
+    def dataset_split(self) -> str:
+        """The manifest's split of these scenes: "train" for navsim's training filters
+        (navtrain, ...), "val" for the evaluation ones (navtest, navhard, ...), "" for `all`
+        (momworld then splits by map location)."""
+        if self.name == "all":
+            return ""
+        return "train" if "train" in self.name else "val"
+
+    @property
     def num_frames(self) -> int:
         return self.num_history_frames + self.num_future_frames
 
