@@ -103,6 +103,8 @@ def convert_navsim_command(
     out: Path = typer.Option(..., "--out", help="Data folder to create or resume."),
     workers: int = typer.Option(2, "--workers", help="Parallel worker processes."),
     shard: str = typer.Option("0/1", "--shard", help="Convert only logs with index mod n == i."),
+    hz: int = typer.Option(2, "--hz", help="2: the logged frames (0.5 s presets); 10: "
+                                           "interpolated for the navsim preset (0.1 s)."),
 ) -> None:
     """navsim scenes (OpenScene logs at 2 Hz, nuPlan maps) into scenes, one per token."""
     from momworld.data.navsim.convert import ConvertConfig, NavsimError, convert
@@ -110,7 +112,7 @@ def convert_navsim_command(
 
     check_output_dir(out)
     try:
-        config = ConvertConfig(logs=logs, maps=maps, out=out, workers=workers,
+        config = ConvertConfig(logs=logs, maps=maps, out=out, workers=workers, hz=hz,
                                scene_filter=load_filter(split, filters), shard=parse_shard(shard))
         config.check()
     except NavsimError as exc:

@@ -41,9 +41,12 @@ class ConvertConfig:
     out: Path
     scene_filter: SceneFilter = field(default_factory=SceneFilter)
     workers: int = 2
+    hz: int = 2  # 2: the logged frames; 10: resampled for the 0.1 s presets
     shard: tuple[int, int] = (0, 1)
 
     def check(self) -> None:
+        if self.hz not in (2, 10):
+            raise NavsimError(f"--hz {self.hz}: expected 2 (the logs) or 10 (resampled)")
         if self.workers < 1:
             raise NavsimError(f"--workers must be at least 1, got {self.workers}")
         for option, folder in (("--logs", self.logs), ("--maps", self.maps)):
@@ -51,7 +54,7 @@ class ConvertConfig:
                 raise NavsimError(f"{option} {folder}: no such folder")
 
     def arguments(self) -> dict:
-        return {"source": "navsim", **self.scene_filter.arguments()}
+        return {"source": "navsim", "hz": self.hz, **self.scene_filter.arguments()}
 
     @property
     def own_folder(self) -> Path:
@@ -123,8 +126,9 @@ def _map_index(maps: Path, location: str):
 
 
 def convert_log(path: Path, maps: Path, out: Path, scene_filter: SceneFilter,
-                done: frozenset[str]) -> list[SceneEntry]:
+                done: frozenset[str], hz: int = 2) -> list[SceneEntry]:
     """Every selected scene of one log not in `done`: built, checked, then written."""
+    from momworld.data.navsim.resample import resample_scene
     from momworld.data.navsim.scene import build_scene
 
     log = read_log(path)
@@ -137,7 +141,8 @@ def convert_log(path: Path, maps: Path, out: Path, scene_filter: SceneFilter,
             index = _map_index(maps, str(frames[0]["map_location"]))
         except NavsimError as exc:
             raise NavsimError(f"{path}: {exc}") from None
-        scenes.append(build_scene(frames, index, scene_filter.num_history_frames, str(path)))
+        scene = build_scene(frames, index, scene_filter.num_history_frames, str(path))
+        scenes.append(resample_scene(scene, hz // 2))
     entries = []
     for scene in scenes:  # all of the log's scenes are valid before the first file is written
         file = f"scenes/{scene.metadata.scene_id}.npz"
@@ -153,7 +158,7 @@ def convert_log(path: Path, maps: Path, out: Path, scene_filter: SceneFilter,
 
 def _run(logs: list[Path], config: ConvertConfig, done: frozenset[str],
          on_entries: Callable[[list[SceneEntry]], None]) -> None:
-    args = (Path(config.maps), Path(config.out), config.scene_filter, done)
+    args = (Path(config.maps), Path(config.out), config.scene_filter, done, config.hz)
     if config.workers == 1 or len(logs) <= 1:
         for path in logs:
             on_entries(convert_log(path, *args))
