@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -215,3 +216,50 @@ def test_an_internal_error_is_not_masked(monkeypatch):
     monkeypatch.setattr(viz, "check_finite", broken)
     with pytest.raises(RuntimeError, match="internal failure"):
         _run(["viz", "scene", "anywhere"])
+
+
+def _can_mount_read_only(tmp: Path) -> bool:
+    """Whether this machine lets us bind a folder read-only in a private mount namespace."""
+    if shutil.which("unshare") is None:
+        return False
+    (tmp / "probe-src").mkdir()
+    (tmp / "probe-mnt").mkdir()
+    script = (f"mount --bind {tmp}/probe-src {tmp}/probe-mnt && "
+              f"mount -o remount,bind,ro {tmp}/probe-mnt")
+    return subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True,
+                          timeout=30).returncode == 0
+
+
+def test_read_only_filesystem(tmp_path, data_dir, models):
+    """A real read-only filesystem (a read-only bind mount, which stops root too): targets
+    cannot write its cache in DATA, vocab / train cannot write their outputs; each says so
+    in one line before any work, and nothing appears there."""
+    if not _can_mount_read_only(tmp_path):
+        pytest.skip("no read-only bind mounts here (needs unshare and mount)")
+    ro, src = tmp_path / "ro", tmp_path / "src"
+    shutil.copytree(data_dir, src / "data")
+    ro.mkdir()
+    commands = [
+        ["targets", f"{ro}/data", "--vocab", str(models["vocab"]), "--preset", "tiny"],
+        ["vocab", f"{ro}/data", "--size", "4", "--out", f"{ro}/v.npy"],
+        ["train", f"{ro}/data", "--preset", "tiny", "--vocab", str(models["vocab"]), "--out",
+         f"{ro}/run"],
+    ]
+    # one interpreter runs the three commands (each through the real entry point)
+    runner = ("import sys\nfrom momworld.cli.main import main\n"
+              f"for argv in {commands!r}:\n"
+              "    sys.argv = ['momworld', *argv]\n"
+              "    try:\n        main()\n    except SystemExit as exc:\n"
+              "        print('status', exc.code, file=sys.stderr, flush=True)\n")
+    (tmp_path / "runner.py").write_text(runner)
+    script = (f"mount --bind {src} {ro} && mount -o remount,bind,ro {ro} || exit 99\n"
+              f"{sys.executable} {tmp_path}/runner.py")
+    proc = subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True,
+                          text=True, timeout=300)
+    lines = proc.stderr.strip().splitlines()
+    assert "Traceback" not in proc.stderr and len(lines) == 2 * len(commands), proc.stderr
+    for k in range(len(commands)):
+        assert "cannot write in" in lines[2 * k] and "Read-only file system" in lines[2 * k]
+        assert lines[2 * k + 1] == "status 2"
+    assert sorted(p.name for p in src.iterdir()) == ["data"]
+    assert _tree(src / "data") == _tree(data_dir)
