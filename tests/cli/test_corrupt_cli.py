@@ -59,3 +59,31 @@ def test_eval_bad_corruption_is_one_line(data_dir, checkpoint, tmp_path, capsys)
     err = capsys.readouterr().err
     assert code == 2 and "unknown kind 'ghosts'" in err and "Traceback" not in err
     assert not out.exists()
+
+
+@pytest.mark.slow  # a whole evaluation with PDM scoring and the stage-two frames
+def test_eval_subsets_tables(tmp_path, checkpoint, capsys):
+    from scene_factories import synthetic_scenes, write_data_folder
+
+    import numpy as np
+
+    from momworld.data.schema import EgoTrack
+    from momworld.data.synthetic import ego_states_from_xy
+
+    scenes = synthetic_scenes()
+    t = np.arange(scenes[0].num_steps) * 0.1
+    speed = np.clip(10.0 - 6.0 * np.clip(t - 5.0, 0, None), 1.0, None)  # hard brake at 5 s
+    x = np.concatenate([[0.0], np.cumsum(speed[:-1] * 0.1)])
+    for scene in scenes:
+        scene.ego = EgoTrack(ego_states_from_xy(np.stack([x, 0 * x], -1), 0.1), 4.6, 1.9)
+    data = write_data_folder(tmp_path / "data", scenes)
+    out = tmp_path / "e"
+    code = _run(["eval", str(data), "--checkpoint", str(checkpoint), "--out", str(out),
+                 "--subsets"])
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((out / "results.json").read_text())["subsets"]
+    assert summary["samples"]["braking"] > 0
+    # the tiny preset plans 3 s, shorter than the 4 s PDM horizon: no two-stage score
+    assert "two_stage" not in summary
+    md = (out / "results.md").read_text()
+    assert "| Method | braking (" in md and "not scored (no PDM scores)" in md

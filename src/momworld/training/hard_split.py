@@ -115,7 +115,10 @@ def subsets_report(planners: Sequence, dataset, result: EvalResult, seed: int = 
                "metrics": {s: {p: {k: e.to_dict() for k, e in per.items()}
                                for p, per in rows.items()}
                            for s, rows in subset_metrics(result, masks, seed).items()}}
-    if result.methods and result.methods[0].pdm_v2 is not None and masks["hard"].any():
+    if not masks["hard"].any() or not result.methods or result.methods[0].pdm_v2 is None:
+        md += ("\nTwo-stage EPDMS of the hard split: not scored ("
+               + ("no hard sample" if not masks["hard"].any() else "no PDM scores") + ").\n")
+    else:
         two = hard_split_scores(planners, dataset, result, masks["hard"])
         summary["two_stage"] = two
         rows = "\n".join(f"| {name} | {score:.1f} |" for name, score in two["scores"].items())
