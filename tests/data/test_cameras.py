@@ -129,3 +129,24 @@ def test_far_ground_is_sky(rig):
     full = SurroundRenderer(rig).render(_scene_with_agent(None), 0)
     row = H // 2 + 20  # ground about 20 m ahead
     assert (views[0, row] != full[0, row]).any()
+
+
+def test_viz_scene_cameras_shows_six_views(tmp_path):
+    from typer.testing import CliRunner
+
+    from momworld.cli.main import app
+    from scene_factories import write_data_folder
+
+    write_data_folder(tmp_path / "d", [straight_road_scene(num_steps=30, seed=2)])
+    plain, wide = tmp_path / "bev.png", tmp_path / "cams.png"
+    runner = CliRunner()
+    for out, extra in ((plain, []), (wide, ["--cameras"])):
+        result = runner.invoke(app, ["viz", "scene", str(tmp_path / "d"), "--time", "1.0",
+                                     "--out", str(out), *extra])
+        assert result.exit_code == 0, result.output
+    import matplotlib.image
+
+    bev, cams = matplotlib.image.imread(plain), matplotlib.image.imread(wide)
+    assert cams.shape[1] > 2 * bev.shape[1]  # the views sit next to the bird's-eye view
+    sky = (cams[..., 2] > 0.7) & (cams[..., 0] < 0.6)  # rendered sky only in the camera views
+    assert sky[:, cams.shape[1] // 2:].sum() > 1000

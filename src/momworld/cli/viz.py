@@ -21,8 +21,11 @@ def scene_command(
     time: float = typer.Option(0.0, "--time", help="Seconds from the scene's start."),
     out: Path = typer.Option(Path("scene.png"), "--out", help="PNG to write."),
     radius: float = typer.Option(60.0, "--radius", help="Half width of the view in metres."),
+    cameras: bool = typer.Option(False, "--cameras",
+                                 help="Add the six rendered surround camera views."),
 ) -> None:
-    """Bird's-eye view of one scene at one time, in the ego frame."""
+    """Bird's-eye view of one scene at one time, in the ego frame (with --cameras: and the six
+    surround views next to it)."""
     from momworld.data.manifest import ManifestError, read_manifest
     from momworld.data.scene_io import SceneFileError, load_scene
     from momworld.viz.scene import render_scene
@@ -47,7 +50,7 @@ def scene_command(
                          "such as scene-000000 or a position)")
     try:
         loaded = load_scene(folder / entry.file)
-        path = render_scene(loaded, time, out, radius)
+        path = render_scene(loaded, time, out, radius, cameras)
     except (SceneFileError, ValueError) as exc:
         raise UsageError(f"--time/--scene: {exc}" if not isinstance(exc, SceneFileError)
                          else str(exc)) from None

@@ -115,8 +115,26 @@ def draw_scene(ax, scene: Scene, step: int, radius: float = 60.0,
     ax.legend(loc="upper right", fontsize=7)
 
 
-def render_scene(scene: Scene, time: float, out: str | Path, radius: float = 60.0) -> Path:
-    """Draw the scene at `time` seconds from its start into a PNG at `out`; returns the path."""
+def _draw_cameras(fig, scene: Scene, step: int) -> None:
+    """The six surround views (nuScenes-like rig) in a 2 x 3 grid right of the BEV axis."""
+    from momworld.data.cameras import SurroundRenderer, nuscenes_like_rig
+
+    rig = nuscenes_like_rig()
+    views = SurroundRenderer(rig).render(scene, step)  # (6, h, w, 3)
+    grid = fig.add_gridspec(2, 3, left=0.42, right=0.99, bottom=0.3, top=0.7, wspace=0.03)
+    order = ["CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK",
+             "CAM_BACK_RIGHT"]
+    for slot, name in enumerate(order):
+        ax = fig.add_subplot(grid[slot // 3, slot % 3])
+        ax.imshow(views[rig.names.index(name)])
+        ax.set_title(name, fontsize=7)
+        ax.axis("off")
+
+
+def render_scene(scene: Scene, time: float, out: str | Path, radius: float = 60.0,
+                 cameras: bool = False) -> Path:
+    """Draw the scene at `time` seconds from its start into a PNG at `out`; returns the path.
+    cameras=True adds the six rendered surround views right of the bird's-eye view."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -126,7 +144,12 @@ def render_scene(scene: Scene, time: float, out: str | Path, radius: float = 60.
         raise ValueError(f"time {time} s is outside the scene (0 .. "
                          f"{(scene.num_steps - 1) * scene.dt:.1f} s)")
     step = int(round(time / scene.dt))
-    fig, ax = plt.subplots(figsize=(7, 7))
+    if cameras:
+        fig = plt.figure(figsize=(18, 7))
+        ax = fig.add_axes([0.03, 0.08, 0.36, 0.84])
+        _draw_cameras(fig, scene, step)
+    else:
+        fig, ax = plt.subplots(figsize=(7, 7))
     draw_scene(ax, scene, step, radius)
     ax.set_title(f"{scene.metadata.scene_id} ({scene.metadata.network}) t = {step * scene.dt:.1f} s",
                  fontsize=9)
