@@ -67,3 +67,21 @@ def test_filter_yaml(tmp_path):
         load_filter("navhard", tmp_path)
     with pytest.raises(NavsimError, match="--filters"):
         load_filter("navtest")
+
+
+def test_long_straight_lane_is_found_between_its_ends():
+    """A 400 m lane stored as 2 points: the ego at its middle, 200 m from both vertices, still
+    gets it in its map crop and on its route (the index holds points at most 2 m apart)."""
+    from pathlib import Path
+
+    from momworld.data.navsim.gpkg_read import NuplanMap, Way
+    from momworld.data.navsim.map_crop import MapIndex, crop_map
+    from momworld.data.navsim.scene import route_of
+
+    line = np.array([[0.0, 0.0], [400.0, 0.0]])
+    way = Way("lane-1", line, line + [0, 1.75], line - [0, 1.75], 3.5, 10.0, "roadblock-1")
+    index = MapIndex.build(NuplanMap("x", Path("map.gpkg"), [way], [], {}))
+    ego = np.array([[200.0, 0.5, 0.0], [205.0, 0.5, 0.0]])
+    map_data, _ = crop_map(index, ego[:, :2])
+    assert [lane.id for lane in map_data.lanes] == ["lane-1"]
+    assert route_of(map_data, ego) == ["lane-1"]

@@ -13,11 +13,22 @@ from momworld.data.schema import Junction, Lane, LaneConnector, MapData
 __all__ = ["MAP_MARGIN", "MapIndex", "crop_map"]
 
 MAP_MARGIN = 60.0  # metres around the ego path
+INDEX_SPACING = 2.0  # metres between the indexed points of a centreline
+
+
+def densified(line: np.ndarray, spacing: float = INDEX_SPACING) -> np.ndarray:
+    """(P', 2) the polyline with extra points so that none is more than `spacing` apart."""
+    seg = np.linalg.norm(np.diff(line, axis=0), axis=1)
+    dist = np.concatenate([[0.0], np.cumsum(seg)])
+    count = max(int(np.ceil(dist[-1] / spacing)) + 1, len(line))
+    s = np.union1d(dist, np.linspace(0.0, dist[-1], count))
+    return np.stack([np.interp(s, dist, line[:, 0]), np.interp(s, dist, line[:, 1])], 1)
 
 
 @dataclass
 class MapIndex:
-    """A city map with a KD-tree over every centreline point (built once per map)."""
+    """A city map with a KD-tree over its centrelines' points, at most 2 m apart (built once
+    per map)."""
 
     source: NuplanMap
     ways: list[Way]
@@ -28,8 +39,9 @@ class MapIndex:
     @classmethod
     def build(cls, source: NuplanMap) -> MapIndex:
         ways = source.lanes + source.connectors
-        points = np.concatenate([w.centerline for w in ways]) if ways else np.zeros((0, 2))
-        owner = np.concatenate([np.full(len(w.centerline), i) for i, w in enumerate(ways)]) \
+        lines = [densified(w.centerline) for w in ways]
+        points = np.concatenate(lines) if ways else np.zeros((0, 2))
+        owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(lines)]) \
             if ways else np.zeros(0, np.int64)
         bounds = {name: np.array([[*p.min(0), *p.max(0)] for _, p in items]).reshape(-1, 4)
                   for name, items in source.polygons.items()}

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from momworld.data.navsim.logs import LOG_DT, NavsimError, frame_poses
-from momworld.data.navsim.map_crop import MapIndex, crop_map
+from momworld.data.navsim.map_crop import MapIndex, crop_map, densified
 from momworld.data.sampling import STEP_TIMES_KEY
 from momworld.data.schema import (AgentTracks, AgentType, Command, EgoTrack, LightState,
                                   MapData, Scene, SceneMetadata)
@@ -85,13 +85,14 @@ def agent_tracks(frames: list[dict], rear: np.ndarray) -> AgentTracks:
 def route_of(map_data: MapData, ego: np.ndarray, max_heading: float = np.radians(60)
              ) -> list[str]:
     """Lanes and connectors under the ego in driving order: per frame the nearest centreline
-    point (within 5 m) whose direction is within `max_heading` of the ego heading."""
+    point (centrelines at 1 m spacing, within 5 m) whose direction is within `max_heading` of the ego heading."""
     ways = map_data.lanes + map_data.connectors
     if not ways:
         return []
-    points = np.concatenate([w.centerline for w in ways])  # (N, 2)
-    owner = np.concatenate([np.full(len(w.centerline), i) for i, w in enumerate(ways)])
-    direction = np.concatenate([np.gradient(w.centerline, axis=0) for w in ways])  # (N, 2)
+    lines = [densified(w.centerline, 1.0) for w in ways]
+    points = np.concatenate(lines)  # (N, 2)
+    owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(lines)])
+    direction = np.concatenate([np.gradient(p, axis=0) for p in lines])  # (N, 2)
     heading = np.arctan2(direction[:, 1], direction[:, 0])
     dist = np.linalg.norm(ego[:, None, :2] - points[None], axis=-1)  # (F, N)
     dist[np.abs(_wrap(heading[None] - ego[:, None, 2])) > max_heading] = np.inf
