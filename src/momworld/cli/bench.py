@@ -35,6 +35,8 @@ def planner(
     repeats: int = typer.Option(5, min=1, help="timed repetitions (median reported)"),
     threads: int = typer.Option(0, help="torch CPU threads (0: torch default)"),
     device: str = typer.Option("cpu", help="cpu or cuda"),
+    precision: str = typer.Option("", help="decoder precision fp32, bf16 or fp16 (default: "
+                                  "the preset's model.scorer.precision)"),
     set_: list[str] = typer.Option([], "--set", help="dotted config override, repeatable"),
 ) -> None:
     """Per-component planner latency (encoder, MoLWM, scoring, MoFlow) on random inputs."""
@@ -48,10 +50,16 @@ def planner(
         torch.set_num_threads(threads)
     _check_device(device)
     overrides = list(set_) + ([f"model.scorer.num_candidates={candidates}"] if candidates else [])
+    overrides += [f"model.scorer.precision={precision}"] if precision else []
     try:
         cfg = preset_config(preset, overrides)
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
+    from momworld.model.precision import precision_supported
+
+    unsupported = precision_supported(cfg.model.scorer.precision, device)
+    if unsupported:
+        raise UsageError(f"--precision {cfg.model.scorer.precision.value}: {unsupported}")
     if batch_size < 1:
         raise UsageError("--batch-size must be >= 1")
     n, d = cfg.model.scorer.num_candidates, cfg.data
@@ -65,6 +73,7 @@ def planner(
                        "scoring": round(t.scoring_ms, 2), "moflow": round(t.moflow_ms, 2)},
         "total_ms_per_scene": round(t.total_ms / batch_size, 2),
         "moflow_share": round(t.moflow_ms / t.total_ms, 4),
+        "precision": cfg.model.scorer.precision.value,
         "device": torch.cuda.get_device_name(0) if device.startswith("cuda") else "cpu",
         "threads": torch.get_num_threads(),
     }))

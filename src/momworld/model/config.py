@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 __all__ = [
+    "BackboneKind",
+    "CameraConfig",
     "CandidateInteraction",
     "EncoderConfig",
     "EncoderKind",
@@ -28,9 +30,42 @@ __all__ = [
 
 
 class EncoderKind(str, Enum):
-    """Scene encoder. Only the vector encoder exists today; a camera encoder plugs in later."""
+    """Scene encoder. VECTOR: ground-truth agents, map polylines and ego status. CAMERA:
+    surround images through an image backbone, lifted to the scene queries (`CameraConfig`)."""
 
     VECTOR = "vector"
+    CAMERA = "camera"
+
+
+class BackboneKind(str, Enum):
+    """Image backbone of the camera encoder (ResNet family, torchvision parameter names)."""
+
+    RESNET18 = "resnet18"
+    RESNET34 = "resnet34"
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The camera encoder (`model.encoder.kind=camera`).
+
+    backbone, width: ResNet depth and first-stage channels (64 = the ImageNet networks, whose
+    weights `weights` may name: a local state-dict file, loaded at build time; "" = random).
+    ray_depths: metres along each feature pixel's camera ray where the 3D positional encoding
+    samples points (PETR-style). lifting_layers: query decoder layers over the image tokens.
+    """
+
+    backbone: BackboneKind = BackboneKind.RESNET34
+    width: int = 64
+    weights: str = ""
+    ray_depths: tuple[float, ...] = (2.0, 5.0, 10.0, 20.0, 40.0)
+    lifting_layers: int = 2
+
+    def __post_init__(self) -> None:
+        if self.width < 8 or self.lifting_layers < 1 or not self.ray_depths:
+            raise ValueError("model.encoder.camera.width must be >= 8, lifting_layers >= 1 and "
+                             "ray_depths non-empty")
+        if min(self.ray_depths) <= 0:
+            raise ValueError("model.encoder.camera.ray_depths must be > 0")
 
 
 class QueryLoss(str, Enum):
@@ -79,6 +114,7 @@ class EncoderConfig:
     kind: EncoderKind = EncoderKind.VECTOR
     num_queries: int = 16  # Q learnable scene queries
     layers: int = 2  # token transformer layers
+    camera: CameraConfig = field(default_factory=CameraConfig)  # used where kind=camera
 
     def __post_init__(self) -> None:
         if self.num_queries < 1 or self.layers < 0:
@@ -150,7 +186,7 @@ class ScorerConfig:
     subscore_weights: tuple[float, ...] = (3.0, 3.0, 4.0, 2.0, 1.0, 2.0, 3.0)
     # inference only: the decoder's matrix-product precision, and candidates per chunk on CPU
     precision: Precision = Precision.FP32
-    inference_chunk: int = 1024  # a multiple of 256, >= 768
+    inference_chunk: int = 4096  # a multiple of 256, >= 768
 
     def __post_init__(self) -> None:
         if self.inference_chunk < 768 or self.inference_chunk % 256:

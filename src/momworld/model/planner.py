@@ -24,6 +24,7 @@ from momworld.model.memory import FutureWorldMemory
 from momworld.model.moflow import VectorField, euler_midpoint, flow_path, phi, phi_inverse
 from momworld.model.molwm import MoLWM, WorldRollout
 from momworld.model.scorer import CandidateScorer, ScoreOutput, plan_loss
+from momworld.model.target_encoding import encode_targets
 from momworld.model.validation import check_inputs, check_targets, check_vocabulary
 
 if TYPE_CHECKING:  # momworld.config imports this package
@@ -188,8 +189,8 @@ class MomWorld(nn.Module):
             return {"future": zero, "momentum": zero, "aux": zero, "world": zero}
         tg = batch.targets
         b, h = tg.future_ego.shape[:2]
-        with torch.no_grad():  # Eq. future_targets: Q*_{t+k} = sg(Encoder(O_{t+k}))
-            future_q = self.encode(tg.future_observations.flatten()).detach()
+        # Eq. future_targets: Q*_{t+k} = sg(Encoder(O_{t+k})), no graph, padding cut off
+        future_q = encode_targets(self.encoder, tg.future_observations.flatten())
         future_q = future_q.view(b, h, *future_q.shape[1:])  # (B, H, Q, D)
         t = self.world.loss(output.rollout, output.scene_queries, future_q, tg.future_ego,
                             tg.future_agents, tg.future_presence)

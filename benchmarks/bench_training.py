@@ -1,0 +1,110 @@
+"""Training-step throughput of MomWorld with ratios measured in the same run: today's step
+(future targets encoded in train mode under no_grad, every slot), the step with the cheaper
+target encoding (`momworld.model.target_encoding`), and that step under bf16 autocast (what
+`train.precision=bf16-mixed` runs on CPU). Steps of the variants are interleaved on the same
+batches; medians are reported, with the loss of each variant on the first batch. Times are the
+process's CPU time (on a shared machine wall time mostly measures the other processes). One
+JSON line.
+
+    python benchmarks/bench_training.py --data DATA --preset sumo-6s --threads 2 --steps 6
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from contextlib import nullcontext
+
+import torch
+
+from momworld.config import preset_config
+from momworld.model import planner as planner_module
+from momworld.model.example_inputs import arc_vocabulary, example_batch
+
+
+def _old_targets(encoder, obs, chunk=64):
+    """The target encoding before: one no_grad pass over all B*H observations, train mode."""
+    with torch.no_grad():
+        return encoder(obs).detach()
+
+
+def _batches(args, cfg, count):
+    if not args.data:
+        return [example_batch(cfg.data, cfg.train.batch_size, seed=i) for i in range(count)]
+    from torch.utils.data import DataLoader
+
+    from momworld.data.collate import collate
+    from momworld.data.dataset import MomWorldDataset
+
+    dataset = MomWorldDataset(args.data, cfg.data, "train")
+    loader = DataLoader(dataset, batch_size=cfg.train.batch_size, shuffle=True, collate_fn=collate,
+                        generator=torch.Generator().manual_seed(0))
+    out = []
+    for batch in loader:
+        batch.targets.candidate_scores = None  # the vocabulary here is not the cache's
+        out.append(batch)
+        if len(out) == count:
+            break
+    return out
+
+
+def _step(model, optim, batch, encode, autocast):
+    planner_module.encode_targets = encode
+    ctx = torch.autocast("cpu", dtype=torch.bfloat16) if autocast else nullcontext()
+    start = time.process_time()
+    with ctx:
+        out = model(batch)
+        total, _ = model.loss(batch, out)
+    optim.zero_grad(set_to_none=True)
+    total.backward()
+    optim.step()
+    return (time.process_time() - start) * 1e3, float(total.detach())
+
+
+def main() -> None:
+    from momworld.model.planner import MomWorld
+    from momworld.model.target_encoding import encode_targets
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default="")
+    parser.add_argument("--preset", default="sumo-6s")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=6)
+    parser.add_argument("--batch-size", type=int, default=16)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    cfg = preset_config(args.preset, [f"train.batch_size={args.batch_size}"])
+    n, d = cfg.model.scorer.num_candidates, cfg.data
+    batches = _batches(args, cfg, args.steps)
+    variants = {"today_fp32": (_old_targets, False), "targets_fp32": (encode_targets, False),
+                "targets_bf16_mixed": (encode_targets, True)}
+    models = {}
+    for name in variants:  # same initial weights for every variant
+        torch.manual_seed(0)
+        model = MomWorld(cfg, arc_vocabulary(n, d.num_waypoints, d.waypoint_interval)).train()
+        models[name] = (model, torch.optim.Adam(model.parameters(), lr=cfg.train.lr))
+    times = {k: [] for k in variants}
+    first_loss = {}
+    for i, batch in enumerate(batches):
+        for name, (encode, autocast) in variants.items():
+            torch.manual_seed(100 + i)  # the same vocabulary dropout and flow noise
+            ms, loss = _step(*models[name], batch, encode, autocast)
+            times[name].append(ms)
+            first_loss.setdefault(name, loss)
+    planner_module.encode_targets = encode_targets
+    med = {k: float(torch.tensor(v[1:] or v).median()) for k, v in times.items()}
+    b = batches[0].batch_size
+    print(json.dumps({
+        "preset": args.preset, "batch_size": b, "threads": torch.get_num_threads(),
+        "clock": "process CPU time",
+        "data": "world" if args.data else "random example batches",
+        "step_ms": {k: round(v, 1) for k, v in med.items()},
+        "samples_per_s": {k: round(b / v * 1e3, 2) for k, v in med.items()},
+        "speedup_vs_today": {k: round(med["today_fp32"] / v, 2) for k, v in med.items()},
+        "first_step_loss": {k: round(v, 5) for k, v in first_loss.items()},
+    }))
+
+
+if __name__ == "__main__":
+    main()
