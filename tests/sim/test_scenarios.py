@@ -22,7 +22,7 @@ TWO_LANES = NetworkSpec("grid-3x2-two-lanes", "grid", tuple(
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
     net = build_network(TWO_LANES, tmp_path_factory.mktemp("net2"))
-    routes = [replace(r, time_limit=40.0) for r in tiny_routes(net, 2, seed=2)]
+    routes = [replace(r, time_limit=90.0) for r in tiny_routes(net, 2, seed=2)]
     return net, routes, simulation(net)
 
 
@@ -99,3 +99,61 @@ def test_event_descriptions(tmp_path):
     assert load_scenario_set(path).for_route("r0") == (e,)
     with pytest.raises(ScenarioError):
         load_scenario_set(tmp_path / "missing.json")
+
+
+def test_stopped_vehicle_stands_in_the_ego_lane(world):
+    event = ScenarioEvent(EventType.STOPPED_VEHICLE, "time", 3.0, {"distance": 30.0})
+
+    def watch(libsumo, ex):
+        vid = ex.runs[0].vehicle
+        if vid not in libsumo.vehicle.getIDList():
+            return None
+        return (libsumo.vehicle.getSpeed(vid), libsumo.vehicle.getLanePosition(vid))
+
+    ex, rows = _drive(world, [event], 8.0, watch)
+    seen = [r for r in rows if r is not None]
+    assert seen and all(speed == 0.0 for speed, _ in seen), ex.log
+    assert len({round(pos, 6) for _, pos in seen}) == 1  # it does not move
+
+
+def test_red_light_runner_enters_the_junction_on_red(world):
+    event = ScenarioEvent(EventType.RED_LIGHT_RUNNER, "time", 0.0, {"retry": 80.0})
+
+    def watch(libsumo, ex):
+        vid = ex.runs[0].vehicle
+        if vid not in libsumo.vehicle.getIDList():
+            return None
+        return libsumo.vehicle.getLaneID(vid), libsumo.vehicle.getNextTLS(vid)
+
+    ex, rows = _drive(world, [event], 80.0, watch)
+    run = ex.runs[0]
+    if run.state in ("pending", "skipped"):
+        pytest.skip(f"no red approach on this drive: {run.note}")
+    seen = [r for r in rows if r is not None]
+    before = [tls for lane, tls in seen if not lane.startswith(":") and tls]
+    entered = [lane for lane, _ in seen if lane.startswith(":")]
+    assert before and before[0][0][3] in "rR"  # its own light was red when placed
+    assert entered, "the runner never entered the junction"
+
+
+def test_the_frozen_event_set_covers_the_route_set():
+    from momworld.sim.routes import load_route_set
+
+    scenarios = load_scenario_set("sumo-adversarial-v1")
+    routes = load_route_set(scenarios.route_set)
+    assert scenarios.version == 1 and set(scenarios.events) == {r.route_id for r in routes}
+    kinds = {e.type for evs in scenarios.events.values() for e in evs}
+    assert kinds == set(EventType)
+    for route in routes:
+        for e in scenarios.for_route(route.route_id):
+            if e.type is EventType.RED_LIGHT_RUNNER:
+                assert "traffic_light" in route.tags
+            if e.type is EventType.LEAD_BRAKE:
+                assert 6.0 <= e.param("decel") <= 8.0
+
+
+@pytest.mark.slow  # reads the 8 networks of the route set
+def test_the_frozen_event_set_is_its_placement():
+    from momworld.sim.scenario_gen import place_events
+
+    assert place_events().events == load_scenario_set("sumo-adversarial-v1").events

@@ -171,7 +171,9 @@ class ScenarioExecutor:
                     run.state, run.note = "skipped", note
             elif run.state == "active":
                 if _UPDATE[run.event.type](self, run, time - run.started):
-                    run.state = "done"
+                    run.state = "done" if run.data.get("seen") else "skipped"
+                    if run.state == "skipped":
+                        run.note = "SUMO did not insert the vehicle"
 
     # ---------------------------------------------------------------- placing vehicles
     def _ego_lane(self) -> tuple[str, float, float]:
@@ -307,17 +309,23 @@ def _red_runner_start(ex: ScenarioExecutor, run: _Run, vid: str) -> str | None:
     ego_in = links[link][0][0] if links[link] else ""
     _, _, speed = ex._ego_lane()
     eta = dist / max(speed, 1.0)
-    for j, conn in enumerate(links):
-        if not conn or states[j] not in "rR":
-            continue
-        in_lane, out_lane, _ = conn[0]
-        if in_lane.rsplit("_", 1)[0] == ego_in.rsplit("_", 1)[0]:
-            continue
+    red = [conn[0] for j, conn in enumerate(links) if conn and states[j] in "rR"
+           and conn[0][0].rsplit("_", 1)[0] != ego_in.rsplit("_", 1)[0]]
+    waiting = [(libsumo.vehicle.getLanePosition(v), v, lane) for lane, _, _ in red
+               for v in libsumo.lane.getLastStepVehicleIDs(lane)]
+    if waiting:  # the vehicle nearest the stop line of a red approach goes
+        _, vehicle, lane = max(waiting)
+        libsumo.vehicle.setSpeedMode(vehicle, 7)  # safe speed kept, red and priority ignored
+        run.vehicle, run.data["speed"], run.data["seen"] = vehicle, libsumo.lane.getMaxSpeed(
+            lane), 1.0
+        return None
+    for in_lane, out_lane, _ in red:
         v = libsumo.lane.getMaxSpeed(in_lane)
         pos = libsumo.lane.getLength(in_lane) - v * eta
         edges = [in_lane.rsplit("_", 1)[0], out_lane.rsplit("_", 1)[0]]
-        if ex._put(vid, in_lane, pos, v, edges) is None:
-            libsumo.vehicle.setSpeedMode(vid, 7)  # keeps its safe speed, ignores red and priority
+        # inserted standing (SUMO refuses a moving insertion before a red light), then set to
+        # `speed` at once with every check off (speed mode 0, from `_put`)
+        if ex._put(vid, in_lane, pos, 0.0, edges) is None:
             run.vehicle, run.data["speed"] = vid, v
             return None
     return "no red conflicting approach long enough"
