@@ -12,7 +12,8 @@ import numpy as np
 
 from momworld.viz.scene import draw_scene
 
-__all__ = ["plot_candidates", "plot_consecutive", "plot_gates", "plot_training_curves"]
+__all__ = ["LOSS_FAMILIES", "METHOD_COLOURS", "PLAN_COLOURS", "loss_series", "plot_candidates",
+           "plot_consecutive", "plot_gates", "plot_training_curves"]
 
 
 def _plt():
@@ -39,6 +40,13 @@ def _save(fig, out: str | Path) -> Path:
     return out
 
 
+# plan colours: none is a light-state colour (green, amber, red), the ego's orange, an agent's
+# box colour or the candidate heat (grey scale)
+PLAN_COLOURS = {"refined": "#00bcd4", "base": "#e7298a", "gt": "black"}
+METHOD_COLOURS = ["#00bcd4", "#e7298a", "#6a3d9a", "#8c564b"]
+CANDIDATE_CMAP = "Greys"
+
+
 def _trajectory(ax, traj: np.ndarray, colour: str, label: str, style: str = "-", lw=1.8, z=9):
     xy = np.concatenate([np.zeros((1, 2)), np.asarray(traj)[:, :2]])  # the current pose first
     ax.plot(xy[:, 0], xy[:, 1], style, color=colour, lw=lw, label=label, zorder=z)
@@ -61,20 +69,25 @@ def plot_candidates(scene, step: int, vocab: np.ndarray, scores: np.ndarray,
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 7))
     draw_scene(ax, scene, step, radius=60.0, future=0.0)
-    order = np.argsort(scores)[-top:]  # ascending: best drawn last
+    finite = np.flatnonzero(np.isfinite(scores))
+    order = finite[np.argsort(scores[finite])][-top:]  # ascending: best drawn last
     s = scores[order]
     norm = (s - s.min()) / max(float(s.max() - s.min()), 1e-9)
-    cmap = plt.get_cmap("viridis")
+    cmap = plt.get_cmap(CANDIDATE_CMAP)
     for i, w in zip(order, norm):
         xy = np.concatenate([np.zeros((1, 2)), vocab[i, :, :2]])
-        ax.plot(xy[:, 0], xy[:, 1], color=cmap(w), lw=0.7, alpha=0.25 + 0.6 * w, zorder=7)
-    _trajectory(ax, gt, "black", "GT", "--")
-    _trajectory(ax, base_plan, "#d62728", "base plan (tau0)")
-    _trajectory(ax, refined_plan, "#1f77b4", "refined (MoFlow + HARF)")
+        ax.plot(xy[:, 0], xy[:, 1], color=cmap(0.25 + 0.75 * w), lw=0.7, alpha=0.3 + 0.6 * w,
+                zorder=7)
+    _trajectory(ax, gt, PLAN_COLOURS["gt"], "GT (expert future)", "--")
+    _trajectory(ax, base_plan, PLAN_COLOURS["base"], "base plan (tau0)")
+    _trajectory(ax, refined_plan, PLAN_COLOURS["refined"], "refined plan (MoFlow + HARF)",
+                ":", lw=2.2, z=10)
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(float(s.min()), float(s.max())))
     fig.colorbar(sm, ax=ax, fraction=0.046, pad=0.04, label=f"score S_i (top {len(order)})")
     _zoom(ax, [gt, base_plan, refined_plan, vocab[order[-20:]].reshape(-1, 3)])
     ax.legend(loc="upper left", fontsize=7)
+    ax.set_xlabel("x in the ego frame [m]")
+    ax.set_ylabel("y in the ego frame [m]")
     ax.set_title(title, fontsize=9)
     return _save(fig, out)
 
@@ -85,39 +98,78 @@ def plot_consecutive(scene, steps: list[int], plans: dict[str, list[np.ndarray]]
     plans: method -> one (T, 3) plan per frame (ego frame of that frame)."""
     plt = _plt()
     fig, axes = plt.subplots(1, len(steps), figsize=(5 * len(steps), 5))
-    colours = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"]
     for j, (ax, step) in enumerate(zip(np.atleast_1d(axes), steps)):
         draw_scene(ax, scene, step, radius=60.0, future=0.0)
-        for (name, per_frame), colour in zip(plans.items(), colours):
+        for (name, per_frame), colour in zip(plans.items(), METHOD_COLOURS):
             _trajectory(ax, per_frame[j], colour, name)
-        _trajectory(ax, gts[j], "black", "GT", "--")
+        _trajectory(ax, gts[j], PLAN_COLOURS["gt"], "GT (expert future)", "--")
         _zoom(ax, [gts[j], *[p[j] for p in plans.values()]])
         ax.set_title(f"t = {step * scene.dt:.1f} s", fontsize=9)
-        ax.legend(loc="upper left", fontsize=7)
+        ax.set_xlabel("x in the ego frame [m]")
+    np.atleast_1d(axes)[0].set_ylabel("y in the ego frame [m]")
+    _one_legend(fig, axes)
     fig.suptitle(title, fontsize=10)
     return _save(fig, out)
 
 
+def _one_legend(fig, axes, ncol: int = 4) -> None:
+    """The figure's single legend (each label once, from all panels), below the panels."""
+    seen: dict[str, object] = {}
+    for ax in np.atleast_1d(axes):
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(label, handle)
+    handles, labels = list(seen.values()), list(seen)
+    if handles:
+        fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=8, frameon=False,
+                   bbox_to_anchor=(0.5, -0.06))
+
+
 def plot_gates(cases: dict[str, tuple[np.ndarray, np.ndarray]], rollout_interval: float,
-               out: str | Path) -> Path:
-    """Retention rho_k and reset g_k (mean over D, with the 10-90 % band over D) along the
-    rollout. cases: label -> (retention (H, D), reset (H, D))."""
+               out: str | Path, persistence_init: float | None = None,
+               correction: dict | None = None) -> Path:
+    """What the gates did. Retention rho_k and reset g_k (mean over D, with the 10-90 % band
+    over D) along the rollout, against rho's initial value; cases: label -> (retention (H, D),
+    reset (H, D)). correction (optional, the HARF panel): {"time" (T,) s, "moved" (S, T)
+    |tau~ - tau0| in m per sample and waypoint, "gate" sigma(b), "gamma" (T,)}."""
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharex=True)
-    for (label, (rho, g)), colour in zip(cases.items(), ["#1f77b4", "#d62728", "#2ca02c"]):
+    panels = 3 if correction is not None else 2
+    fig, axes = plt.subplots(1, panels, figsize=(5 * panels, 3.8))
+    colours = ["#1f77b4", "#e7298a", "#6a3d9a", "#8c564b"]
+    for (label, (rho, g)), colour in zip(cases.items(), colours):
         k = rollout_interval * np.arange(1, len(rho) + 1)
-        for ax, gate in zip(axes, (rho, g)):
+        for ax, gate in zip(axes[:2], (rho, g)):
             ax.plot(k, gate.mean(-1), color=colour, label=label)
             ax.fill_between(k, np.quantile(gate, 0.1, -1), np.quantile(gate, 0.9, -1),
                             color=colour, alpha=0.15)
-    axes[0].set_title("retention gate rho_k")
-    axes[1].set_title("reset gate g_k")
-    for ax in axes:
+    if persistence_init is not None:
+        axes[0].axhline(persistence_init, color="grey", ls="--", lw=1,
+                        label=f"rho at initialisation ({persistence_init:g})")
+        axes[1].axhline(0.5, color="grey", ls=":", lw=1, label="g at initialisation (~0.5)")
+    axes[0].set_title("retention gate rho_k (mean over D, 10-90 % band)", fontsize=9)
+    axes[1].set_title("reset gate g_k (mean over D, 10-90 % band)", fontsize=9)
+    for ax in axes[:2]:
+        ax.set_ylabel("gate value")
         ax.set_xlabel("rollout time k dt [s]")
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+    if correction is not None:
+        _correction_panel(axes[2], correction)
+    _one_legend(fig, axes, ncol=3)
     return _save(fig, out)
+
+
+def _correction_panel(ax, c: dict) -> None:
+    moved = np.asarray(c["moved"])  # (S, T)
+    t = np.asarray(c["time"])
+    ax.plot(t, moved.mean(0), color="#00bcd4", label="|tau~ - tau0|, mean over samples")
+    ax.fill_between(t, np.quantile(moved, 0.1, 0), np.quantile(moved, 0.9, 0), color="#00bcd4",
+                    alpha=0.2, label="10-90 % of samples")
+    gamma = np.asarray(c["gamma"])
+    ax.set_title(f"HARF: sigma(b) = {c['gate']:.3f}; weight sigma(b) gamma_k "
+                 f"{c['gate'] * gamma[0]:.3f} .. {c['gate'] * gamma[-1]:.3f}", fontsize=9)
+    ax.set_xlabel("waypoint time [s]")
+    ax.set_ylabel("MoFlow's change of the plan [m]")
+    ax.grid(alpha=0.3)
 
 
 def _read_metrics(csv_path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -135,31 +187,59 @@ def _read_metrics(csv_path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
+# loss terms by family (`MomWorld.loss`); anything else in the log (subscores_present, rates)
+# is not a loss and is not drawn
+LOSS_FAMILIES = {
+    "planning (L_plan)": ("imitation", "bce_nc", "bce_dac", "bce_ttc", "bce_ep", "bce_ddc",
+                          "bce_lk", "bce_tlc"),
+    "world model (L_world)": ("future", "momentum", "aux"),
+    "MoFlow (L_MoFlow)": ("fm", "traj"),
+}
+
+
+FAMILY_CMAPS = {"planning (L_plan)": "Blues", "world model (L_world)": "Oranges",
+                "MoFlow (L_MoFlow)": "Purples"}
+
+
+def loss_series(metrics: dict, stage: str = "train") -> dict[str, dict[str, tuple]]:
+    """family -> term -> (steps, values) of the logged loss terms of one stage (per step for
+    training, per epoch for validation); terms that are all zero (switched off) are left out."""
+    suffix = "_step" if stage == "train" else ""
+    out: dict[str, dict[str, tuple]] = {}
+    for family, terms in LOSS_FAMILIES.items():
+        for term in terms:
+            key = f"{stage}/{term}{suffix}"
+            if key in metrics and np.any(metrics[key][1] > 0):
+                out.setdefault(family, {})[term] = metrics[key]
+    return out
+
+
 def plot_training_curves(runs: dict[str, Path], out: str | Path) -> Path:
-    """Total training and validation loss of each run, plus MomWorld's loss terms.
-    runs: label -> the run's CSV metrics file."""
+    """Panel 1: the total training loss (per step) and validation loss (per epoch) of each
+    run. Then one panel per loss family of the first run (planning, world model, MoFlow), each
+    term in its own colour. runs: label -> the run's CSV metrics file."""
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
-    for (label, path), colour in zip(runs.items(), ["#1f77b4", "#d62728", "#2ca02c"]):
+    first = _read_metrics(next(iter(runs.values())))
+    families = loss_series(first)
+    fig, axes = plt.subplots(1, 1 + len(families), figsize=(4.6 * (1 + len(families)), 3.8))
+    axes = np.atleast_1d(axes)
+    for (label, path), colour in zip(runs.items(), METHOD_COLOURS):
         m = _read_metrics(path)
         train_key = "train/loss_step" if "train/loss_step" in m else "train/loss"
-        for key, style in ((train_key, "-"), ("val/loss", "o--")):
+        for key, style, what in ((train_key, "-", "training"), ("val/loss", "o--", "validation")):
             if key in m:
-                axes[0].plot(*m[key], style, color=colour, ms=3, lw=1,
-                             label=f"{label} {key.removesuffix('_step')}")
-    first = _read_metrics(next(iter(runs.values())))
-    terms = [k for k in first if k.startswith("train/") and k.endswith("_step")
-             and k != "train/loss_step"]
-    for key in terms:
-        steps, vals = first[key]
-        if np.all(vals > 0):
-            axes[1].plot(steps, vals, label=key.removeprefix("train/").removesuffix("_step"),
-                         lw=1)
-    axes[0].set_title("total loss")
-    axes[1].set_title(f"{next(iter(runs))}: loss terms")
+                axes[0].plot(*m[key], style, color=colour, ms=3, lw=1, label=f"{label} {what}")
+    axes[0].set_title("total loss L (Eq. total_loss)", fontsize=9)
+    for ax, (family, terms) in zip(axes[1:], families.items()):
+        cmap = plt.get_cmap(FAMILY_CMAPS[family])
+        shades = np.linspace(0.45, 0.95, max(len(terms), 2))
+        for shade, (term, (steps, vals)) in zip(shades, terms.items()):
+            ax.plot(steps, vals, color=cmap(shade), lw=1, label=term)
+        ax.set_title(f"{next(iter(runs))}: {family}, training", fontsize=9)
+    _one_legend(fig, axes, ncol=8)
     for ax in axes:
         ax.set_xlabel("optimiser step")
+        ax.set_ylabel("loss (log scale)")
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6)
     return _save(fig, out)
