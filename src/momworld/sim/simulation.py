@@ -151,6 +151,9 @@ class Simulation:
         self.drivable = drivable_area(sumo_map.map)
         self._state: _State | None = None
         self._running = False
+        # called with the drive's time (s) after every SUMO step, e.g. a
+        # `momworld.sim.scenarios.ScenarioExecutor` of scripted events
+        self.step_hooks: list = []
 
     # ---------------------------------------------------------------- set-up
     def _request(self, route, seed: int) -> SceneRequest:
@@ -303,6 +306,8 @@ class Simulation:
                                          self.config.match_threshold)
                 libsumo.vehicle.setSpeed(EGO_ID, max(float(ego.speed), 0.0))
             libsumo.simulationStep()
+            for hook in self.step_hooks:
+                hook(st.step * STEP_LENGTH)
         except (libsumo.TraCIException, libsumo.FatalTraCIError) as exc:
             if ego is not None:
                 st.ego = ego
