@@ -27,21 +27,23 @@ def world(tmp_path_factory):
 
 
 def _drive(world, events, seconds: float, watch):
-    """The SUMO expert drives route 0 with the events; watch() after each step."""
+    """The SUMO expert drives route 0 with the events run by the simulation's step hook;
+    watch() after each step."""
     import libsumo
 
     net, routes, sim = world
     sim.reset(routes[0], planner_driven=False)
     ex = ScenarioExecutor(events)
+    sim.step_hooks.append(ex)
     rows = []
     try:
-        for k in range(int(seconds / 0.1)):
+        for _ in range(int(seconds / 0.1)):
             frame = sim.step()
             if frame.done:
                 break
-            ex.step(round((k + 1) * 0.1, 6), 0.0)
             rows.append(watch(libsumo, ex))
     finally:
+        sim.step_hooks.remove(ex)
         sim.close()
     return ex, rows
 
@@ -102,16 +104,18 @@ def test_event_descriptions(tmp_path):
 
 
 def test_stopped_vehicle_stands_in_the_ego_lane(world):
-    event = ScenarioEvent(EventType.STOPPED_VEHICLE, "time", 3.0, {"distance": 30.0})
+    event = ScenarioEvent(EventType.STOPPED_VEHICLE, "distance", 15.0, {"distance": 30.0})
 
     def watch(libsumo, ex):
         vid = ex.runs[0].vehicle
         if vid not in libsumo.vehicle.getIDList():
-            return None
+            return libsumo.vehicle.getDistance("ego")
         return (libsumo.vehicle.getSpeed(vid), libsumo.vehicle.getLanePosition(vid))
 
     ex, rows = _drive(world, [event], 8.0, watch)
-    seen = [r for r in rows if r is not None]
+    driven = [r for r in rows if not isinstance(r, tuple)]
+    assert driven and driven[-1] >= 15.0 - 1.5  # placed once the ego had driven 15 m
+    seen = [r for r in rows if isinstance(r, tuple)]
     assert seen and all(speed == 0.0 for speed, _ in seen), ex.log
     assert len({round(pos, 6) for _, pos in seen}) == 1  # it does not move
 

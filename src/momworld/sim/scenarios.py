@@ -144,21 +144,27 @@ class ScenarioExecutor:
     def __init__(self, events, ego_id: str = "ego", prefix: str = "adv") -> None:
         self.runs = [_Run(e) for e in events]
         self.ego, self.prefix = ego_id, prefix
-        self._first_time: float | None = None
+        self._first_odometer: float | None = None
 
     @property
     def log(self) -> list[dict[str, Any]]:
         return [{"type": r.event.type.value, "state": r.state, "start": r.started,
                  "vehicle": r.vehicle, "note": r.note} for r in self.runs]
 
-    def step(self, time: float, progress: float) -> None:
+    def __call__(self, time: float) -> None:
+        """As a `Simulation.step_hooks` entry: progress = metres the ego has driven."""
+        self.step(time)
+
+    def step(self, time: float, progress: float | None = None) -> None:
         """Once per simulation step: `time` s since the drive began, `progress` m along the
-        route."""
+        route (None: the metres SUMO's odometer counts for the ego since the first call)."""
         import libsumo
 
         if self.ego not in libsumo.vehicle.getIDList():
             return
-        self._first_time = time if self._first_time is None else self._first_time
+        odometer = libsumo.vehicle.getDistance(self.ego)
+        self._first_odometer = odometer if self._first_odometer is None else self._first_odometer
+        progress = odometer - self._first_odometer if progress is None else progress
         for k, run in enumerate(self.runs):
             value = time if run.event.trigger == "time" else progress
             if run.state == "pending" and value >= run.event.at:
