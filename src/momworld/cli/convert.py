@@ -78,13 +78,15 @@ def export_nuscenes_command(
     data: Path = typer.Argument(..., help="A momworld data folder (e.g. from `generate`)."),
     out: Path = typer.Option(..., "--out", help="nuScenes-layout folder to write."),
     version: str = typer.Option("v1.0-mini", "--version", help="Tables folder name."),
+    can_bus: bool = typer.Option(True, "--can-bus/--no-can-bus",
+                                 help="Also write CAN bus pose messages (ego velocities)."),
 ) -> None:
     """A data folder's scenes as nuScenes tables plus a map-expansion JSON per map."""
     from momworld.data.nuscenes.export import ExportError, export_nuscenes
 
     check_output_dir(out)
     try:
-        summary = export_nuscenes(data, out, version=version)
+        summary = export_nuscenes(data, out, version=version, can_bus=can_bus)
     except ExportError as exc:
         raise UsageError(str(exc)) from None
     typer.echo(summary.line())
@@ -153,6 +155,52 @@ def export_navsim_command(
     except NavsimError as exc:
         raise UsageError(str(exc)) from None
     typer.echo(summary.line())
+
+
+@export_app.command("navsim-submission")
+def export_navsim_submission_command(
+    data: Path = typer.Argument(..., help="A data folder from `convert navsim` (e.g. navtest)."),
+    checkpoint: Path = typer.Option(..., "--checkpoint", help="A trained run (its model)."),
+    out: Path = typer.Option(..., "--out", help="submission.pkl to write."),
+    team_name: str = typer.Option("", "--team-name"),
+    authors: str = typer.Option("", "--authors"),
+    email: str = typer.Option("", "--email"),
+    institution: str = typer.Option("", "--institution"),
+    country: str = typer.Option("", "--country"),
+    batch_size: int = typer.Option(16, "--batch-size", min=1),
+) -> None:
+    """Plan every navsim token of DATA and write navsim's submission.pkl (4 s plans of the
+    rear axle: 8 poses at 0.5 s or 40 at 0.1 s, by the checkpoint's horizon)."""
+    from torch.utils.data import DataLoader, Subset
+
+    from momworld.cli.paths import check_output_file
+    from momworld.data.collate import collate
+    from momworld.data.dataset import MomWorldDataset
+    from momworld.data.errors import DataError
+    from momworld.data.navsim.submission import SubmissionInfo, token_samples, write_submission
+    from momworld.model.io import load_weights
+    from momworld.training.baselines import ModelPlanner
+
+    check_output_file(out)
+    try:
+        model = load_weights(checkpoint)
+        dataset = MomWorldDataset(data, model.config.data, "all")
+        picked = token_samples(dataset)
+        if not picked:
+            raise UsageError(f"{data}: no navsim token samples (convert it with `momworld "
+                             "convert navsim`)")
+        loader = DataLoader(Subset(dataset, [i for i, _ in picked]), batch_size=batch_size,
+                            collate_fn=collate)
+        planner = ModelPlanner("MomWorld", model)
+        import numpy as np
+
+        plans = np.concatenate([planner.plan(batch) for batch in loader])
+        write_submission(out, [t for _, t in picked], plans,
+                         model.config.data.waypoint_interval,
+                         SubmissionInfo(team_name, authors, email, institution, country))
+    except DataError as exc:
+        raise UsageError(str(exc)) from None
+    typer.echo(f"{len(picked)} plans written to {out}")
 
 
 def register(app: typer.Typer) -> None:

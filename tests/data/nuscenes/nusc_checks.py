@@ -3,7 +3,8 @@
 Tolerances: the exported tables hold float64 JSON, so poses, boxes and sizes come back to 1e-6 m
 / 1e-6 rad; agent velocities are the devkit's centred differences of the keyframe boxes (checked
 against that difference computed here, 1e-6 m/s); the ego's velocities are the gradient of its
-keyframe positions over the keyframe times (1e-6 m/s). Lanes: every converted centreline point
+keyframe positions over the keyframe times (1e-6 m/s) without CAN bus data, and the source's
+own velocities, accelerations and yaw rates (1e-6) with it. Lanes: every converted centreline point
 lies on the source centreline (1e-6 m), both ends match, and widths agree to 5 cm where the
 source lane has parallel boundaries.
 """
@@ -44,8 +45,13 @@ def check_ego(src, out) -> None:
     assert np.abs(dyaw).max() < 1e-6
     times = np.asarray(out.metadata.extra["step_times"])
     np.testing.assert_allclose(times, steps * src.dt, atol=1e-6)
-    np.testing.assert_allclose(out.ego.states[:, EgoIndex.VX: EgoIndex.VY + 1],
-                               np.gradient(ref[:, :2], times, axis=0), atol=1e-6)
+    if out.metadata.extra["ego_dynamics"] == "can_bus":  # the source's own, moved and back
+        np.testing.assert_allclose(out.ego.states[:, EgoIndex.VX:], ref[:, EgoIndex.VX:],
+                                   atol=1e-6)
+    else:
+        assert out.metadata.extra["ego_dynamics"] == "finite_difference"
+        np.testing.assert_allclose(out.ego.states[:, EgoIndex.VX: EgoIndex.VY + 1],
+                                   np.gradient(ref[:, :2], times, axis=0), atol=1e-6)
 
 
 def check_agents(name: str, src, out) -> None:

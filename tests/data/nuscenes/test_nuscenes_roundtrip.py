@@ -18,12 +18,24 @@ def test_round_trip_through_the_devkit(nusc_source, nusc_root, tmp_path):
     lanes = 0
     for name, src, conv in pairs(nusc_source, nusc_root, out):
         assert conv.metadata.source == "nuscenes" and conv.dt == 0.5
+        assert conv.metadata.extra["ego_dynamics"] == "can_bus"
         check_ego(src, conv)
         check_agents(name, src, conv)
         lanes += check_lanes(src, conv)
         check_commands_and_lights(conv)
         assert conv.route, f"{name}: no lane under the ego"
     assert lanes >= 8
+
+
+def test_without_can_bus_the_poses_give_the_velocities(nusc_source, nusc_copy, tmp_path):
+    import shutil
+
+    shutil.rmtree(nusc_copy / "can_bus")
+    out = tmp_path / "converted"
+    convert(ConvertConfig(nusc_copy, "v1.0-mini", out, workers=1))
+    for _name, src, conv in pairs(nusc_source, nusc_copy, out):
+        assert conv.metadata.extra["ego_dynamics"] == "finite_difference"
+        check_ego(src, conv)
 
 
 def test_official_splits(nusc_root, tmp_path):

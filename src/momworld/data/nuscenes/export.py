@@ -3,7 +3,8 @@
 For tests and benchmarks of the converter without the real download. Each scene is cut to
 2 Hz keyframes; each keyframe gets one LIDAR_TOP sample_data with its ego_pose (the rear axle,
 `LIDAR_OFFSET` behind the momworld ego point, so that converting back gives that point) and one
-sample_annotation per agent present. Networks become the nuScenes locations in order (the
+sample_annotation per agent present; the ego's velocities go to CAN bus `pose` messages at
+every source step. Networks become the nuScenes locations in order (the
 devkit knows only those four names) with a map-expansion JSON each and a 1 x 1 raster; scene
 names are official split names (every fifth scene a validation one, and one of any two or
 more), so the official splits apply. Table tokens are hashes of what they name
@@ -24,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from momworld.data.manifest import ManifestError, read_manifest
+from momworld.data.nuscenes.can_bus import pose_message, rear_axle_motion
 from momworld.data.nuscenes.expansion import expansion_json
 from momworld.data.nuscenes.tables import NuScenesError
 from momworld.data.scene_io import load_scene
@@ -164,11 +166,28 @@ def _scene_names(version: str, count: int) -> list[tuple[str, str]]:
     return names
 
 
-def _write(tables: dict, maps: dict[str, dict], root: Path, version: str) -> None:
+def _can_bus(scene: Scene, start_us: int) -> list[dict]:
+    """CAN bus `pose` messages at every step of the source scene (10 Hz for SUMO worlds)."""
+    ego = scene.ego.states
+    heading, omega = ego[:, EgoIndex.HEADING], ego[:, EgoIndex.YAW_RATE]
+    v_rear, a_rear = rear_axle_motion(ego[:, EgoIndex.VX: EgoIndex.VY + 1],
+                                      ego[:, EgoIndex.AX: EgoIndex.AY + 1], heading, omega,
+                                      np.array(LIDAR_OFFSET[:2]))
+    rear = ego[:, :2] - LIDAR_OFFSET[0] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    return [pose_message(start_us + int(round(t * scene.dt * 1e6)), rear[t], heading[t],
+                         v_rear[t], a_rear[t], omega[t]) for t in range(scene.num_steps)]
+
+
+def _write(tables: dict, maps: dict[str, dict], root: Path, version: str,
+           can_bus: dict[str, list]) -> None:
     from PIL import Image
 
     (root / version).mkdir(parents=True)
     (root / "maps" / "expansion").mkdir(parents=True)
+    if can_bus:
+        (root / "can_bus").mkdir()
+    for name, messages in can_bus.items():
+        (root / "can_bus" / f"{name}_pose.json").write_text(json.dumps(messages))
     for name, records in tables.items():
         (root / version / f"{name}.json").write_text(json.dumps(records, indent=0))
     for location, expansion in maps.items():
@@ -191,8 +210,10 @@ def _maps_and_logs(tables: _Tables, entries, locations: dict[str, str], scenes: 
     return maps
 
 
-def export_nuscenes(data: Path, out: Path, version: str = "v1.0-mini") -> ExportSummary:
-    """Write `data`'s scenes under `out` (must not exist or be empty) in the nuScenes layout."""
+def export_nuscenes(data: Path, out: Path, version: str = "v1.0-mini",
+                    can_bus: bool = True) -> ExportSummary:
+    """Write `data`'s scenes under `out` (must not exist or be empty) in the nuScenes layout,
+    with CAN bus `pose` messages per scene unless `can_bus` is False."""
     if version not in _SPLIT_KEYS:
         raise ExportError(f"--version {version}: expected one of {', '.join(_SPLIT_KEYS)}")
     try:
@@ -212,10 +233,14 @@ def export_nuscenes(data: Path, out: Path, version: str = "v1.0-mini") -> Export
     tables = _Tables()
     names = _scene_names(version, len(entries))
     keyframes = annotations = 0
+    messages: dict[str, list] = {}
     for k, (entry, scene, (name, _split)) in enumerate(zip(entries, scenes, names)):
         stride = max(1, int(round(0.5 / scene.dt)))
         steps = np.arange(0, scene.num_steps, stride)
-        samples = tables.keyframes(name, scene, steps, 1_533_000_000_000_000 + k * 10**9)
+        start_us = 1_533_000_000_000_000 + k * 10**9
+        samples = tables.keyframes(name, scene, steps, start_us)
+        if can_bus:
+            messages[name] = _can_bus(scene, start_us)
         annotations += tables.agents(name, scene, steps, samples)
         keyframes += len(steps)
         log = token("log", entry.scene_id)
@@ -230,7 +255,7 @@ def export_nuscenes(data: Path, out: Path, version: str = "v1.0-mini") -> Export
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
-        _write({**tables.t, **_static_tables()}, maps, staging, version)
+        _write({**tables.t, **_static_tables()}, maps, staging, version, messages)
         if out.exists():
             out.rmdir()
         os.replace(staging, out)

@@ -62,7 +62,7 @@ def _metadata(scene: dict, location: str, tracks: SceneTracks, split: str,
     extra = {STEP_TIMES_KEY: np.round(tracks.times, 6).tolist(), "split": split,
              "scene_token": scene["token"], "sample_tokens": tracks.sample_tokens,
              "first_timestamp_us": int(tracks.timestamps_us[0]),
-             "ego_reference": "lidar_top",
+             "ego_reference": "lidar_top", "ego_dynamics": tracks.dynamics,
              "lidar_offset": np.round(tracks.lidar_offset, 4).tolist(),
              "traffic_lights": "unknown", "map_polygons": polygons}
     return SceneMetadata(scene_id=scene["name"], network=location, seed=0, dt=0.5,

@@ -6,6 +6,8 @@ Frames and reference points (the choice the converter's docstring states):
   vehicle's yaw: the point whose future the peers' ground-truth plan follows (UniAD / VAD /
   SparseDrive / MomAD build `ego_fut_trajs` from the lidar-to-global poses of the future
   keyframes, expressed in the current lidar frame, and place the ego box 0.5 m ahead of it).
+  Its velocity, acceleration and yaw rate come from the CAN bus where the scene has it
+  (`can_bus`), else from differences of the keyframe poses.
 - agents: `sample_annotation` boxes are global box centres; `size` is (width, length,
   height); yaw from the rotation quaternion (w, x, y, z); velocities are `box_velocity`
   (centred difference over the neighbouring annotations, NaN past the devkit's time limit:
@@ -15,9 +17,11 @@ Frames and reference points (the choice the converter's docstring states):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from momworld.data.nuscenes.can_bus import can_bus_dynamics
 from momworld.data.schema import AgentIndex, AgentType, EgoIndex
 
 __all__ = ["SceneTracks", "agent_type", "quaternion_yaw", "scene_tracks"]
@@ -55,6 +59,7 @@ class SceneTracks:
     ids: list[str]
     sample_tokens: list[str]
     lidar_offset: np.ndarray
+    dynamics: str = "finite_difference"  # of the ego's velocities: or "can_bus"
 
 
 def _derivative(values: np.ndarray, times: np.ndarray) -> np.ndarray:
@@ -126,5 +131,10 @@ def scene_tracks(nusc, scene: dict) -> SceneTracks:
     stamps = np.array([s["timestamp"] for s in samples], np.int64)
     times = (stamps - stamps[0]) * 1e-6
     ego, offset = _ego_states(nusc, samples, times)
+    dynamics = can_bus_dynamics(Path(nusc.dataroot), scene["name"], stamps,
+                                ego[:, EgoIndex.HEADING], offset)
+    if dynamics is not None:  # (T, 5) vx, vy, ax, ay, yaw rate
+        ego[:, EgoIndex.VX:] = dynamics
     agents, valid, types, ids = _agents(nusc, samples)
-    return SceneTracks(times, stamps, ego, agents, valid, types, ids, tokens, offset)
+    return SceneTracks(times, stamps, ego, agents, valid, types, ids, tokens, offset,
+                       "can_bus" if dynamics is not None else "finite_difference")
