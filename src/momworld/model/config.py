@@ -52,11 +52,15 @@ class CameraConfig:
     weights `weights` may name: a local state-dict file, loaded at build time; "" = random).
     ray_depths: metres along each feature pixel's camera ray where the 3D positional encoding
     samples points (PETR-style). lifting_layers: query decoder layers over the image tokens.
+    norm_eval: batch norms always use their stored statistics (as detection backbones with
+    ImageNet weights do), so the encoder is one function in training and in eval mode (the
+    stop-gradient future targets are computed in eval mode).
     """
 
     backbone: BackboneKind = BackboneKind.RESNET34
     width: int = 64
     weights: str = ""
+    norm_eval: bool = True
     ray_depths: tuple[float, ...] = (2.0, 5.0, 10.0, 20.0, 40.0)
     lifting_layers: int = 2
 

@@ -16,7 +16,7 @@ from torch import nn
 
 from momworld.data.batch import EgoStatusIndex, MapAttrIndex, Observation
 from momworld.data.schema import AgentType, Command
-from momworld.model.config import ModelConfig
+from momworld.model.config import EncoderKind, ModelConfig
 
 __all__ = ["SceneEncoder", "VectorSceneEncoder", "build_encoder", "ego_status_features", "mlp"]
 
@@ -104,4 +104,8 @@ class VectorSceneEncoder(SceneEncoder):
 
 
 def build_encoder(cfg: ModelConfig) -> SceneEncoder:
+    if cfg.encoder.kind == EncoderKind.CAMERA:
+        from momworld.model.camera_encoder import CameraSceneEncoder
+
+        return CameraSceneEncoder(cfg)
     return VectorSceneEncoder(cfg)

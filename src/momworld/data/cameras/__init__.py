@@ -1,7 +1,8 @@
 """Surround cameras: a pinhole rig stored as data and a renderer of its views of a scene."""
 
+from momworld.data.cameras.inputs import CameraObservation, with_images
 from momworld.data.cameras.rig import Camera, CameraRig, camera_rotation, nuscenes_like_rig
 from momworld.data.cameras.render import RenderConfig, SurroundRenderer
 
-__all__ = ["Camera", "CameraRig", "RenderConfig", "SurroundRenderer", "camera_rotation",
-           "nuscenes_like_rig"]
+__all__ = ["Camera", "CameraObservation", "CameraRig", "RenderConfig", "SurroundRenderer",
+           "camera_rotation", "nuscenes_like_rig", "with_images"]
