@@ -13,8 +13,9 @@ start at multiples of it and hold at least `MIN_CHUNK` = 768 (matrices of a few 
 other kernels, whose rounding differs). The first layer's query projection of the cached
 candidate embeddings does not depend on the scene and is cached with them.
 
-A reduced-precision path (bf16 / fp16) casts the matrix products to the lower precision and
-keeps the residual stream, the norms, the softmax statistics and the heads' scores in fp32.
+A reduced-precision path (bf16 / fp16) casts the decoder layers' matrix products to the lower
+precision and keeps the residual stream, the norms, the softmax statistics, the output heads
+and the scores in fp32.
 """
 
 from __future__ import annotations
@@ -105,6 +106,13 @@ def decode_candidates(scorer: nn.Module, embeddings: torch.Tensor, context: torc
     return _decode(scorer, embeddings, context, status, first_queries, chunk)
 
 
+def _heads(scorer: nn.Module, h: torch.Tensor, status_term: torch.Tensor) -> torch.Tensor:
+    """g_r(LN(H) + W_s s_t) (B, n, 8), always in fp32: the scores are close to one another
+    and rank the candidates, the heads cost 1/30 of the decoder."""
+    with torch.autocast(h.device.type, enabled=False):
+        return scorer.heads(scorer.out_norm(h.float()) + status_term.float())
+
+
 def _chunk_starts(n: int, chunk: int) -> list[int]:
     """First rows of chunks of min(chunk, n) or more rows covering 0..n-1, every start a
     multiple of `ALIGN`; a ragged end is covered by a last chunk that overlaps the one before
@@ -134,7 +142,7 @@ def _decode(scorer, embeddings, context, status, first_queries, chunk) -> torch.
                 q = first_queries[start:end].unsqueeze(1).expand(-1, b, -1)  # (n, B, D)
             h = _attend(w, h, q)
             h = _ffn(w.layer, h, hidden)
-        logits = scorer.heads(scorer.out_norm(h) + status_term)  # (B, n, 8)
+        logits = _heads(scorer, h, status_term)  # (B, n, 8)
         if out is None:
             out = logits.new_empty(b, n, logits.shape[-1])
         out[:, start:end] = logits
