@@ -1,0 +1,112 @@
+"""Plans in NAVSIM's submission layout, to score them with the official devkit.
+
+navsim's `run_create_submission_pickle.py` writes `submission.pkl`: a dict with `team_name`,
+`authors`, `email`, `institution`, `country / region` and `predictions: [ {token:
+Trajectory} ]`, where `navsim.common.dataclasses.Trajectory` holds `poses` (num_poses, 3),
+x, y, heading of the future rear axle in the current rear-axle frame, and a nuPlan
+`TrajectorySampling` (8 poses at 0.5 s, or 40 at 0.1 s: a 4 s horizon). This module writes
+that file without navsim installed: the two classes are pickled by their navsim / nuPlan
+names with their fields as state, so the devkit unpickles its own classes.
+
+momworld plans describe the box centre in the current box-centre frame; each pose is moved
+back 1.461 m along its heading to the rear axle, and the frame's origin to the current rear
+axle (1.461 m behind the current centre).
+"""
+
+from __future__ import annotations
+
+import io
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from momworld.data.navsim.logs import NavsimError
+from momworld.data.navsim.scene import CENTRE_OFFSET
+from momworld.data.scene_io import atomic_write_bytes
+
+__all__ = ["HORIZON", "SubmissionInfo", "rear_axle_poses", "submission_bytes", "token_samples"]
+
+HORIZON = 4.0  # seconds, navsim's scored plan
+_TRAJECTORY = ("navsim.common.dataclasses", "Trajectory")
+_SAMPLING = ("nuplan.planning.simulation.trajectory.trajectory_sampling", "TrajectorySampling")
+
+
+@dataclass(frozen=True)
+class SubmissionInfo:
+    team_name: str = ""
+    authors: str = ""
+    email: str = ""
+    institution: str = ""
+    country: str = ""
+
+
+class _Named:
+    """An object pickled as an instance of the class `target` names, with `state` as fields."""
+
+    def __init__(self, target: tuple[str, str], state: dict) -> None:
+        self.target, self.state = target, state
+
+
+class _Pickler(pickle._Pickler):  # the Python pickler: its `save` can be extended
+    def save(self, obj, save_persistent_id=True):  # noqa: D401 - pickle's own signature
+        if isinstance(obj, _Named):
+            module, name = obj.target
+            self.write(pickle.GLOBAL + f"{module}\n{name}\n".encode())  # the class
+            self.write(pickle.EMPTY_TUPLE + pickle.NEWOBJ)  # cls.__new__(cls)
+            super().save(obj.state)
+            self.write(pickle.BUILD)  # instance.__dict__.update(state)
+            return
+        super().save(obj, save_persistent_id)
+
+
+def rear_axle_poses(plans: np.ndarray, offset: float = CENTRE_OFFSET) -> np.ndarray:
+    """(S, T, 3) box-centre poses in the current box-centre frame -> rear-axle poses in the
+    current rear-axle frame."""
+    out = np.array(plans, np.float64, copy=True)
+    heading = out[..., 2]
+    out[..., 0] += offset - offset * np.cos(heading)
+    out[..., 1] -= offset * np.sin(heading)
+    return out
+
+
+def submission_bytes(tokens: list[str], poses: np.ndarray, interval: float,
+                     info: SubmissionInfo = SubmissionInfo()) -> bytes:
+    """The pickled submission of (S, T, 3) rear-axle poses, one plan per token."""
+    count = poses.shape[1]
+    if poses.ndim != 3 or poses.shape[2] != 3 or len(tokens) != len(poses):
+        raise NavsimError(f"plans: expected (tokens, T, 3), got {poses.shape} for "
+                          f"{len(tokens)} tokens")
+    if abs(count * interval - HORIZON) > 1e-6:
+        raise NavsimError(f"plans: {count} poses at {interval:g} s cover {count * interval:g} "
+                          f"s; navsim scores a {HORIZON:g} s plan (8 at 0.5 s or 40 at 0.1 s)")
+    sampling = _Named(_SAMPLING, {"num_poses": count, "time_horizon": HORIZON,
+                                  "interval_length": interval})
+    predictions = {str(t): _Named(_TRAJECTORY, {"poses": p.astype(np.float32),
+                                                "trajectory_sampling": sampling})
+                   for t, p in zip(tokens, poses)}
+    submission = {"team_name": info.team_name, "authors": info.authors, "email": info.email,
+                  "institution": info.institution, "country / region": info.country,
+                  "predictions": [predictions]}
+    buffer = io.BytesIO()
+    _Pickler(buffer, protocol=2).dump(submission)
+    return buffer.getvalue()
+
+
+def token_samples(dataset) -> list[tuple[int, str]]:
+    """(sample index, navsim token) of the samples planned at a scene's current frame."""
+    picked = []
+    for index in range(len(dataset)):
+        scene_index, t = dataset.sample_key(index)
+        extra = dataset.scene(scene_index).metadata.extra
+        if extra.get("sample_step") == t and "token" in extra:
+            picked.append((index, str(extra["token"])))
+    return picked
+
+
+def write_submission(path: Path, tokens: list[str], plans: np.ndarray, interval: float,
+                     info: SubmissionInfo = SubmissionInfo()) -> None:
+    """(S, T, 3) momworld plans (box centre) written as navsim's submission.pkl."""
+    atomic_write_bytes(Path(path), submission_bytes(tokens, rear_axle_poses(plans), interval,
+                                                    info))

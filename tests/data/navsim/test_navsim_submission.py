@@ -1,0 +1,103 @@
+"""Submission pickles unpickle as navsim's own classes; the rear-axle frame change."""
+
+from __future__ import annotations
+
+import pickle
+import sys
+import types
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from momworld.data.navsim.logs import NavsimError
+from momworld.data.navsim.submission import (SubmissionInfo, rear_axle_poses,
+                                             submission_bytes)
+
+
+@dataclass
+class Trajectory:  # stands in for navsim.common.dataclasses.Trajectory
+    poses: np.ndarray
+    trajectory_sampling: object = None
+
+
+@dataclass
+class TrajectorySampling:  # stands in for nuPlan's
+    num_poses: int | None = None
+    time_horizon: float | None = None
+    interval_length: float | None = None
+
+
+@pytest.fixture
+def fake_devkit(monkeypatch):
+    names = {"navsim.common.dataclasses": Trajectory,
+             "nuplan.planning.simulation.trajectory.trajectory_sampling": TrajectorySampling}
+    for module, cls in names.items():
+        parts = module.split(".")
+        for k in range(1, len(parts)):  # the parent packages, imported first
+            if ".".join(parts[:k]) not in sys.modules:
+                monkeypatch.setitem(sys.modules, ".".join(parts[:k]),
+                                    types.ModuleType(".".join(parts[:k])))
+        fake = types.ModuleType(module)
+        setattr(fake, cls.__name__, cls)
+        monkeypatch.setitem(sys.modules, module, fake)
+
+
+def test_submission_unpickles_as_the_devkit_classes(fake_devkit):
+    plans = np.random.default_rng(0).normal(size=(2, 8, 3))
+    data = submission_bytes(["aaaa", "bbbb"], plans, 0.5, SubmissionInfo(team_name="t"))
+    loaded = pickle.loads(data)
+    assert loaded["team_name"] == "t" and "country / region" in loaded
+    (predictions,) = loaded["predictions"]
+    trajectory = predictions["bbbb"]
+    assert type(trajectory) is Trajectory
+    np.testing.assert_allclose(trajectory.poses, plans[1], atol=1e-6)
+    assert trajectory.trajectory_sampling == TrajectorySampling(8, 4.0, 0.5)
+
+
+def test_horizon_checked():
+    with pytest.raises(NavsimError, match="navsim scores a 4 s plan"):
+        submission_bytes(["a"], np.zeros((1, 6, 3)), 0.5)
+
+
+def test_rear_axle_poses():
+    # straight ahead: the same offsets; a pose turned 90 deg left at (5, 5): its rear axle
+    # 1.461 m behind it (-y), seen from a rear axle 1.461 m behind the current centre (+x)
+    plans = np.array([[[2.0, 0.0, 0.0], [5.0, 5.0, np.pi / 2]]])
+    out = rear_axle_poses(plans)
+    np.testing.assert_allclose(out[0, 0], [2.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(out[0, 1], [5.0 + 1.461, 5.0 - 1.461, np.pi / 2], atol=1e-12)
+
+
+@pytest.mark.slow  # a model and its planning: ~10 s; the layout itself is tested above
+def test_submission_command(navsim_root, tmp_path, fake_devkit, capsys):
+    """A tiny 4 s model plans every navtest token of a converted folder into submission.pkl."""
+    from navsim_checks import logs_of, run_cli
+
+    from momworld.config import preset_config
+    from momworld.model.example_inputs import arc_vocabulary
+    from momworld.model.io import save_model
+    from momworld.model.planner import MomWorld
+
+    split = tmp_path / "navtest.yaml"
+    split.write_text("log_names: ['net-d-030']\n")
+    data = tmp_path / "navtest"
+    assert run_cli(["convert", "navsim", "--logs", logs_of(navsim_root), "--maps",
+                    navsim_root / "maps", "--out", data, "--split", split]) == 0
+    cfg = preset_config("tiny", ["data.num_waypoints=8", "data.rollout_steps=8"])
+    d = cfg.data
+    model = MomWorld(cfg, arc_vocabulary(cfg.model.scorer.num_candidates, d.num_waypoints,
+                                         d.waypoint_interval))
+    save_model(model, tmp_path / "model.safetensors")
+    out = tmp_path / "submission.pkl"
+    capsys.readouterr()
+    assert run_cli(["export", "navsim-submission", data, "--checkpoint",
+                    tmp_path / "model.safetensors", "--out", out, "--team-name", "t"]) == 0
+    assert "11 plans written" in capsys.readouterr().out
+    (predictions,) = pickle.loads(out.read_bytes())["predictions"]
+    from momworld.data.manifest import read_manifest
+
+    assert set(predictions) == {e.scene_id for e in read_manifest(data).scenes}
+    trajectory = next(iter(predictions.values()))
+    assert trajectory.poses.shape == (8, 3)
+    assert trajectory.trajectory_sampling == TrajectorySampling(8, 4.0, 0.5)
