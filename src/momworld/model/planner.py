@@ -149,18 +149,21 @@ class MomWorld(nn.Module):
 
         How each term is reduced (the one place where this is written down):
 
-        | term | paper | per element | reduction | note |
-        |---|---|---|---|---|
-        | percep | L_percep | - | 0 for the vector encoder | no perception heads |
-        | imitation | L_plan | CE over the N' scored rows | sum over N', mean over B | |
-        | bce_* | L_plan | BCE per (sample, row) | mean over B, N'; x subscore weight | |
-        | future | Eq. app_future_loss | smooth-L1 (or 1 - cos) per channel | mean over B, H, Q, D | d_Q is left open by the paper; a mean keeps it independent of Q, D |
-        | momentum | Eq. app_momentum_loss | L1 norm over D | mean over B, H | as the paper: summed over D |
-        | aux ego | Eq. app_auxiliary_loss | L1 over (x, y, sin, cos, v) | mean over B, H | |
-        | aux agent | Eq. app_auxiliary_loss | L1 over 6 states | mean over present agents | absent slots carry no error |
-        | aux presence | Eq. app_auxiliary_loss | BCE per slot | mean over B, H, A | |
-        | fm | Eq. flow_loss | squared L2 over phi's 4 channels | mean over B, T | the paper's norm is over X (T, 4); per waypoint, as L_tau, so it does not grow with T |
-        | traj | Eq. app_trajectory_loss | L1 over (x, y, psi) | mean over B, T | as the paper |
+        term          paper                  per element            reduction
+        percep        L_percep               -                      0 (vector encoder: no heads)
+        imitation     L_plan                 CE over N' rows        sum over N', mean over B
+        bce_*         L_plan                 BCE per row            mean over B, N'; x weight
+        future        Eq. app_future_loss    smooth-L1 (1 - cos)    mean over B, H, Q, D (1)
+        momentum      Eq. app_momentum_loss  L1 norm over D         mean over B, H (as the paper)
+        aux ego       Eq. app_auxiliary_loss L1 over x, y, sin, cos, v   mean over B, H
+        aux agent     Eq. app_auxiliary_loss L1 over 6 states     mean over present agents (2)
+        aux presence  Eq. app_auxiliary_loss BCE per slot         mean over B, H, A
+        fm            Eq. flow_loss          squared L2 over 4 ch.  mean over B, T (3)
+        traj          Eq. app_trajectory_loss L1 over x, y, psi    mean over B, T (as the paper)
+
+        (1) d_Q is left open by the paper; a mean keeps it independent of Q and D.
+        (2) absent agent slots carry no error. (3) the paper's norm is over the whole X (T, 4);
+        per waypoint, as L_tau, it does not grow with T (12 waypoints here, 40 in NAVSIM).
 
         world = future + 0.5 momentum + 0.2 aux (Eq. world_loss), moflow = fm + traj
         (Eq. moflow_loss), total = percep + plan + world + moflow (Eq. total_loss)."""
