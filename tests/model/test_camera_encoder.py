@@ -153,6 +153,22 @@ def test_full_model_trains_on_images():
     output = model(batch)
     assert output.scene_queries.shape == (2, cfg.model.encoder.num_queries, cfg.model.dim)
     total, terms = model.loss(batch, output)
-    assert torch.isfinite(total) and terms["future"] > 0
+    assert torch.isfinite(total) and terms["future"] > 0 and terms["percep"] > 0
     total.backward()
     assert model.encoder.backbone.conv1.weight.grad.abs().sum() > 0
+
+
+def test_perception_loss_falls_when_fitting_one_batch():
+    cfg = tiny_config(*CAMERA)
+    torch.manual_seed(0)
+    encoder = CameraSceneEncoder(cfg.model)
+    obs = _camera_obs(example_batch(cfg.data, batch_size=2, seed=0).inputs.current)
+    opt = torch.optim.Adam(encoder.parameters(), lr=5e-3)
+    losses = []
+    for _ in range(12):
+        loss = encoder.perception_loss(obs, encoder(obs))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0], losses

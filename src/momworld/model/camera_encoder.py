@@ -13,6 +13,8 @@ Lifting (sparse queries, as SparseDrive / PETR do it):
    added to it, cross-attend to the tokens through `lifting_layers` decoder layers (self-
    attention among queries, cross-attention, FFN) and are layer-normed: the same (B, Q, D)
    the vector encoder returns, so MoLWM, the scorer and MoFlow run unchanged.
+L_percep: each scene query also predicts one agent box around its anchor (`detection`), trained
+by a Hungarian-matched set loss against the observation's agents.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from torch import nn
 from momworld.data.batch import Observation
 from momworld.model.backbone import build_backbone, load_backbone_weights
 from momworld.model.config import ModelConfig
+from momworld.model.detection import DetectionHead, DetectionOutput, detection_loss
 from momworld.model.encoder import EGO_FEATURES, POS_SCALE, SceneEncoder, ego_status_features, mlp
 
 __all__ = ["CameraSceneEncoder", "anchor_grid", "ray_points"]
@@ -79,6 +82,8 @@ class CameraSceneEncoder(SceneEncoder):
             nn.TransformerDecoderLayer(d, cfg.heads, cfg.ffn, dropout=0.0, batch_first=True,
                                        norm_first=True) for _ in range(cam.lifting_layers))
         self.norm = nn.LayerNorm(d)
+        self.detection = DetectionHead(d)
+        self.detection_weight = cam.detection_weight
 
     def image_tokens(self, obs: Observation) -> torch.Tensor:
         """Image tokens with their ray encodings, (B, V h' w', D)."""
@@ -105,3 +110,15 @@ class CameraSceneEncoder(SceneEncoder):
         for layer in self.layers:
             queries = layer(queries, memory)  # (B, Q, D)
         return self.norm(queries)
+
+    def detect(self, queries: torch.Tensor) -> DetectionOutput:
+        """Q_t (B, Q, D) -> one box and class per query, around its anchor."""
+        return self.detection(queries, self.anchors)
+
+    def perception_terms(self, obs: Observation, queries: torch.Tensor) -> dict:
+        """det_cls, det_box, det of the detection set loss against obs's agents (ego frame)."""
+        return detection_loss(self.detect(queries), obs.agents, obs.agent_types, obs.agent_mask)
+
+    def perception_loss(self, obs: Observation, queries: torch.Tensor) -> torch.Tensor:
+        """L_percep = detection_weight x the detection set loss (no map head yet)."""
+        return self.detection_weight * self.perception_terms(obs, queries)["det"]
