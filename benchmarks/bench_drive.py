@@ -8,9 +8,10 @@ in this process (one worker, one torch thread), reactive traffic, at its plannin
 for the 0.5 s presets). Without `--checkpoint`, `momworld` is an untrained `sumo-6s` model
 (the same computation as a trained one) run in shadow mode: SUMO drives the ego while the
 planner plans and the controller tracks on the live observation at 2 Hz, so the drive is as
-long as a real one. Prints one JSON line per planner: realtime factor (target for momworld:
->= 10x real time per worker), mean planner latency (observation + plan + tracking) and the
-SUMO share.
+long as a real one. Prints one JSON line per planner: realtime factor (simulated seconds per
+wall second; target for momworld: >= 10x real time per worker), the same per CPU second of
+this process (what one worker gets from a core of its own, on a machine busy with other
+jobs), mean planner latency (observation + plan + tracking) and the planner's share.
 """
 
 from __future__ import annotations
@@ -81,8 +82,9 @@ def bench(name: str, planner, routes, sims) -> dict:
         shadow_drive(warm, sims[0], planner)
     else:
         drive_route(warm, sims[0], planner, "reactive", 0)
+    cpu = 0.0
     for route, sim in zip(routes, sims):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         if name == "momworld" and getattr(planner, "shadow", False):
             seconds, lat = shadow_drive(route, sim, planner)
             mode = "shadow (untrained model)"
@@ -90,16 +92,20 @@ def bench(name: str, planner, routes, sims) -> dict:
             log = drive_route(route, sim, planner, "reactive", 0, config=DriveConfig())
             seconds, lat = log.scene.num_steps * 0.1, list(log.planner_latency)
         wall += time.perf_counter() - start
+        cpu += time.process_time() - cpu_start
         sim_seconds += seconds
         latency += lat
     factor = sim_seconds / max(wall, 1e-9)
+    per_cpu = sim_seconds / max(cpu, 1e-9)
     return {"planner": name, "mode": mode, "routes": len(routes),
             "simulated_s": round(sim_seconds, 1), "wall_s": round(wall, 2),
-            "realtime_factor_per_worker": round(factor, 2),
+            "cpu_s": round(cpu, 2), "realtime_factor_per_worker": round(factor, 2),
+            "realtime_factor_per_cpu_second": round(per_cpu, 2),
             "planner_calls": len(latency),
             "planner_latency_ms": round(1e3 * float(np.mean(latency)), 1) if latency else None,
             "planner_share": round(float(np.sum(latency)) / max(wall, 1e-9), 3),
-            **({"target": TARGET, "meets_target": factor >= TARGET}
+            **({"target": TARGET, "meets_target": factor >= TARGET,
+                "meets_target_per_cpu_second": per_cpu >= TARGET}
                if name == "momworld" else {})}
 
 

@@ -159,9 +159,9 @@ class ModelDrivePlanner(DrivePlanner):
         self.streaming.reset()
         self.history_valid = []
 
-    @torch.no_grad()
     def plan(self, observer: LiveObserver, ego: EgoState) -> tuple[np.ndarray, float]:
-        plan = self.streaming.step(observer.current(self.config), time=observer.time)
+        with torch.inference_mode():  # no autograd bookkeeping at all (cheaper than no_grad)
+            plan = self.streaming.step(observer.current(self.config), time=observer.time)
         self.history_valid.append(float(self.streaming.last_valid.reshape(-1)[0]))
         return plan[0].double().cpu().numpy(), self.waypoint_interval
 
