@@ -2,7 +2,7 @@
 
 Each step the loop pushes the ego as it was driven and its place on the route; SUMO's raw rows
 (agents' front bumpers and angles, signal states) are the `Recorder`'s, exactly as when a scene
-is logged for the dataset. `window_scene(k)` turns the last `window` steps into a `Scene` with
+is logged for the dataset. `window_scene()` turns the last `window` steps into a `Scene` with
 the dataset's own conversions (`Recorder._agent_tracks`: box centres by the trailing-pose rule;
 the ego's motion by `ego_motion`; `route_commands` on the planned route) and `inputs` encodes
 the current step and the step one history interval earlier with `encode_observations` and the

@@ -20,8 +20,9 @@ only `reset(route, traffic, seed) -> Frame` and `step(ego or None) -> Frame`.
   signals; the logged agents are injected into every frame. Past the end of that log there are
   no agents.
 
-Frames carry SUMO's raw per-step rows (`Recorder` rows: front bumpers, SUMO angles) so that
-observations and the final `Scene` are made by the dataset's own conversion code.
+The simulation's `Recorder` (the dataset's own) keeps SUMO's raw per-step rows (front
+bumpers, SUMO angles, signal strings), so that observations and the final `Scene` are made by
+the dataset's own conversion code (`sim.observe`).
 """
 
 from __future__ import annotations
