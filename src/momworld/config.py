@@ -95,6 +95,12 @@ PRESETS: dict[str, tuple[str, ...]] = {
     ),
 }
 
+# camera variants: the same horizons and vocabularies, scene queries from the six surround
+# images (ResNet-34 backbone, as the NAVSIM baselines) instead of the ground-truth vectors
+CAMERA_OVERRIDES = ("model.encoder.kind=camera", "model.encoder.camera.backbone=resnet34")
+PRESETS["navsim-camera"] = (*PRESETS["navsim"], *CAMERA_OVERRIDES)
+PRESETS["nuscenes-6s-camera"] = (*PRESETS["nuscenes-6s"], *CAMERA_OVERRIDES)
+
 
 def preset_config(name: str, overrides: typing.Iterable[str] = ()) -> MomWorldConfig:
     """The defaults with preset `name` and then `overrides` applied."""

@@ -172,3 +172,15 @@ def test_perception_loss_falls_when_fitting_one_batch():
         opt.step()
         losses.append(loss.item())
     assert losses[-1] < 0.5 * losses[0], losses
+
+
+@pytest.mark.parametrize("name, base", [("navsim-camera", "navsim"),
+                                        ("nuscenes-6s-camera", "nuscenes-6s")])
+def test_camera_presets_change_only_the_encoder(name, base):
+    from momworld.config import config_diff, preset_config
+
+    camera, vector = preset_config(name), preset_config(base)
+    assert camera.model.encoder.kind.value == "camera"
+    assert camera.model.encoder.camera.backbone == BackboneKind.RESNET34
+    assert camera.data == vector.data
+    assert all(line.startswith("model.encoder.") for line in config_diff(camera, vector))
