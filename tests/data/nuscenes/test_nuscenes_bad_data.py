@@ -72,12 +72,24 @@ def _time_gap(root: Path) -> Path:
     return root / "v1.0-mini" / "sample.json"
 
 
+def _keyframe_without_lidar(root: Path) -> Path:
+    path = root / "v1.0-mini" / "sample_data.json"
+    records = json.loads(path.read_text())
+    gone = records.pop(7)["token"]
+    for record in records:
+        record.update(prev="" if record["prev"] == gone else record["prev"],
+                      next="" if record["next"] == gone else record["next"])
+    path.write_text(json.dumps(records))
+    return path
+
+
 CASES = {"missing table": (_missing_table, "missing table"),
          "dangling token": (_dangling_token, "points to no instance record"),
          "dangling next": (_dangling_optional_link, "points to no sample_annotation record"),
          "map location without its expansion": (_missing_expansion, "missing map expansion"),
          "map record without its raster": (_missing_raster, "map file"),
-         "time gap": (_time_gap, "3.00 s step between keyframes")}
+         "time gap": (_time_gap, "3.00 s step between keyframes"),
+         "keyframe without its lidar": (_keyframe_without_lidar, "has no LIDAR_TOP")}
 
 
 @pytest.mark.parametrize("case", list(CASES))

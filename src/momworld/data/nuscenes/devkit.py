@@ -56,12 +56,19 @@ def _load_tables(dataroot: Path, version: str):
     return nusc
 
 
-def _check_gaps(nusc, table_root: Path) -> None:
+def _check_keyframes(nusc, table_root: Path) -> None:
+    """Every keyframe has its LIDAR_TOP sample_data (the ego pose), no gap in time."""
     from momworld.data.nuscenes.tracks import keyframe_tokens
 
     for scene in nusc.scene:
         tokens = keyframe_tokens(nusc, scene)
-        stamps = np.array([nusc.get("sample", t)["timestamp"] for t in tokens], np.int64)
+        samples = [nusc.get("sample", t) for t in tokens]
+        for sample in samples:
+            if "LIDAR_TOP" not in sample["data"]:
+                raise NuScenesError(f"{table_root / 'sample_data.json'}: keyframe "
+                                    f"{sample['token']} of {scene['name']} has no LIDAR_TOP "
+                                    "sample_data (its ego pose)")
+        stamps = np.array([s["timestamp"] for s in samples], np.int64)
         check_keyframe_gaps(table_root, scene, stamps, tokens)
 
 
@@ -69,7 +76,7 @@ def load_devkit(dataroot: Path, version: str) -> tuple[object, dict[str, object]
     """(NuScenes, {location: NuScenesMap}) of a checked download; raises `NuScenesError`."""
     _, NuScenesMap = _import_devkit()
     nusc = _load_tables(dataroot, version)
-    _check_gaps(nusc, dataroot / version)
+    _check_keyframes(nusc, dataroot / version)
     maps = {}
     for location in sorted({log["location"] for log in nusc.log}):
         path = dataroot / "maps" / "expansion" / f"{location}.json"
