@@ -52,5 +52,16 @@ def test_export_command(navsim_source, tmp_path, capsys):
     assert run_cli(["export", "navsim", navsim_source, "--out", out]) == 0
     assert "8 logs (192 frames at 2 Hz) and 4 maps" in capsys.readouterr().out
     assert len(list(logs_of(out).glob("*.pkl"))) == 8
-    assert len(list((out / "maps").glob("*/momworld/map.gpkg"))) == 4
+    maps = sorted((out / "maps").glob("*/momworld/map.gpkg"))
+    assert len(maps) == 4
+    from pyogrio.raw import read  # stored as nuPlan stores them: lon / lat, UTM zone in meta
+
+    meta, _, geometry, _ = read(maps[0], layer="baseline_paths")
+    assert meta["crs"] == "EPSG:4326"
+    import shapely
+
+    lon, lat = shapely.get_coordinates(shapely.from_wkb(geometry)).T
+    assert abs(lon).max() <= 180 and abs(lat).max() <= 90
+    keys, values = read(maps[0], layer="meta", read_geometry=False)[3]
+    assert dict(zip(keys, values))["projectedCoordSystem"] == "epsg:32619"
     assert run_cli(["export", "navsim", navsim_source, "--out", out]) == 2  # not empty

@@ -59,6 +59,8 @@ def test_round_trip(converted, navsim_source):
         steps = t0 + STRIDE * np.arange(scene.num_steps)
         assert lookup[entry.scene_id][1] == steps[extra["sample_step"]] == steps[3]
         assert extra["source_reference"] == "rear_axle" and extra["rear_axle_to_centre"] == 1.461
+        last = token(source.metadata.scene_id, int(steps[-1]))
+        assert extra["final_frame_token"] == extra["frame_tokens"][-1] == last
         _check_ego(scene, source, steps)
         _check_agents(scene, source, steps)
         _check_map(scene, source, steps)

@@ -2,7 +2,7 @@
 
 pyogrio is GDAL's vectorised reader: one call returns a layer's geometries as WKB and its
 columns as numpy arrays (no per-feature Python objects, no geopandas or fiona needed), so a
-city map of ~10^5 features loads in about a second. Layers and the columns used, with the
+city map of ~10^5 features loads in seconds. Layers and the columns used, with the
 meaning nuplan-devkit's `NuPlanLane` / `NuPlanLaneConnector` give them (a feature's id is its
 GeoPackage fid):
 - `lanes_polygons`: lane polygons; `lane_group_fid` (the roadblock), `speed_limit_mps`,
@@ -15,8 +15,9 @@ GeoPackage fid):
   `lane_group_connectors` (roadblock connectors), `crosswalks`, `stop_polygons`,
   `carpark_areas`: polygons. nuPlan's drivable area is roadblocks + roadblock connectors +
   car parks; momworld keeps the last two kinds' outlines in the scene metadata.
-- `meta`: `projectedCoordSystem`, the frame of the logs' poses; a layer stored in another CRS
-  is refused (reprojection would need pyproj).
+- `meta`: `projectedCoordSystem`, the city's UTM zone, the frame of the logs' poses. nuPlan
+  stores the layers in WGS84 longitude / latitude; like nuplan-devkit's `GPKGMapsDB`, every
+  layer is reprojected into that frame (pyproj, vectorised over all coordinates of a layer).
 Which connectors have signals is not a map property in nuPlan: the logs list the lights
 (`traffic_lights`), and a connector that ever appears there counts as signal-controlled.
 """
@@ -76,6 +77,23 @@ def find_map_file(maps: Path, location: str) -> Path:
     return candidates[-1]
 
 
+def _reprojected(geometry: np.ndarray, source: str, target: str, path: Path, name: str):
+    """(K,) shapely geometries from CRS `source` into `target` (unchanged when they agree)."""
+    try:
+        from pyproj import CRS, Transformer
+    except ImportError:
+        raise NavsimError(f"{path}: layer {name} is in {source}, the poses in {target}: "
+                          "install pyproj (pip install momworld[navsim])") from None
+    if CRS(source) == CRS(target):
+        return geometry
+    transformer = Transformer.from_crs(source, target, always_xy=True)
+
+    def move(xy: np.ndarray) -> np.ndarray:
+        return np.column_stack(transformer.transform(xy[:, 0], xy[:, 1]))
+
+    return shapely.transform(geometry, move)
+
+
 def _layer(path: Path, name: str, columns: tuple[str, ...], crs: str | None):
     from pyogrio.raw import read
 
@@ -84,14 +102,15 @@ def _layer(path: Path, name: str, columns: tuple[str, ...], crs: str | None):
     except Exception as exc:  # GDAL's errors: missing layer, damaged file
         raise NavsimError(f"{path}: cannot read layer {name} ({str(exc).splitlines()[0]})"
                           ) from None
-    if crs and meta["crs"] and meta["crs"] != crs:
-        raise NavsimError(f"{path}: layer {name} is in {meta['crs']}, the map's poses in {crs}")
+    geometry = shapely.from_wkb(geometry)
+    if crs and meta["crs"]:
+        geometry = _reprojected(geometry, meta["crs"], crs, path, name)
     fields = list(meta["fields"])
     missing = [c for c in columns if c not in fields]
     if missing:
         raise NavsimError(f"{path}: layer {name} has no column {', '.join(missing)}")
     table = {c: values[fields.index(c)] for c in fields}
-    return fids.astype(np.int64), shapely.from_wkb(geometry), table
+    return fids.astype(np.int64), geometry, table
 
 
 def _projection(path: Path) -> str | None:

@@ -1,6 +1,7 @@
 """A momworld map written as a nuPlan-style GeoPackage (the layers `gpkg_read` reads).
 
-Feature ids are assigned in write order (1, 2, ...); lanes, connectors, boundaries and
+Geometries are stored in longitude / latitude with the map's frame (UTM 19N here) in the `meta`
+layer, as nuPlan's maps are. Feature ids are assigned in write order (1, 2, ...); lanes, connectors, boundaries and
 polygons reference each other by those ids, as in nuPlan's maps. Lane groups (roadblocks) are
 a map's edges (`Lane.edge_id`); each connector is its own roadblock connector.
 """
@@ -16,7 +17,16 @@ from momworld.data.schema import MapData
 
 __all__ = ["MapIds", "write_nuplan_map"]
 
-CRS = "EPSG:32619"  # a projected CRS (UTM 19N, nuPlan's Boston); coordinates are left as they are
+PROJECTED = "epsg:32619"  # the map's frame: UTM 19N (nuPlan's Boston); momworld coordinates
+STORED = "EPSG:4326"  # the layers, as nuPlan stores them: longitude / latitude
+
+
+def _to_stored(geometry: np.ndarray) -> np.ndarray:
+    from pyproj import Transformer
+
+    transformer = Transformer.from_crs(PROJECTED, STORED, always_xy=True)
+    return shapely.transform(geometry, lambda xy: np.column_stack(
+        transformer.transform(xy[:, 0], xy[:, 1])))
 
 
 class MapIds:
@@ -39,9 +49,10 @@ def _write(path: Path, layer: str, geometry, fields: dict, geometry_type: str | 
 
     names = list(fields)
     values = [np.asarray(v) for v in fields.values()]
-    wkb = None if geometry is None else shapely.to_wkb(np.asarray(geometry, dtype=object))
+    wkb = None if geometry is None else shapely.to_wkb(
+        _to_stored(np.asarray(geometry, dtype=object)))
     write(path, wkb, values, fields=names, layer=layer, driver="GPKG",
-          geometry_type=geometry_type, crs=CRS if geometry_type else None,
+          geometry_type=geometry_type, crs=STORED if geometry_type else None,
           append=path.exists(), promote_to_multi=False)
 
 
@@ -117,5 +128,5 @@ def _write_layers(map_data: MapData, path: Path) -> MapIds:
     for layer in ("crosswalks", "carpark_areas"):
         _write(path, layer, [], {"kind": np.zeros(0, np.int64)}, "Polygon")
     _write(path, "meta", None, {"key": np.array(["projectedCoordSystem"], object),
-                                "value": np.array([CRS], object)}, None)
+                                "value": np.array([PROJECTED], object)}, None)
     return ids

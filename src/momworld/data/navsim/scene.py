@@ -85,7 +85,8 @@ def agent_tracks(frames: list[dict], rear: np.ndarray) -> AgentTracks:
 def route_of(map_data: MapData, ego: np.ndarray, max_heading: float = np.radians(60)
              ) -> list[str]:
     """Lanes and connectors under the ego in driving order: per frame the nearest centreline
-    point (centrelines at 1 m spacing, within 5 m) whose direction is within `max_heading` of the ego heading."""
+    point (centrelines at 1 m spacing, within 5 m) whose direction is within `max_heading` of
+    the ego heading."""
     ways = map_data.lanes + map_data.connectors
     if not ways:
         return []
@@ -144,6 +145,8 @@ def build_scene(frames: list[dict], index: MapIndex, history: int, log: str) -> 
     extra = {STEP_TIMES_KEY: np.round(times, 6).tolist(), "token": str(current["token"]),
              "log_name": str(current["log_name"]), "map_location": str(current["map_location"]),
              "frame_tokens": [str(f["token"]) for f in frames], "sample_step": history - 1,
+             # navhard: stage-two scenes name the stage-one scene by its last frame's token
+             "final_frame_token": str(frames[-1]["token"]),
              "num_history_frames": history, "num_future_frames": len(frames) - history,
              "first_timestamp_us": int(micro[0]),
              "roadblock_ids": [str(r) for r in current["roadblock_ids"]],
