@@ -47,7 +47,8 @@ def test_eval_corrupt_writes_table_and_curves(data_dir, checkpoint, tmp_path, ca
     assert summary["settings"] == ["clean", "agent_dropout:0.5", "map_dropout:0.5+dropped_frame:1"]
     assert summary["seed"] == 4 and set(summary["planners"]) == {"MomWorld", "Constant velocity"}
     mom = summary["metrics"]
-    assert mom["clean"]["MomWorld"]["l2"]["mean"] != mom["agent_dropout:0.5"]["MomWorld"]["l2"]["mean"]
+    l2 = {s: mom[s]["MomWorld"]["l2"]["mean"] for s in summary["settings"]}
+    assert l2["clean"] != l2["agent_dropout:0.5"]
     assert "| agent_dropout:0.5 | MomWorld |" in (out / "robustness.md").read_text()
     assert (out / "degradation.png").exists()
 

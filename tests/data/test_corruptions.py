@@ -91,7 +91,8 @@ def test_agent_dropout_hides_agents_and_keeps_nearest_first():
 def test_position_and_heading_noise_scale_with_sigma():
     clean = _obs()
     one, two = _corrupt(K.POSITION_NOISE, 1.0), _corrupt(K.POSITION_NOISE, 2.0)
-    d1, d2 = one.agents[:12, :2] - clean.agents[:12, :2], two.agents[:12, :2] - clean.agents[:12, :2]
+    d1 = one.agents[:12, :2] - clean.agents[:12, :2]
+    d2 = two.agents[:12, :2] - clean.agents[:12, :2]
     np.testing.assert_allclose(d2, 2 * d1)
     assert 0.3 < np.std(d1) < 3.0
     assert not one.agents[12:].any()  # empty slots stay empty

@@ -151,7 +151,8 @@ def _repack(obs: ObservationArrays, agents: bool) -> ObservationArrays:
         order = np.argsort(~obs.agent_mask, axis=-1, kind="stable")  # (*S, A)
         obs.agent_mask = np.take_along_axis(obs.agent_mask, order, -1)
         obs.agent_types = np.take_along_axis(obs.agent_types, order, -1) * obs.agent_mask
-        obs.agents = np.take_along_axis(obs.agents, order[..., None], -2) * obs.agent_mask[..., None]
+        keep = obs.agent_mask[..., None]
+        obs.agents = np.take_along_axis(obs.agents, order[..., None], -2) * keep
     else:
         order = np.argsort(~obs.map_mask, axis=-1, kind="stable")  # (*S, L)
         obs.map_mask = np.take_along_axis(obs.map_mask, order, -1)
