@@ -150,3 +150,38 @@ def test_viz_scene_cameras_shows_six_views(tmp_path):
     assert cams.shape[1] > 2 * bev.shape[1]  # the views sit next to the bird's-eye view
     sky = (cams[..., 2] > 0.7) & (cams[..., 0] < 0.6)  # rendered sky only in the camera views
     assert sky[:, cams.shape[1] // 2:].sum() > 1000
+
+
+def test_camera_views_follow_the_dataset_frames(tmp_path):
+    import torch
+
+    from momworld.config import preset_config
+    from momworld.data.cameras.views import CameraViews
+    from momworld.data.collate import collate
+    from momworld.data.dataset import MomWorldDataset
+    from momworld.model.example_inputs import arc_vocabulary
+    from momworld.model.planner import MomWorld
+    from scene_factories import write_data_folder
+
+    cfg = preset_config("tiny", ["model.encoder.kind=camera", "model.encoder.camera.width=8",
+                                 "model.encoder.camera.backbone=resnet18"])
+    scenes = [straight_road_scene(num_steps=60, num_agents=5, seed=s) for s in (4, 5)]
+    for k, scene in enumerate(scenes):
+        scene.metadata.scene_id = f"cam-{k}"
+    dataset = MomWorldDataset(write_data_folder(tmp_path / "d", scenes), cfg.data)
+    small = nuscenes_like_rig(64, 128)
+    views = CameraViews(dataset, small)
+    batch = views.attach(collate([dataset[0], dataset[len(dataset) - 1]]))
+    h = cfg.data.rollout_steps
+    assert batch.inputs.current.images.shape == (2, 6, 3, 64, 128)
+    assert batch.targets.future_observations.images.shape == (2, h, 6, 3, 64, 128)
+    scene_index, t = dataset.sample_key(len(dataset) - 1)
+    expected = SurroundRenderer(small).render(dataset.scene(scene_index), t)
+    got = (batch.inputs.current.images[1].permute(0, 2, 3, 1) * 255).round().to(torch.uint8)
+    assert np.array_equal(got.numpy(), expected)
+    torch.manual_seed(0)
+    vocab = arc_vocabulary(cfg.model.scorer.num_candidates, cfg.data.num_waypoints,
+                           cfg.data.waypoint_interval, seed=1)
+    model = MomWorld(cfg, vocab)
+    total, terms = model.loss(batch, model(batch))
+    assert torch.isfinite(total) and terms["percep"] > 0

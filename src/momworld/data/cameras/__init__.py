@@ -2,7 +2,8 @@
 
 from momworld.data.cameras.inputs import CameraObservation, with_images
 from momworld.data.cameras.rig import Camera, CameraRig, camera_rotation, nuscenes_like_rig
+from momworld.data.cameras.views import CameraViews
 from momworld.data.cameras.render import RenderConfig, SurroundRenderer
 
-__all__ = ["Camera", "CameraObservation", "CameraRig", "RenderConfig", "SurroundRenderer",
+__all__ = ["Camera", "CameraObservation", "CameraRig", "CameraViews", "RenderConfig", "SurroundRenderer",
            "camera_rotation", "nuscenes_like_rig", "with_images"]
