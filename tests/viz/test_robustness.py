@@ -50,3 +50,22 @@ def test_sweep_table_and_curves(data_dir, tmp_path):
     png = plot_degradation(result, tmp_path / "deg.png")
     assert png.exists() and png.stat().st_size > 1000
     assert result.to_dict()["metrics"]["clean"]["Nearest agent"]["l2"]["n"] == len(dataset)
+
+
+def test_method_metrics_epdms_and_collision(data_dir):
+    from dataclasses import replace
+
+    from momworld.training.evaluate import evaluate_planners
+    from momworld.training.robustness import method_metrics
+
+    cfg = DataConfig()
+    dataset = MomWorldDataset(data_dir, cfg, "val")
+    m = evaluate_planners([ConstantVelocityPlanner(cfg)], dataset, pdm=False, workers=1).methods[0]
+    n = len(dataset)
+    epdms = np.linspace(0.0, 1.0, n)
+    out = method_metrics(replace(m, pdm_v2={"epdms": epdms}), samples=200, seed=1)
+    assert abs(out["epdms"].mean - 100 * epdms.mean()) < 1e-9
+    assert out["epdms"].lo < out["epdms"].mean < out["epdms"].hi
+    hit = m.open_loop.collided.any(1)[m.open_loop.valid]
+    assert abs(out["collision"].mean - 100 * hit.mean()) < 1e-9
+    assert "epdms" not in method_metrics(m)

@@ -72,11 +72,15 @@ def plot_degradation(result: RobustnessResult, out: str | Path) -> Path | None:
                 est = [result.metrics[s][planner].get(key) for _, s in points]
                 ax.plot(levels, [e.mean for e in est], marker="o", label=planner)
                 ax.fill_between(levels, [e.lo for e in est], [e.hi for e in est], alpha=0.2)
-            ax.set_xlabel(kind)
+            if row == 0:
+                ax.set_title(kind, fontsize=9)
+            if row == len(keys) - 1:
+                ax.set_xlabel("level")
             if col == 0:
                 ax.set_ylabel(METRIC_TEXT[key])
             ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
     fig.suptitle(f"Degradation under corrupted observations (seed {result.seed}, "
                  f"{result.num_samples} samples)", fontsize=9)
+    fig.tight_layout()
     return _save(fig, out)
