@@ -85,3 +85,29 @@ def test_long_straight_lane_is_found_between_its_ends():
     map_data, _ = crop_map(index, ego[:, :2])
     assert [lane.id for lane in map_data.lanes] == ["lane-1"]
     assert route_of(map_data, ego) == ["lane-1"]
+
+
+def test_connectors_without_boundary_columns(tmp_path, monkeypatch):
+    """A map whose lane_connectors layer has no boundary fids: connector edges are the
+    centreline moved 1.75 m to each side; lanes keep their own boundaries."""
+    pytest.importorskip("pyogrio")
+    from scene_factories import synthetic_scene
+
+    from momworld.data.navsim import gpkg_write
+    from momworld.data.navsim.gpkg_read import read_nuplan_map
+
+    original = gpkg_write._write
+
+    def without_bounds(path, layer, geometry, fields, geometry_type):
+        if layer == "lane_connectors":
+            fields = {k: v for k, v in fields.items() if "boundary" not in k}
+        original(path, layer, geometry, fields, geometry_type)
+
+    monkeypatch.setattr(gpkg_write, "_write", without_bounds)
+    source = synthetic_scene("net-a", 1).map
+    gpkg_write.write_nuplan_map(source, tmp_path / "map.gpkg")
+    read = read_nuplan_map(tmp_path / "map.gpkg", "us-ma-boston")
+    conn, want = read.connectors[0], source.connectors[0]
+    np.testing.assert_allclose(conn.centerline, want.centerline, atol=1e-6)
+    assert conn.width == pytest.approx(3.5)
+    np.testing.assert_allclose(read.lanes[0].left, source.lanes[0].left_boundary, atol=1e-6)

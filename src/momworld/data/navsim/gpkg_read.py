@@ -9,7 +9,8 @@ GeoPackage fid):
   `left_boundary_fid` / `right_boundary_fid` (lines of `boundaries`);
 - `lane_connectors`: `exit_lane_fid` (the lane it leaves: incoming), `entry_lane_fid` (the lane
   it enters: outgoing), `lane_group_connector_fid` (its roadblock connector),
-  `intersection_fid`, `speed_limit_mps`, boundary fids as for lanes;
+  `intersection_fid`, `speed_limit_mps`, boundary fids where the layer has them (else the
+  centreline moved 1.75 m to each side);
 - `baseline_paths`: centrelines, `lane_fid` or `lane_connector_fid`;
 - `intersections` (momworld junctions), `lane_groups_polygons` (roadblocks),
   `lane_group_connectors` (roadblock connectors), `crosswalks`, `stop_polygons`,
@@ -36,6 +37,7 @@ from momworld.data.schema import TurnDirection
 __all__ = ["DEFAULT_SPEED", "NuplanMap", "Way", "find_map_file", "read_nuplan_map"]
 
 DEFAULT_SPEED = 13.4  # m/s (30 mph) where a lane has no speed limit
+DEFAULT_WIDTH = 3.5  # m, a connector without boundary lines
 POLYGON_LAYERS = ("intersections", "lane_groups_polygons", "lane_group_connectors",
                   "crosswalks", "stop_polygons", "carpark_areas")
 
@@ -168,17 +170,36 @@ def _speed(value) -> float:
     return speed if np.isfinite(speed) and speed > 0 else DEFAULT_SPEED
 
 
+def _offset(centre: np.ndarray, distance: float) -> np.ndarray:
+    """(P, 2) the polyline moved `distance` to its left (negative: right)."""
+    tangent = np.gradient(centre, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+    return centre + distance * np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+
+
+def _bound(table: dict, column: str, k: int, bounds: dict) -> np.ndarray | None:
+    if column not in table:
+        return None
+    value = table[column][k]
+    return None if value is None or value != value else bounds.get(int(value))
+
+
 def _ways(path: Path, crs, layer: str, key: str, prefix: str, centres: dict, bounds: dict,
-          extra: tuple[str, ...]) -> list[Way]:
-    fids, _, table = _layer(path, layer, ("speed_limit_mps", "left_boundary_fid",
-                                          "right_boundary_fid") + extra, crs)
+          extra: tuple[str, ...], required: tuple[str, ...]) -> list[Way]:
+    """A layer's lanes or connectors; a connector without boundaries gets its centreline
+    moved half a lane (DEFAULT_WIDTH) to each side."""
+    fids, _, table = _layer(path, layer, ("speed_limit_mps",) + required + extra, crs)
     ways = []
     for k, fid in enumerate(fids):
         centre = centres.get((key, int(fid)))
-        left, right = bounds.get(table["left_boundary_fid"][k]), \
-            bounds.get(table["right_boundary_fid"][k])
-        if centre is None or left is None or right is None or len(centre) < 2:
-            raise NavsimError(f"{path}: {layer} {fid} has no baseline path or boundaries")
+        left, right = (_bound(table, f"{side}_boundary_fid", k, bounds)
+                       for side in ("left", "right"))
+        if centre is None or len(centre) < 2:
+            raise NavsimError(f"{path}: {layer} {fid} has no baseline path")
+        if left is None or right is None:
+            if required:
+                raise NavsimError(f"{path}: {layer} {fid} has no boundaries")
+            left, right = _offset(centre, DEFAULT_WIDTH / 2), _offset(centre, -DEFAULT_WIDTH / 2)
         left, right = _oriented(left, centre), _oriented(right, centre)
         ways.append(Way(f"{prefix}{fid}", centre, left, right, _width(left, right),
                         _speed(table["speed_limit_mps"][k])))
@@ -213,10 +234,10 @@ def read_nuplan_map(path: Path, location: str) -> NuplanMap:
     bfids, blines, _ = _layer(path, "boundaries", (), crs)
     bounds = {int(f): _coords(g)[:, :2] for f, g in zip(bfids, blines)}
     lanes = _ways(path, crs, "lanes_polygons", "lane_fid", "lane-", centres, bounds,
-                  ("lane_group_fid",))
+                  ("lane_group_fid",), ("left_boundary_fid", "right_boundary_fid"))
     connectors = _ways(path, crs, "lane_connectors", "lane_connector_fid", "connector-",
                        centres, bounds, ("exit_lane_fid", "entry_lane_fid",
-                                   "lane_group_connector_fid", "intersection_fid"))
+                                   "lane_group_connector_fid", "intersection_fid"), ())
     for c in connectors:
         c.turn = turn_of(c.centerline)
     polygons = {}
