@@ -8,7 +8,7 @@ import torch
 from conftest import make_model, tiny_config
 from momworld.model import planner as planner_module
 from momworld.model.example_inputs import example_batch
-from momworld.model.target_encoding import encode_targets, trim_padding
+from momworld.model.target_encoding import compact_slots, encode_targets, trim_padding
 
 
 def _padded_batch(cfg, seed=0):
@@ -36,10 +36,23 @@ def test_trim_padding_cuts_slots_no_row_uses():
     assert trim_padding(none).agents.shape[1] == 0
 
 
+def test_compact_slots_moves_valid_slots_first_in_order():
+    cfg = tiny_config()
+    obs = example_batch(cfg.data, 2, seed=3).inputs.current  # random masks, not prefixes
+    c = compact_slots(obs)
+    for i in range(2):
+        k = int(obs.agent_mask[i].sum())
+        assert c.agent_mask[i, :k].all() and not c.agent_mask[i, k:].any()
+        assert torch.equal(c.agents[i, :k], obs.agents[i][obs.agent_mask[i]])
+        m = int(obs.map_mask[i].sum())
+        assert torch.equal(c.map_points[i, :m], obs.map_points[i][obs.map_mask[i]])
+        assert torch.equal(c.map_attrs[i, :m], obs.map_attrs[i][obs.map_mask[i]])
+
+
 def test_encode_targets_equals_the_plain_pass_and_restores_train_mode():
     cfg = tiny_config()
     model = make_model(cfg, seed=4, perturb=0.05).train()
-    obs = _padded_batch(cfg).targets.future_observations.flatten()
+    obs = example_batch(cfg.data, 3, seed=5).targets.future_observations.flatten()
     with torch.no_grad():
         plain = model.encoder(obs)
     fast = encode_targets(model.encoder, obs, chunk=5)  # ragged chunks

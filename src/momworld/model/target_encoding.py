@@ -1,9 +1,12 @@
 """The stop-gradient future targets Q*_{t+k} = sg(Encoder(O_{t+k})) (Eq. future_targets),
 computed without needless work: no autograd graph (inference mode), the encoder in eval mode
 (it has no dropout or batch statistics, so eval computes the same function, with torch's fused
-inference kernels), the B*H observations in chunks, and in each chunk the agent and polyline
-slots that are padding in every observation of the chunk cut off. Padded slots are masked out
-of every attention and never pooled, so cutting them changes the result only by rounding.
+inference kernels), and padding skipped: each observation's valid agent and polyline slots
+are moved to the front (the encoder has no slot positions: its tokens form a set), the B*H
+observations are sorted by their number of valid tokens and encoded in chunks, and in each
+chunk the slots that are padding in all of its observations are cut off. Padded slots are
+masked out of every attention and never pooled, so all this changes the result only by
+rounding.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import torch
 
 from momworld.data.batch import Observation
 
-__all__ = ["encode_targets", "trim_padding"]
+__all__ = ["compact_slots", "encode_targets", "trim_padding"]
 
 
 def _used_slots(mask: torch.Tensor) -> int:
@@ -32,7 +35,24 @@ def trim_padding(obs: Observation) -> Observation:
                           else getattr(obs, f.name) for f in fields(obs)})
 
 
-def encode_targets(encoder: torch.nn.Module, obs: Observation, chunk: int = 64) -> torch.Tensor:
+def compact_slots(obs: Observation) -> Observation:
+    """obs (n,) with every row's valid agent slots first, then its padding (same for the
+    polylines); the valid slots keep their order."""
+    agents = torch.argsort((~obs.agent_mask).to(torch.int8), dim=1, stable=True)  # (n, A)
+    lines = torch.argsort((~obs.map_mask).to(torch.int8), dim=1, stable=True)  # (n, L)
+    order = {"agents": agents, "agent_types": agents, "agent_mask": agents,
+             "map_points": lines, "map_attrs": lines, "map_mask": lines}
+
+    def take(name: str, x: torch.Tensor) -> torch.Tensor:
+        if name not in order:
+            return x
+        idx = order[name].view(*order[name].shape, *([1] * (x.dim() - 2)))
+        return torch.take_along_dim(x, idx, dim=1)
+
+    return type(obs)(**{f.name: take(f.name, getattr(obs, f.name)) for f in fields(obs)})
+
+
+def encode_targets(encoder: torch.nn.Module, obs: Observation, chunk: int = 32) -> torch.Tensor:
     """sg(Encoder(obs)) for obs with leading dims (n,) -> (n, Q, D), a plain tensor (no graph,
     usable in autograd as a constant)."""
     n = obs.lead_shape[0]
@@ -40,13 +60,20 @@ def encode_targets(encoder: torch.nn.Module, obs: Observation, chunk: int = 64) 
     encoder.eval()
     try:
         with torch.inference_mode():
-            parts = [encoder(trim_padding(_rows(obs, s, min(s + chunk, n))))
-                     for s in range(0, n, chunk)]
-            out = torch.cat(parts)  # (n, Q, D)
+            obs = compact_slots(obs)
+            tokens = obs.agent_mask.sum(1) + obs.map_mask.sum(1)  # (n,)
+            order = torch.argsort(tokens, stable=True)
+            out = None
+            for s in range(0, n, chunk):
+                rows = order[s:s + chunk]
+                q = encoder(trim_padding(_rows(obs, rows)))  # (rows, Q, D)
+                if out is None:
+                    out = q.new_empty(n, *q.shape[1:])
+                out[rows] = q
     finally:
         encoder.train(was_training)
     return out.clone()  # an ordinary tensor: inference tensors cannot enter autograd
 
 
-def _rows(obs: Observation, start: int, end: int) -> Observation:
-    return type(obs)(**{f.name: getattr(obs, f.name)[start:end] for f in fields(obs)})
+def _rows(obs: Observation, rows: torch.Tensor) -> Observation:
+    return type(obs)(**{f.name: getattr(obs, f.name)[rows] for f in fields(obs)})
