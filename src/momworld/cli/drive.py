@@ -74,7 +74,7 @@ def _planner_spec(planner: str, checkpoint: Path | None, rate: float):
 
 
 def drive_command(
-    sources: list[str] = typer.Argument(None, metavar="[ROUTES_OR_NETS]...",
+    sources: list[str] = typer.Argument(None, metavar="ROUTES_OR_NETS",
                                         help="Route-set names or JSON files, or SUMO .net.xml "
                                              "files (routes are made on each); default: the "
                                              "frozen set sumo-routes-v1."),
@@ -84,7 +84,8 @@ def drive_command(
     routes: int = typer.Option(DEFAULT_ROUTES, "--routes", help="Drive the first R routes "
                                                                 "(per network for .net.xml)."),
     traffic: str = typer.Option("reactive", "--traffic", help="reactive or replay."),
-    workers: int = typer.Option(2, "--workers", help="Parallel worker processes."),
+    workers: int = typer.Option(2, "--workers", help="Parallel worker processes (0: drive "
+                                                      "in this process)."),
     seed: int = typer.Option(0, "--seed", help="Run seed (traffic of every route)."),
     out: Path = typer.Option(Path("runs/drive"), "--out", help="Output folder (resumable)."),
     rate: float = typer.Option(0.0, "--rate", help="Planning rate in Hz (0: the preset's)."),
@@ -97,8 +98,8 @@ def drive_command(
 
     if traffic not in ("reactive", "replay"):
         raise UsageError(f"--traffic {traffic}: choose reactive or replay")
-    if routes < 1 or workers < 1 or clips < 0:
-        raise UsageError("--routes and --workers must be at least 1, --clips at least 0")
+    if routes < 1 or workers < 0 or clips < 0:
+        raise UsageError("--routes must be at least 1, --workers and --clips at least 0")
     spec, hz = _planner_spec(planner, checkpoint, rate)
     check_output_dir(out)
     name, pairs = _route_source(list(sources or []), routes, seed)
