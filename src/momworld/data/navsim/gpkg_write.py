@@ -1,9 +1,10 @@
 """A momworld map written as a nuPlan-style GeoPackage (the layers `gpkg_read` reads).
 
-Geometries are stored in longitude / latitude with the map's frame (UTM 19N here) in the `meta`
-layer, as nuPlan's maps are. Feature ids are assigned in write order (1, 2, ...); lanes, connectors, boundaries and
-polygons reference each other by those ids, as in nuPlan's maps. Lane groups (roadblocks) are
-a map's edges (`Lane.edge_id`); each connector is its own roadblock connector.
+Geometries are stored in longitude / latitude with the map's frame (UTM 19N here) in the
+`meta` layer, as nuPlan's maps are. Feature ids are assigned in write order (1, 2, ...);
+lanes, connectors, boundaries and polygons reference each other by those ids, as in nuPlan's
+maps. Lane groups (roadblocks) are a map's edges (`Lane.edge_id`); each connector is its own
+roadblock connector.
 """
 
 from __future__ import annotations
