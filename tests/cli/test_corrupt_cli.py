@@ -60,6 +60,10 @@ def test_eval_bad_corruption_is_one_line(data_dir, checkpoint, tmp_path, capsys)
     err = capsys.readouterr().err
     assert code == 2 and "unknown kind 'ghosts'" in err and "Traceback" not in err
     assert not out.exists()
+    code = _run(["eval", str(data_dir), "--checkpoint", str(checkpoint), "--out", str(out),
+                 "--corrupt", "agent_dropout:0.5", "--subsets"])
+    err = capsys.readouterr().err
+    assert code == 2 and "run them as separate evaluations" in err and not out.exists()
 
 
 @pytest.mark.slow  # a whole evaluation with PDM scoring and the stage-two frames

@@ -51,6 +51,9 @@ def eval_command(
     if split not in ("val", "train", "all"):
         raise UsageError(f"--split {split!r}: choose val, train or all")
     settings = _corruption_settings(corrupt)  # a bad --corrupt is named before anything runs
+    if corrupt and (subsets or ablations):
+        raise UsageError(f"--corrupt with {'--subsets' if subsets else '--ablations'}: run "
+                         "them as separate evaluations")
     check_output_dir(out)  # before the evaluation, not after it
     console = cli_console()
     try:
