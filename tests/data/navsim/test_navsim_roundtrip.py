@@ -122,9 +122,11 @@ def test_token_filter_and_interval(navsim_root, tmp_path):
     scene_filter = SceneFilter(name="picked", tokens=frozenset(tokens),
                                log_names=("net-a-000", "net-b-010"))
     out = tmp_path / "picked"
-    convert(ConvertConfig(logs_of(navsim_root), navsim_root / "maps", out, scene_filter,
-                          workers=1))
+    summary = convert(ConvertConfig(logs_of(navsim_root), navsim_root / "maps", out,
+                                    scene_filter, workers=1))
     assert sorted(e.scene_id for e in read_manifest(out).scenes) == sorted(tokens[:2])
+    assert summary.unmatched_tokens == 1
+    assert "1 of the filter's tokens are in none of the logs" in summary.line()
     sparse = SceneFilter(name="sparse", frame_interval=4, num_future_frames=8)
     out = tmp_path / "sparse"
     convert(ConvertConfig(logs_of(navsim_root), navsim_root / "maps", out, sparse, workers=1))

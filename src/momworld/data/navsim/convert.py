@@ -82,15 +82,18 @@ class ConvertSummary:
     frames: int = 0
     logs: int = 0
     seconds: float = 0.0
+    unmatched_tokens: int = 0  # filter tokens in none of the logs (known for a whole run)
 
     @property
     def scenes_per_minute(self) -> float:
         return 60.0 * self.scenes / max(self.seconds, 1e-9)
 
     def line(self) -> str:
+        missing = (f"; {self.unmatched_tokens} of the filter's tokens are in none of the logs"
+                   if self.unmatched_tokens else "")
         return (f"{self.scenes} scenes converted ({self.skipped} already there) from "
                 f"{self.logs} logs, {self.frames} frames in {self.seconds:.1f} s = "
-                f"{self.scenes_per_minute:,.1f} scenes/min")
+                f"{self.scenes_per_minute:,.1f} scenes/min{missing}")
 
 
 def _sha256(path: Path) -> str:
@@ -211,5 +214,8 @@ def convert(config: ConvertConfig, on_log: Callable[[int], None] | None = None,
             merge_shards(config.out)
         except GenerateError as exc:
             raise NavsimError(str(exc)) from None
+    elif config.scene_filter.tokens is not None:  # navsim drops such tokens silently
+        found = {e.scene_id for e in manifest.scenes}
+        summary.unmatched_tokens = len(config.scene_filter.tokens - found)
     summary.seconds = time.perf_counter() - start
     return summary
