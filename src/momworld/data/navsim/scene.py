@@ -10,7 +10,9 @@ to rear 1.127 m), with the velocity of that point (rear-axle velocity plus yaw r
 sideways); `metadata.extra` records `source_reference: rear_axle` and the offset, so the PDM
 scorer's rear-axle option (`metrics/pdm/conventions.py`) describes the logged convention.
 Agent boxes: centre = rear axle + R(ego heading) (x, y), heading = ego heading + box yaw,
-velocity = R(ego heading) (vx, vy), as navsim's metric cache builds its tracked objects.
+velocity = R(ego heading) (vx, vy), as navsim's metric cache builds its tracked objects
+(`gt_boxes_oriented_box` and `rotate_vector` by `ego_state.rear_axle`: the frame the PDM
+scores are computed in; the lidar extrinsics play no part there).
 """
 
 from __future__ import annotations
