@@ -147,7 +147,8 @@ def test_the_frozen_event_set_covers_the_route_set():
     routes = load_route_set(scenarios.route_set)
     assert scenarios.version == 1 and set(scenarios.events) == {r.route_id for r in routes}
     kinds = {e.type for evs in scenarios.events.values() for e in evs}
-    assert kinds == set(EventType)
+    # the route set's networks have no sidewalks: no pedestrian events
+    assert kinds == set(EventType) - {EventType.PEDESTRIAN_CROSSING}
     for route in routes:
         for e in scenarios.for_route(route.route_id):
             if e.type is EventType.RED_LIGHT_RUNNER:
@@ -161,3 +162,42 @@ def test_the_frozen_event_set_is_its_placement():
     from momworld.sim.scenario_gen import place_events
 
     assert place_events().events == load_scenario_set("sumo-adversarial-v1").events
+
+
+def test_pedestrian_steps_onto_the_crossing_ahead_of_the_ego(tmp_path_factory):
+    import libsumo
+
+    from momworld.data.sumo.mapping import read_map
+    from momworld.sim.simulation import Simulation
+    from sumo_world import SIM
+
+    spec = replace(GRID, name="grid-3x2-pedestrians", pedestrians=True)
+    net = build_network(spec, tmp_path_factory.mktemp("netped"))
+    route = replace(tiny_routes(net, 2, seed=2)[0], time_limit=60.0)
+    sim = Simulation(read_map(net, net.name), net, SIM)
+    sim.reset(route, planner_driven=False)
+    ex = ScenarioExecutor([ScenarioEvent(EventType.PEDESTRIAN_CROSSING, "time", 0.0)])
+    sim.step_hooks.append(ex)
+    roads, junction = [], None
+    try:
+        for _ in range(400):
+            if sim.step().done:
+                break
+            pid = ex.runs[0].vehicle
+            if pid and junction is None:
+                out = ex.runs[0].note.split()[-1]
+                junction = libsumo.edge.getFromJunction(out)
+            if pid in libsumo.person.getIDList():
+                roads.append(libsumo.person.getRoadID(pid))
+    finally:
+        sim.close()
+    assert ex.runs[0].state in ("active", "done"), ex.log
+    assert any(r.startswith(f":{junction}_c") for r in roads), roads  # on that crossing
+    assert out in route.edges  # the road it crosses is the ego's next one
+
+
+def test_pedestrian_needs_sidewalks(world):
+    ex, _ = _drive(world, [ScenarioEvent(EventType.PEDESTRIAN_CROSSING, "time", 0.0,
+                                         {"retry": 3.0, "lookahead": 1000.0})], 20.0,
+                   lambda libsumo, ex: None)
+    assert ex.runs[0].state == "skipped" and "without --pedestrians" in ex.runs[0].note

@@ -12,6 +12,10 @@ event; its trigger time or distance and its parameters are drawn from a generato
                     it), retry = the route's time limit
   stopped_vehicle   distance U(40, min(200, length / 2)) m of progress, 40 m ahead
 
+pedestrian_crossing events need sidewalks and crossings, which the networks of
+`sumo-routes-v1` do not have: the frozen set holds none (add them by hand for a `--pedestrians`
+world).
+
 `python -m momworld.sim.scenario_gen [OUT.json]` rebuilds the file next to the route sets.
 """
 

@@ -17,6 +17,10 @@ Event types and parameters (defaults in `DEFAULTS`):
                     on a conflicting approach whose link is red, timed to reach the junction
                     when the ego does, and ignores the red light and right of way.
   stopped_vehicle   a vehicle stands in the ego's lane `distance` m ahead of the ego's front.
+  pedestrian_crossing  once the ego is within `lookahead` m of the end of its lane, a
+                    pedestrian starts on the sidewalk of the ego's next edge at the junction and
+                    walks to the opposite road's sidewalk: across the crossing in front of the
+                    ego (worlds with sidewalks and crossings, `--pedestrians`).
 An event that cannot be placed when triggered (no adjacent lane, no signal ahead, the lane too
 short) is retried each step for `retry` s, then recorded as skipped with the reason.
 """
@@ -46,6 +50,7 @@ class EventType(str, Enum):
     CUT_IN = "cut_in"
     RED_LIGHT_RUNNER = "red_light_runner"
     STOPPED_VEHICLE = "stopped_vehicle"
+    PEDESTRIAN_CROSSING = "pedestrian_crossing"
 
 
 DEFAULTS: dict[EventType, dict[str, float]] = {
@@ -55,6 +60,7 @@ DEFAULTS: dict[EventType, dict[str, float]] = {
                        "retry": 10.0},
     EventType.RED_LIGHT_RUNNER: {"lookahead": 80.0, "retry": 30.0},
     EventType.STOPPED_VEHICLE: {"distance": 40.0, "retry": 10.0},
+    EventType.PEDESTRIAN_CROSSING: {"lookahead": 50.0, "retry": 30.0},
 }
 
 
@@ -369,9 +375,44 @@ def _stopped_update(ex: ScenarioExecutor, run: _Run, elapsed: float) -> bool:
     return False  # stands until the drive ends
 
 
+def _pedestrian_start(ex: ScenarioExecutor, run: _Run, pid: str) -> str | None:
+    import libsumo
+
+    lane, pos, _ = ex._ego_lane()
+    if lane.startswith(":"):
+        return "the ego is inside a junction"
+    if libsumo.lane.getLength(lane) - pos > run.event.param("lookahead"):
+        return "the junction is not near yet"
+    ahead = ex._route_ahead()
+    if len(ahead) < 2:
+        return "no junction ahead on the route"
+    out = ahead[1]
+    start, end = libsumo.edge.getFromJunction(out), libsumo.edge.getToJunction(out)
+    back = [e for e in libsumo.edge.getIDList() if not e.startswith(":")
+            and libsumo.edge.getFromJunction(e) == end and libsumo.edge.getToJunction(e) == start]
+    walkable = lambda e: any(  # noqa: E731  a sidewalk: a lane for pedestrians only
+        tuple(libsumo.lane.getAllowed(f"{e}_{i}")) == ("pedestrian",)
+        for i in range(libsumo.edge.getLaneNumber(e)))
+    if not back or not walkable(out) or not walkable(back[0]):
+        return f"no sidewalks on {out} and its opposite road (a world without --pedestrians)"
+    libsumo.person.add(pid, out, 1.0)
+    libsumo.person.appendWalkingStage(pid, [out, back[0]],
+                                      libsumo.lane.getLength(f"{back[0]}_0") - 1.0)
+    run.vehicle, run.data["seen"], run.note = pid, 1.0, f"crossing {out}"
+    return None
+
+
+def _pedestrian_update(ex: ScenarioExecutor, run: _Run, elapsed: float) -> bool:
+    import libsumo
+
+    return run.vehicle not in libsumo.person.getIDList() or elapsed > 60.0
+
+
 _START = {EventType.LEAD_BRAKE: _lead_start, EventType.CUT_IN: _cut_in_start,
           EventType.RED_LIGHT_RUNNER: _red_runner_start,
-          EventType.STOPPED_VEHICLE: _stopped_start}
+          EventType.STOPPED_VEHICLE: _stopped_start,
+          EventType.PEDESTRIAN_CROSSING: _pedestrian_start}
 _UPDATE = {EventType.LEAD_BRAKE: _lead_update, EventType.CUT_IN: _cut_in_update,
            EventType.RED_LIGHT_RUNNER: _red_runner_update,
-           EventType.STOPPED_VEHICLE: _stopped_update}
+           EventType.STOPPED_VEHICLE: _stopped_update,
+           EventType.PEDESTRIAN_CROSSING: _pedestrian_update}
