@@ -83,7 +83,7 @@ def test_cut_in_lands_with_the_stated_gap(world):
     assert same, rows
     _, _, gap, speed = same[0]
     assert speed > 2.0
-    assert 0.75 <= gap / speed <= 1.25, (gap, speed)
+    assert 0.9 <= gap / speed <= 1.1, (gap, speed)
 
 
 def test_event_descriptions(tmp_path):

@@ -277,7 +277,8 @@ def _cut_in_start(ex: ScenarioExecutor, run: _Run, vid: str) -> str | None:
     beside = [i for i in (int(index) + 1, int(index) - 1) if 0 <= i < lanes]
     if not beside:
         return f"edge {edge} has no lane beside the ego's"
-    ahead = speed * run.event.param("time_gap")  # ego front to the adversary's rear
+    # ego front to the adversary's rear, plus the step the ego drives while SUMO inserts it
+    ahead = speed * (run.event.param("time_gap") + STEP)
     length = libsumo.vehicletype.getLength(ADVERSARY_TYPE)
     note = ex._put(vid, f"{edge}_{beside[0]}", pos + ahead + length, speed, ex._route_ahead())
     if note is not None:
