@@ -72,3 +72,17 @@ def test_gates_figure_shows_the_correction(tmp_path, monkeypatch):
     figure_legends, axis_legends, ylabels = made[0]
     assert len(ylabels) == 3 and all(ylabels) and (figure_legends, axis_legends) == (1, 0)
     assert "plan" in ylabels[2]
+
+
+def test_consecutive_frames_have_one_legend(tmp_path, monkeypatch):
+    from scene_factories import synthetic_scene
+
+    made = _legends(monkeypatch)
+    scene = synthetic_scene("grid-a", 0, 60, num_agents=3)
+    plan = np.stack([np.linspace(1, 12, 6), np.zeros(6), np.zeros(6)], -1)
+    plans = {"MomWorld": [plan] * 3, "Base planner": [plan * 0.8] * 3}
+    png = figures.plot_consecutive(scene, [10, 15, 20], plans, [plan * 1.1] * 3,
+                                   tmp_path / "c.png")
+    assert png.stat().st_size > 0
+    figure_legends, axis_legends, ylabels = made[0]
+    assert (figure_legends, axis_legends) == (1, 0) and all(ylabels)

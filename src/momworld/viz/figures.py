@@ -106,7 +106,7 @@ def plot_consecutive(scene, steps: list[int], plans: dict[str, list[np.ndarray]]
         _zoom(ax, [gts[j], *[p[j] for p in plans.values()]])
         ax.set_title(f"t = {step * scene.dt:.1f} s", fontsize=9)
         ax.set_xlabel("x in the ego frame [m]")
-    np.atleast_1d(axes)[0].set_ylabel("y in the ego frame [m]")
+        ax.set_ylabel("y in the ego frame [m]")
     _one_legend(fig, axes)
     fig.suptitle(title, fontsize=10)
     return _save(fig, out)
@@ -118,10 +118,13 @@ def _one_legend(fig, axes, ncol: int = 4) -> None:
     for ax in np.atleast_1d(axes):
         for handle, label in zip(*ax.get_legend_handles_labels()):
             seen.setdefault(label, handle)
+        if ax.get_legend() is not None:  # e.g. the scene's own history / future legend
+            ax.get_legend().remove()
     handles, labels = list(seen.values()), list(seen)
     if handles:
-        fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=8, frameon=False,
-                   bbox_to_anchor=(0.5, -0.06))
+        fig.tight_layout()
+        fig.legend(handles, labels, loc="upper center", ncol=ncol, fontsize=8, frameon=False,
+                   bbox_to_anchor=(0.5, 0.0))
 
 
 def plot_gates(cases: dict[str, tuple[np.ndarray, np.ndarray]], rollout_interval: float,
@@ -214,6 +217,11 @@ def loss_series(metrics: dict, stage: str = "train") -> dict[str, dict[str, tupl
     return out
 
 
+def _few(steps) -> dict:
+    """A marker on every point of a short series (a single logged point draws no line)."""
+    return {"marker": "o", "ms": 3} if len(steps) < 20 else {}
+
+
 def plot_training_curves(runs: dict[str, Path], out: str | Path) -> Path:
     """Panel 1: the total training loss (per step) and validation loss (per epoch) of each
     run. Then one panel per loss family of the first run (planning, world model, MoFlow), each
@@ -228,13 +236,14 @@ def plot_training_curves(runs: dict[str, Path], out: str | Path) -> Path:
         train_key = "train/loss_step" if "train/loss_step" in m else "train/loss"
         for key, style, what in ((train_key, "-", "training"), ("val/loss", "o--", "validation")):
             if key in m:
-                axes[0].plot(*m[key], style, color=colour, ms=3, lw=1, label=f"{label} {what}")
+                axes[0].plot(*m[key], style, color=colour, lw=1, label=f"{label} {what}",
+                             **({"ms": 3} | _few(m[key][0])))
     axes[0].set_title("total loss L (Eq. total_loss)", fontsize=9)
     for ax, (family, terms) in zip(axes[1:], families.items()):
         cmap = plt.get_cmap(FAMILY_CMAPS[family])
         shades = np.linspace(0.45, 0.95, max(len(terms), 2))
         for shade, (term, (steps, vals)) in zip(shades, terms.items()):
-            ax.plot(steps, vals, color=cmap(shade), lw=1, label=term)
+            ax.plot(steps, vals, color=cmap(shade), lw=1, label=term, **_few(steps))
         ax.set_title(f"{next(iter(runs))}: {family}, training", fontsize=9)
     _one_legend(fig, axes, ncol=8)
     for ax in axes:
