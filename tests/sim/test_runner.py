@@ -18,9 +18,9 @@ def pairs(tmp_path_factory):
     return tuple((r, net) for r in tiny_routes(net, 2, time_limit=12.0))
 
 
-def _request(pairs, out, **kw) -> DriveRequest:
+def _request(pairs, out, workers: int = 2, **kw) -> DriveRequest:
     spec = PlannerSpec("picky", factory="sumo_world:nan_on_second_route")
-    return DriveRequest("tiny", pairs, kw.pop("planner", spec), "reactive", 5, 2, out,
+    return DriveRequest("tiny", pairs, kw.pop("planner", spec), "reactive", 5, workers, out,
                         clips=kw.pop("clips", 0), **kw)
 
 
@@ -46,7 +46,8 @@ def test_a_failing_route_is_recorded_and_the_run_goes_on_and_resumes(pairs, tmp_
 
     again = run_drives(_request(pairs, tmp_path / "a"))  # resumes: nothing is driven again
     assert again.skipped == 2 and _numbers(again) == _numbers(first)
-    other = run_drives(_request(pairs, tmp_path / "b"))  # same seed elsewhere: same numbers
+    # the same seed elsewhere, in this process instead of workers: the same numbers
+    other = run_drives(_request(pairs, tmp_path / "b", workers=0))
     assert other.skipped == 0 and _numbers(other) == _numbers(first)
 
 
