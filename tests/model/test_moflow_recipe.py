@@ -53,3 +53,18 @@ def test_paper_presets_keep_the_paper_recipe():
         assert (m.refine.gate_init, m.refine.gate_lr_scale, m.flow.lr_scale) == (-4.0, 1.0, 1.0)
     with pytest.raises(ConfigError):
         preset_config("tiny", ["model.refine.gate_lr_scale=0"])
+
+
+def test_zero_init_output_starts_the_flow_at_the_base_plan(batch):
+    model = make_model(tiny_config("model.flow.zero_init_output=true")).eval()
+    with torch.no_grad():
+        out = model(batch)
+    torch.testing.assert_close(out.flow_plan[..., :2], out.base_plan[..., :2])
+    torch.testing.assert_close(out.refined_plan, out.base_plan, atol=1e-5, rtol=0)
+    default = make_model(tiny_config()).eval()
+    with torch.no_grad():
+        far = default(batch)
+    assert (far.flow_plan[..., :2] - far.base_plan[..., :2]).norm(dim=-1).mean() > 1.0
+    total, _ = model.train().loss(batch, model(batch))
+    total.backward()  # v_theta still learns: its zero output layer gets a gradient
+    assert model.vector_field.out.weight.grad.abs().sum() > 0

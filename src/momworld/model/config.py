@@ -228,6 +228,9 @@ class FlowConfig:
     # training recipe, not the method: the vector field's learning rate is train.lr x lr_scale
     # (1 in the paper presets; short CPU runs may raise it so that v_theta learns in time)
     lr_scale: float = 1.0
+    # initialisation, not the method: True starts v_theta's output layer at zero, so that the
+    # flow starts as the identity (tau_hat = tau0) instead of proposals tens of metres away
+    zero_init_output: bool = False
 
     def __post_init__(self) -> None:
         if self.euler_steps < 1 or self.layers < 1:

@@ -91,6 +91,9 @@ class VectorField(nn.Module):
                                     for _ in range(cfg.flow.layers))
         self.out_norm = nn.LayerNorm(d)
         self.out = nn.Linear(d, 4)
+        if cfg.flow.zero_init_output:  # v = 0 at the start: the flow begins as the identity
+            nn.init.zeros_(self.out.weight)
+            nn.init.zeros_(self.out.bias)
 
     def context(self, p0: torch.Tensor | None, memory: torch.Tensor | None):
         """(B, 1 + H, D), (B, 1, D), (B, H, D) or None for the chosen conditioning."""
