@@ -129,11 +129,16 @@ class MomWorldDataModule(L.LightningDataModule):
         no_val = self.config.data.val_fraction == 0  # data.val_fraction=0: no validation
         self.val_set = [] if no_val else self._dataset("val")
 
-    def _loader_kwargs(self) -> dict[str, Any]:
+    def _loader_kwargs(self, dataset: Any) -> dict[str, Any]:
         from momworld.data.collate import collate
 
+        collate_fn: Any = collate
+        if self.config.model.encoder.kind.value == "camera":  # rendered surround views
+            from momworld.data.cameras.views import CameraCollate
+
+            collate_fn = CameraCollate(dataset)
         workers = self.config.train.num_workers
-        return dict(collate_fn=collate, num_workers=workers, persistent_workers=workers > 0)
+        return dict(collate_fn=collate_fn, num_workers=workers, persistent_workers=workers > 0)
 
     def _replica(self) -> tuple[int, int]:
         if self.trainer is None:
@@ -148,7 +153,7 @@ class MomWorldDataModule(L.LightningDataModule):
         # the loader's own generator keeps data loading off the global RNG
         gen = torch.Generator().manual_seed(self.config.train.seed)
         return ResumableLoader(self.train_set, sampler, self.config.train.batch_size,
-                               generator=gen, **self._loader_kwargs())
+                               generator=gen, **self._loader_kwargs(self.train_set))
 
     @property
     def has_val(self) -> bool:
@@ -164,4 +169,4 @@ class MomWorldDataModule(L.LightningDataModule):
         sampler = ShardedEpochSampler(len(self.val_set), shuffle=False, seed=0,
                                       num_replicas=world, rank=rank)
         return DataLoader(self.val_set, batch_size=self.config.train.batch_size,
-                          sampler=sampler, **self._loader_kwargs())
+                          sampler=sampler, **self._loader_kwargs(self.val_set))

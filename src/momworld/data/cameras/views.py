@@ -20,7 +20,7 @@ from momworld.data.cameras.render import RenderConfig, SurroundRenderer
 from momworld.data.cameras.rig import CameraRig, nuscenes_like_rig
 from momworld.data.sampling import interval_steps
 
-__all__ = ["CameraViews", "sample_frames"]
+__all__ = ["CameraCollate", "CameraViews", "sample_frames"]
 
 
 def sample_frames(config, dt: float, t: int, history_valid: bool) -> np.ndarray:
@@ -77,3 +77,16 @@ class CameraViews:
         return replace(batch, inputs=new_inputs,
                        targets=replace(batch.targets, future_observations=future_cam))
 
+
+
+class CameraCollate:
+    """`collate` followed by `CameraViews.attach`: a DataLoader collate_fn for the camera
+    encoder (picklable, so each loader worker renders with its own cache)."""
+
+    def __init__(self, dataset, rig: CameraRig | None = None) -> None:
+        self.views = CameraViews(dataset, rig)
+
+    def __call__(self, samples: list) -> Batch:
+        from momworld.data.collate import collate
+
+        return self.views.attach(collate(samples))
