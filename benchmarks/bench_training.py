@@ -7,6 +7,9 @@ process's CPU time (on a shared machine wall time mostly measures the other proc
 JSON line.
 
     python benchmarks/bench_training.py --data DATA --preset sumo-6s --threads 2 --steps 6
+
+With `--curve S`: instead, S fixed-seed steps of the new fp32 step and of the bf16-mixed step
+(same initial weights, batches and noise), and the mean loss over each tenth of the run.
 """
 
 from __future__ import annotations
@@ -72,10 +75,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--steps", type=int, default=6)
     parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--curve", type=int, default=0)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     cfg = preset_config(args.preset, [f"train.batch_size={args.batch_size}"])
     n, d = cfg.model.scorer.num_candidates, cfg.data
+    if args.curve:
+        return _curve(args, cfg, _batches(args, cfg, 10 ** 6))
     batches = _batches(args, cfg, args.steps)
     variants = {"today_fp32": (_old_targets, False), "targets_fp32": (encode_targets, False),
                 "targets_bf16_mixed": (encode_targets, True)}
@@ -104,6 +110,30 @@ def main() -> None:
         "speedup_vs_today": {k: round(med["today_fp32"] / v, 2) for k, v in med.items()},
         "first_step_loss": {k: round(v, 5) for k, v in first_loss.items()},
     }))
+
+
+def _curve(args, cfg, batches) -> None:
+    from momworld.model.planner import MomWorld
+    from momworld.model.target_encoding import encode_targets
+
+    n, d = cfg.model.scorer.num_candidates, cfg.data
+    losses = {"fp32": [], "bf16_mixed": []}
+    models = {}
+    for name in losses:
+        torch.manual_seed(0)
+        model = MomWorld(cfg, arc_vocabulary(n, d.num_waypoints, d.waypoint_interval)).train()
+        models[name] = (model, torch.optim.Adam(model.parameters(), lr=cfg.train.lr))
+    for step in range(args.curve):
+        batch = batches[step % len(batches)]
+        for name in losses:
+            torch.manual_seed(1000 + step)
+            losses[name].append(_step(*models[name], batch, encode_targets,
+                                      name == "bf16_mixed")[1])
+    tenth = max(1, args.curve // 10)
+    means = {k: [round(sum(v[i:i + tenth]) / len(v[i:i + tenth]), 3)
+                 for i in range(0, len(v), tenth)] for k, v in losses.items()}
+    print(json.dumps({"preset": args.preset, "steps": args.curve, "batch_size": args.batch_size,
+                      "mean_loss_per_tenth": means}))
 
 
 if __name__ == "__main__":
