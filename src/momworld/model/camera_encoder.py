@@ -13,8 +13,9 @@ Lifting (sparse queries, as SparseDrive / PETR do it):
    added to it, cross-attend to the tokens through `lifting_layers` decoder layers (self-
    attention among queries, cross-attention, FFN) and are layer-normed: the same (B, Q, D)
    the vector encoder returns, so MoLWM, the scorer and MoFlow run unchanged.
-L_percep: each scene query also predicts one agent box around its anchor (`detection`), trained
-by a Hungarian-matched set loss against the observation's agents.
+L_percep: each scene query also predicts one agent box and one lane polyline around its anchor
+(`detection`, `map_head`), trained by Hungarian-matched set losses against the observation's
+agents and polylines.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from momworld.model.backbone import build_backbone, load_backbone_weights
 from momworld.model.config import ModelConfig
 from momworld.model.detection import DetectionHead, DetectionOutput, detection_loss
 from momworld.model.encoder import EGO_FEATURES, POS_SCALE, SceneEncoder, ego_status_features, mlp
+from momworld.model.map_head import MapHead, MapOutput, map_loss
 
 __all__ = ["CameraSceneEncoder", "anchor_grid", "ray_points"]
 
@@ -83,7 +85,8 @@ class CameraSceneEncoder(SceneEncoder):
                                        norm_first=True) for _ in range(cam.lifting_layers))
         self.norm = nn.LayerNorm(d)
         self.detection = DetectionHead(d)
-        self.detection_weight = cam.detection_weight
+        self.map_head = MapHead(d, cam.map_points)
+        self.detection_weight, self.map_weight = cam.detection_weight, cam.map_weight
 
     def image_tokens(self, obs: Observation) -> torch.Tensor:
         """Image tokens with their ray encodings, (B, V h' w', D)."""
@@ -115,10 +118,18 @@ class CameraSceneEncoder(SceneEncoder):
         """Q_t (B, Q, D) -> one box and class per query, around its anchor."""
         return self.detection(queries, self.anchors)
 
+    def map(self, queries: torch.Tensor) -> MapOutput:
+        """Q_t (B, Q, D) -> one lane polyline and presence logit per query."""
+        return self.map_head(queries, self.anchors)
+
     def perception_terms(self, obs: Observation, queries: torch.Tensor) -> dict:
-        """det_cls, det_box, det of the detection set loss against obs's agents (ego frame)."""
-        return detection_loss(self.detect(queries), obs.agents, obs.agent_types, obs.agent_mask)
+        """The detection (det_cls, det_box, det) and map (map_cls, map_pts, map) set losses
+        against obs's agents and polylines (ego frame)."""
+        terms = detection_loss(self.detect(queries), obs.agents, obs.agent_types, obs.agent_mask)
+        terms.update(map_loss(self.map(queries), obs.map_points, obs.map_mask))
+        return terms
 
     def perception_loss(self, obs: Observation, queries: torch.Tensor) -> torch.Tensor:
-        """L_percep = detection_weight x the detection set loss (no map head yet)."""
-        return self.detection_weight * self.perception_terms(obs, queries)["det"]
+        """L_percep = detection_weight x det + map_weight x map."""
+        terms = self.perception_terms(obs, queries)
+        return self.detection_weight * terms["det"] + self.map_weight * terms["map"]

@@ -55,7 +55,8 @@ class CameraConfig:
     norm_eval: batch norms always use their stored statistics (as detection backbones with
     ImageNet weights do), so the encoder is one function in training and in eval mode (the
     stop-gradient future targets are computed in eval mode).
-    detection_weight: weight of the detection set loss in L_percep (Eq. total_loss).
+    detection_weight, map_weight: weights of the detection and online-map set losses in
+    L_percep (Eq. total_loss); map_points: points of each predicted lane polyline.
     """
 
     backbone: BackboneKind = BackboneKind.RESNET34
@@ -65,10 +66,14 @@ class CameraConfig:
     ray_depths: tuple[float, ...] = (2.0, 5.0, 10.0, 20.0, 40.0)
     lifting_layers: int = 2
     detection_weight: float = 1.0
+    map_weight: float = 1.0
+    map_points: int = 10
 
     def __post_init__(self) -> None:
-        if self.detection_weight < 0:
-            raise ValueError("model.encoder.camera.detection_weight must be >= 0")
+        if self.detection_weight < 0 or self.map_weight < 0:
+            raise ValueError("model.encoder.camera.detection_weight and map_weight must be >= 0")
+        if self.map_points < 2:
+            raise ValueError("model.encoder.camera.map_points must be >= 2")
         if self.width < 8 or self.lifting_layers < 1 or not self.ray_depths:
             raise ValueError("model.encoder.camera.width must be >= 8, lifting_layers >= 1 and "
                              "ray_depths non-empty")
