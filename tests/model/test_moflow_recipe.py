@@ -68,3 +68,9 @@ def test_zero_init_output_starts_the_flow_at_the_base_plan(batch):
     total, _ = model.train().loss(batch, model(batch))
     total.backward()  # v_theta still learns: its zero output layer gets a gradient
     assert model.vector_field.out.weight.grad.abs().sum() > 0
+
+
+def test_sumo_preset_opens_the_gate_for_short_runs():
+    m = preset_config("sumo-6s").model
+    assert m.refine.gate_init == 0.0 and m.refine.gate_lr_scale == 50.0
+    assert m.flow.lr_scale == 5.0
