@@ -99,6 +99,9 @@ CASES = [
          "{badckpt}: weights do not match its config"),
     Case("eval-split", ("eval", "{data}", "--checkpoint", "{ckpt}", "--split", "test",
                         "--out", "{tmp}/e"), "--split 'test': choose val, train or all"),
+    Case("eval-pdm-convention", ("eval", "{data}", "--checkpoint", "{ckpt}", "--pdm-convention",
+                                 "nuplan", "--out", "{tmp}/e"),
+         "--pdm-convention 'nuplan': choose navsim or momworld"),
     # refused commands leave nothing behind
     Case("generate-other-arguments", ("generate", "--out", "{world}", "--scenes", "1",
                                       "--seconds", "5", "--warmup", "2", "--workers", "1",

@@ -22,6 +22,10 @@ def eval_command(
                               "train or all"),
     batch_size: int = typer.Option(16, "--batch-size", min=1),
     pdm: bool = typer.Option(True, "--pdm/--no-pdm", help="also score PDMS/EPDMS (slower)"),
+    pdm_convention: str = typer.Option("navsim", "--pdm-convention", help="navsim (navsim's "
+                                       "tracker and comfort checks, quirks included: the "
+                                       "numbers comparable with published PDMS / EPDMS) or "
+                                       "momworld (the corrected variant)"),
     ablations: bool = typer.Option(False, "--ablations", help="train and evaluate the paper's "
                                    "ablation rows instead of --checkpoint"),
     tables: str = typer.Option("component,molwm,moflow", "--tables", help="with --ablations: "
@@ -50,6 +54,8 @@ def eval_command(
 
     if split not in ("val", "train", "all"):
         raise UsageError(f"--split {split!r}: choose val, train or all")
+    if pdm_convention not in ("navsim", "momworld"):
+        raise UsageError(f"--pdm-convention {pdm_convention!r}: choose navsim or momworld")
     settings = _corruption_settings(corrupt)  # a bad --corrupt is named before anything runs
     if corrupt and (subsets or ablations):
         raise UsageError(f"--corrupt with {'--subsets' if subsets else '--ablations'}: run "
@@ -80,7 +86,7 @@ def eval_command(
             with StageProgress(console).stage("evaluation", "") as update:
                 md = evaluate_checkpoint(data, checkpoint, base, out, split, batch_size, pdm,
                                          console, lambda label, i, n: update(i, n, label),
-                                         subsets=subsets)
+                                         subsets=subsets, pdm_convention=pdm_convention)
     except (ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from None
     console.print(md)
