@@ -8,20 +8,28 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import tiny_config, tiny_vocab
-from momworld.config import ConfigError
+from momworld.config import ConfigError, preset_config
 from momworld.data.batch import Observation
 from momworld.data.cameras import CameraObservation, nuscenes_like_rig, with_images
 from momworld.model.backbone import BackboneWeightsError, build_backbone, load_backbone_weights
 from momworld.model.camera_encoder import CameraSceneEncoder, ray_points
 from momworld.model.config import BackboneKind
 from momworld.model.encoder import build_encoder
-from momworld.model.example_inputs import example_batch
+from momworld.model.example_inputs import arc_vocabulary, example_batch
 from momworld.model.planner import MomWorld
 
 H, W = 64, 128  # small views: stride-32 features of 2 x 4
 CAMERA = ("model.encoder.kind=camera", "model.encoder.camera.backbone=resnet18",
           "model.encoder.camera.width=8", "model.encoder.camera.lifting_layers=1")
+
+
+def tiny_config(*overrides: str):
+    return preset_config("tiny", overrides)
+
+
+def tiny_vocab(cfg) -> torch.Tensor:
+    return arc_vocabulary(cfg.model.scorer.num_candidates, cfg.data.num_waypoints,
+                          cfg.data.waypoint_interval, seed=1)
 
 
 def _camera_obs(obs: Observation, seed: int = 0) -> CameraObservation:
