@@ -185,3 +185,21 @@ def test_camera_views_follow_the_dataset_frames(tmp_path):
     model = MomWorld(cfg, vocab)
     total, terms = model.loss(batch, model(batch))
     assert torch.isfinite(total) and terms["percep"] > 0
+
+
+def test_a_data_folder_carries_its_rig(tmp_path):
+    from momworld.data.cameras import CameraViews
+    from momworld.data.cameras.rig import RIG_FILE, folder_rig, write_rig
+    from momworld.data.dataset import MomWorldDataset
+    from momworld.config import preset_config
+    from scene_factories import write_data_folder
+
+    folder = write_data_folder(tmp_path / "d", [straight_road_scene(num_steps=40, seed=1)])
+    assert folder_rig(folder).image_size == (H, W)  # no file: the default rig
+    write_rig(folder, nuscenes_like_rig(32, 96))
+    dataset = MomWorldDataset(folder, preset_config("tiny").data)
+    views = CameraViews(dataset)
+    assert views.rig.image_size == (32, 96) and views.frame(0, 0).shape == (6, 32, 96, 3)
+    (folder / RIG_FILE).write_text("{")
+    with pytest.raises(ValueError, match="not a camera rig"):
+        folder_rig(folder)

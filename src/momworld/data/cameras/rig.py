@@ -10,11 +10,16 @@ Glossary: V cameras, N points, h x w image size.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Camera", "CameraRig", "NUSCENES_LIKE_LAYOUT", "camera_rotation", "nuscenes_like_rig"]
+__all__ = ["RIG_FILE", "Camera", "CameraRig", "NUSCENES_LIKE_LAYOUT", "camera_rotation",
+           "folder_rig", "nuscenes_like_rig", "write_rig"]
+
+RIG_FILE = "cameras.json"  # a data folder's camera rig (absent: `nuscenes_like_rig()`)
 
 # name, yaw (deg, counter-clockwise from +x), horizontal field of view (deg): nuScenes' six
 # cameras (the back camera is wider), mounted at the roof near the box centre.
@@ -147,3 +152,23 @@ def nuscenes_like_rig(height: int = 128, width: int = 352, mount_height: float =
         pose[:3, 3] = [x, 0.0, mount_height]
         cams.append(Camera(name, k, pose, width, height))
     return CameraRig(tuple(cams))
+
+
+def write_rig(folder: str | Path, rig: CameraRig) -> Path:
+    """Store `rig` as the data folder's `cameras.json` (written whole or not at all)."""
+    from momworld.data.scene_io import atomic_write_bytes
+
+    path = Path(folder) / RIG_FILE
+    atomic_write_bytes(path, json.dumps(rig.to_dict(), indent=1).encode())
+    return path
+
+
+def folder_rig(folder: str | Path) -> CameraRig:
+    """The rig stored in a data folder's `cameras.json`, else the default six-camera rig."""
+    path = Path(folder) / RIG_FILE
+    if not path.is_file():
+        return nuscenes_like_rig()
+    try:
+        return CameraRig.from_dict(json.loads(path.read_text()))
+    except (OSError, json.JSONDecodeError, ValueError) as exc:
+        raise ValueError(f"{path}: not a camera rig description ({exc})") from None

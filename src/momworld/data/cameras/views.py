@@ -17,7 +17,7 @@ import numpy as np
 from momworld.data.batch import Batch
 from momworld.data.cameras.inputs import CameraObservation, with_images
 from momworld.data.cameras.render import RenderConfig, SurroundRenderer
-from momworld.data.cameras.rig import CameraRig, nuscenes_like_rig
+from momworld.data.cameras.rig import CameraRig, folder_rig
 from momworld.data.sampling import interval_steps
 
 __all__ = ["CameraCollate", "CameraViews", "sample_frames"]
@@ -33,11 +33,12 @@ def sample_frames(config, dt: float, t: int, history_valid: bool) -> np.ndarray:
 
 
 class CameraViews:
-    """Renders and caches the views of a dataset's frames; `attach` adds them to batches."""
+    """Renders and caches the views of a dataset's frames; `attach` adds them to batches.
+    rig: by default the data folder's `cameras.json`, else the six-camera nuScenes-like rig."""
 
     def __init__(self, dataset, rig: CameraRig | None = None, cfg: RenderConfig | None = None,
                  cache_frames: int = 256) -> None:
-        self.dataset, self.rig = dataset, rig or nuscenes_like_rig()
+        self.dataset, self.rig = dataset, rig or folder_rig(dataset.folder)
         self.renderer = SurroundRenderer(self.rig, cfg)
         self.cache_frames = cache_frames
         self._cache: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
