@@ -75,3 +75,26 @@ def test_camera_model_overfits_a_tiny_world(tmp_path):
     first, last = np.mean(history[:3], axis=0), np.mean(history[-3:], axis=0)
     assert last[0] < 0.6 * first[0], history
     assert last[1] < 0.8 * first[1], history
+
+
+def test_camera_model_is_evaluated_on_rendered_inputs(tmp_path):
+    from momworld.data.cameras.rig import write_rig
+    from momworld.data.cameras.views import camera_views_for
+    from momworld.training.baselines import ModelPlanner
+    from momworld.training.evaluate import evaluate_planners
+
+    cfg = preset_config("tiny", CAMERA)
+    folder = _world(tmp_path / "d", 1)
+    write_rig(folder, nuscenes_like_rig(32, 96))
+    dataset = MomWorldDataset(folder, cfg.data)
+    torch.manual_seed(0)
+    model = MomWorld(cfg, _vocab(cfg))
+    views = camera_views_for(dataset, cfg)
+    assert views is not None and camera_views_for(dataset, preset_config("tiny")) is None
+    planner = ModelPlanner("camera", model, views=views)
+    batch = collate([dataset[0], dataset[3]])
+    with torch.no_grad():
+        expected = model(views.attach(batch)).refined_plan.double().numpy()
+    np.testing.assert_array_equal(planner.plan(batch), expected)
+    result = evaluate_planners([planner], dataset, batch_size=8, pdm=False, workers=1)
+    assert result.methods[0].plans.shape == (len(dataset), cfg.data.num_waypoints, 3)

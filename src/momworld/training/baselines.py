@@ -29,15 +29,18 @@ class Planner(Protocol):
 class ModelPlanner:
     """A trained MomWorld (or base planner); `which` picks the refined or the base plan."""
 
-    def __init__(self, name: str, model, which: str = "refined", device: str = "cpu") -> None:
+    def __init__(self, name: str, model, which: str = "refined", device: str = "cpu",
+                 views=None) -> None:
         if which not in ("refined", "base"):
             raise ValueError(f"which must be 'refined' or 'base', got {which!r}")
         self.name, self.model, self.which, self.device = name, model.eval(), which, device
+        self.views = views  # `CameraViews` of the dataset for a camera-encoder model
         self.model.to(device)
 
     @torch.no_grad()
     def plan(self, batch: Batch) -> np.ndarray:
-        out = self.model(batch.inputs.to(self.device))
+        inputs = batch.inputs if self.views is None else self.views.attach_inputs(batch)
+        out = self.model(inputs.to(self.device))
         plan = out.refined_plan if self.which == "refined" else out.base_plan
         return plan.double().cpu().numpy()
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from momworld.data.cameras.views import camera_views_for
 from momworld.data.dataset import MomWorldDataset
 from momworld.data.manifest import read_manifest
 from momworld.data.scene_io import atomic_write_bytes
@@ -27,14 +28,16 @@ def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Pa
     model = load_weights(checkpoint)
     config = model.config
     dataset = MomWorldDataset(data, config.data, split)
-    planners = [ModelPlanner("MomWorld", model),
-                ModelPlanner("MomWorld base plan (tau0, no MoFlow)", model, "base")]
+    views = camera_views_for(dataset, config)  # rendered inputs of a camera model
+    planners = [ModelPlanner("MomWorld", model, views=views),
+                ModelPlanner("MomWorld base plan (tau0, no MoFlow)", model, "base", views=views)]
     if base is not None:
         base_model = load_weights(base)
         if base_model.config.data != config.data:
             raise ValueError(f"{base}: the base planner was trained with another data config "
                              "(horizon, slots) than the checkpoint; they cannot share samples")
-        planners.append(ModelPlanner("Base planner", base_model))
+        planners.append(ModelPlanner("Base planner", base_model,
+                                     views=camera_views_for(dataset, base_model.config)))
     planners += [ConstantVelocityPlanner(config.data), PDMClosedPlanner(dataset, config.data)]
     if console is not None:
         console.print(f"evaluating {len(planners)} planners on {len(dataset)} {split} samples")

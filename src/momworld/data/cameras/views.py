@@ -14,13 +14,13 @@ from dataclasses import fields, replace
 
 import numpy as np
 
-from momworld.data.batch import Batch
+from momworld.data.batch import Batch, PlannerInputs
 from momworld.data.cameras.inputs import CameraObservation, with_images
 from momworld.data.cameras.render import RenderConfig, SurroundRenderer
 from momworld.data.cameras.rig import CameraRig, folder_rig
 from momworld.data.sampling import interval_steps
 
-__all__ = ["CameraCollate", "CameraViews", "sample_frames"]
+__all__ = ["CameraCollate", "CameraViews", "camera_views_for", "sample_frames"]
 
 
 def sample_frames(config, dt: float, t: int, history_valid: bool) -> np.ndarray:
@@ -62,6 +62,18 @@ class CameraViews:
         steps = sample_frames(self.dataset.config, dt, t, history_valid)
         return np.stack([self.frame(scene_index, s) for s in steps])
 
+    def attach_inputs(self, batch: Batch) -> PlannerInputs:
+        """The batch's planner inputs with camera observations (current and history only:
+        what planning needs, without rendering the future targets)."""
+        inputs, meta = batch.inputs, batch.meta
+        frames = [sample_frames(self.dataset.config, self.dataset.scene_dt(int(s)), int(t),
+                                bool(v))[:2] for s, t, v in zip(
+            meta.scene_index, meta.time_index, inputs.history_valid > 0.5, strict=True)]
+        views = np.stack([[self.frame(int(s), f) for f in fs]
+                          for s, fs in zip(meta.scene_index, frames, strict=True)])
+        return replace(inputs, current=with_images(inputs.current, views[:, 0], self.rig),
+                       history=with_images(inputs.history, views[:, 1], self.rig))
+
     def attach(self, batch: Batch) -> Batch:
         """The same batch with camera observations (current, history, future targets)."""
         meta, inputs = batch.meta, batch.inputs
@@ -91,3 +103,10 @@ class CameraCollate:
         from momworld.data.collate import collate
 
         return self.views.attach(collate(samples))
+
+
+def camera_views_for(dataset, config) -> CameraViews | None:
+    """Views of `dataset` for a model whose `config` uses the camera encoder, else None."""
+    if config.model.encoder.kind.value != "camera":
+        return None
+    return CameraViews(dataset)
