@@ -12,7 +12,8 @@ __all__ = ["register"]
 def train_command(
     data: Path = typer.Argument(..., help="data folder (from `momworld generate`)"),
     preset: str = typer.Option("sumo-6s", "--preset", "-p",
-                               help="navsim, nuscenes-6s, nuscenes-3s, sumo-6s or tiny"),
+                               help="navsim, nuscenes-6s, nuscenes-3s, sumo-6s, tiny, "
+                               "navsim-camera or nuscenes-6s-camera"),
     out: Path = typer.Option(..., "--out", "-o", help="run folder (new, or this run's with "
                              "--resume)"),
     vocab: Path | None = typer.Option(None, "--vocab", help="trajectory vocabulary .npy "
