@@ -98,3 +98,19 @@ def test_camera_model_is_evaluated_on_rendered_inputs(tmp_path):
     np.testing.assert_array_equal(planner.plan(batch), expected)
     result = evaluate_planners([planner], dataset, batch_size=8, pdm=False, workers=1)
     assert result.methods[0].plans.shape == (len(dataset), cfg.data.num_waypoints, 3)
+
+
+def test_perception_metrics_of_a_camera_model(tmp_path):
+    from momworld.data.cameras.rig import write_rig
+    from momworld.training.perception_eval import evaluate_perception, perception_markdown
+
+    cfg = preset_config("tiny", CAMERA)
+    folder = _world(tmp_path / "d", 1)
+    write_rig(folder, nuscenes_like_rig(32, 96))
+    dataset = MomWorldDataset(folder, cfg.data)
+    torch.manual_seed(0)
+    model = MomWorld(cfg, _vocab(cfg))
+    metrics = evaluate_perception(model, dataset, CameraViews(dataset), batch_size=16)
+    assert 0.0 <= metrics["detection mAP"] <= 1.0 and 0.0 <= metrics["map mAP"] <= 1.0
+    assert "detection ap/0/2" in metrics and "map ap/1.5" in metrics
+    assert "| detection mAP |" in perception_markdown(metrics)

@@ -50,6 +50,11 @@ def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Pa
 
         sub_md, summary["subsets"] = subsets_report(planners, dataset, result)
         md += "\n" + sub_md
+    if views is not None:  # a camera model: its detection and map heads' APs
+        from momworld.training.perception_eval import evaluate_perception, perception_markdown
+
+        summary["perception"] = evaluate_perception(model, dataset, views, batch_size)
+        md += "\n" + perception_markdown(summary["perception"])
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "results.md", md.encode())
     atomic_write_bytes(out / "results.json", (json.dumps(summary, indent=1) + "\n").encode())
