@@ -75,7 +75,7 @@ def _correction(model: MomWorld, result, dataset) -> dict:
     eff = moflow_effect(result.method(REFINED).plans, result.method(BASE).plans)
     t = dataset.config.waypoint_interval * np.arange(1, dataset.config.num_waypoints + 1)
     gamma = horizon_weights(len(t), model.config.model.refine.horizon_factor).numpy()
-    return {"time": t, "moved": eff["moved"], "gate": float(model.fusion.gate()),
+    return {"time": t, "moved": eff["moved"], "gate": float(model.fusion.gate().detach()),
             "gamma": gamma}
 
 
@@ -173,8 +173,8 @@ def _captions(figs: dict[str, Path], result, gate: float) -> dict[str, str]:
         if name.startswith("candidates_"):
             kind = name.removeprefix("candidates_")
             text[name] = (f"A {kind} validation sample in bird's-eye view (ego frame): the "
-                          "200 best-scored vocabulary entries shaded by their score S_i (dark: "
-                          "high), the base plan tau0 chosen by the scorer, the refined plan "
+                          "best-scored vocabulary entries (up to 200) shaded by their "
+                          "score S_i (dark: high), the base plan tau0 chosen by the scorer, the refined plan "
                           "after MoFlow + HARF (dotted) and the expert future (dashed); "
                           "connectors are coloured by their traffic light's state.")
     return text
@@ -189,7 +189,8 @@ def _speed_section(result, val, vocab: np.ndarray) -> str:
             for name in (REFINED, "Base planner")}
     worst = {name: max((abs(r.bias) for r in rs if r.count >= 50), default=float("nan"))
              for name, rs in rows.items()}
-    words = "; ".join(f"{n}: largest |bias| {100 * w:.0f}%" for n, w in worst.items())
+    words = "; ".join(f"{n}: largest |bias| {100 * w:.0f}%" if np.isfinite(w) else
+                      f"{n}: no bucket has 50 samples" for n, w in worst.items())
     return ("### Speed per driven-speed bucket\n\nMean speed over the horizon of each plan "
             "against the expert's (driven) mean speed, by bucket of the driven speed "
             "(bias = planned / driven - 1; the target is within 10% in every bucket of >= 50 "
@@ -219,7 +220,7 @@ def write_report(out: Path, data: Path, runs: dict[str, Path], train_results: di
     result = evaluate_planners(planners, val, batch_size=16,
                                progress=getattr(log, "progress", None))
     log(f"evaluated {len(planners)} planners on {result.num_samples} validation samples")
-    gate = float(models["MomWorld"].fusion.gate())
+    gate = float(models["MomWorld"].fusion.gate().detach())
     figs = _figures(out, val, models, result, runs, vocab)
     captions = _captions(figs, result, gate)
     body = annotate_base_rows(eval_markdown(result, "Results on the validation networks")

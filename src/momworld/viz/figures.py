@@ -234,10 +234,11 @@ def plot_training_curves(runs: dict[str, Path], out: str | Path) -> Path:
     for (label, path), colour in zip(runs.items(), METHOD_COLOURS):
         m = _read_metrics(path)
         train_key = "train/loss_step" if "train/loss_step" in m else "train/loss"
-        for key, style, what in ((train_key, "-", "training"), ("val/loss", "o--", "validation")):
+        for key, style, what in ((train_key, "-", "training"), ("val/loss", "--", "validation")):
             if key in m:
+                marker = {"marker": "o", "ms": 3} if what == "validation" else _few(m[key][0])
                 axes[0].plot(*m[key], style, color=colour, lw=1, label=f"{label} {what}",
-                             **({"ms": 3} | _few(m[key][0])))
+                             **marker)
     axes[0].set_title("total loss L (Eq. total_loss)", fontsize=9)
     for ax, (family, terms) in zip(axes[1:], families.items()):
         cmap = plt.get_cmap(FAMILY_CMAPS[family])
