@@ -33,7 +33,24 @@ def test_trim_padding_cuts_slots_no_row_uses():
     assert cut.map_points.shape[1] == 4 and cut.map_attrs.shape[1] == 4
     assert cut.ego_status.shape == obs.ego_status.shape
     none = dataclasses.replace(obs, agent_mask=torch.zeros_like(obs.agent_mask))
-    assert trim_padding(none).agents.shape[1] == 0
+    assert trim_padding(none).agents.shape[1] == 1  # one masked slot kept (fused kernels)
+    assert not trim_padding(none).agent_mask.any()
+
+
+def test_targets_of_observations_without_agents_or_map():
+    # a chunk in which no observation has an agent (or a polyline) once ran into torch's fused
+    # eval-mode attention with a zero-width key-padding mask and failed mid-training
+    cfg = tiny_config()
+    model = make_model(cfg, seed=4, perturb=0.05).train()
+    obs = example_batch(cfg.data, 3, seed=5).targets.future_observations.flatten()
+    for empty in ({"agent_mask": torch.zeros_like(obs.agent_mask)},
+                  {"agent_mask": torch.zeros_like(obs.agent_mask),
+                   "map_mask": torch.zeros_like(obs.map_mask)}):
+        bare = dataclasses.replace(obs, **empty)
+        with torch.no_grad():
+            plain = model.encoder(bare)
+        torch.testing.assert_close(encode_targets(model.encoder, bare, chunk=5), plain,
+                                   atol=1e-5, rtol=1e-5)
 
 
 def test_compact_slots_moves_valid_slots_first_in_order():

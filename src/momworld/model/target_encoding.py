@@ -27,8 +27,10 @@ def _used_slots(mask: torch.Tensor) -> int:
 
 
 def trim_padding(obs: Observation) -> Observation:
-    """obs (n,) with agent slots A and polylines L cut to the last slot any row uses."""
-    a, lines = _used_slots(obs.agent_mask), _used_slots(obs.map_mask)
+    """obs (n,) with agent slots A and polylines L cut to the last slot any row uses, keeping at
+    least one (masked) slot of each: torch's fused eval-mode attention refuses a key-padding mask
+    built from a zero-width slot dimension ("mask shape should be (B, L)")."""
+    a, lines = max(1, _used_slots(obs.agent_mask)), max(1, _used_slots(obs.map_mask))
     cut = {"agents": a, "agent_types": a, "agent_mask": a,
            "map_points": lines, "map_attrs": lines, "map_mask": lines}
     return type(obs)(**{f.name: getattr(obs, f.name)[:, :cut[f.name]] if f.name in cut
