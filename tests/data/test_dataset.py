@@ -66,6 +66,31 @@ def test_samples_whose_future_leaves_the_log_are_skipped(tmp_path):
     assert planning_times(60, 5, 60, 0.1).tolist() == []
 
 
+def test_scene_naming_its_sample_step_yields_only_that_step(tmp_path, caplog):
+    # 100 steps, 6 s future = 60 steps: a plain scene plans t = 0, 5, ..., 35
+    scenes = [synthetic_scene("n1", k, 100) for k in range(4)]
+    scenes[1].metadata.extra["sample_step"] = 12  # off the 0.5 s grid: still its one sample
+    scenes[2].metadata.extra["sample_step"] = 50  # its future leaves the log: none
+    scenes[3].metadata.extra["sample_step"] = 0
+    write_data_folder(tmp_path, scenes)
+    with caplog.at_level("WARNING", logger="momworld.data"):
+        ds = MomWorldDataset(tmp_path, data_config("6s-2hz", **SMALL), "all")
+    keys = [ds.sample_key(i) for i in range(len(ds))]
+    assert keys == [(0, t) for t in range(0, 40, 5)] + [(1, 12), (3, 0)]
+    assert ds[8].meta.time_index == 12 and ds[8].meta.scene_id == "n1-001"
+    assert caplog.text.count("1 of 4 scenes name a planning step") == 1
+
+
+def test_plain_scenes_keep_every_planning_time(data_dir):
+    ds = MomWorldDataset(data_dir, DataConfig(**SMALL), "all")
+    cfg, expected = DataConfig(**SMALL), 0
+    future = round(cfg.future_seconds / 0.1)
+    for i, entry in enumerate(ds.entries):
+        assert ds.scene_dt(i) == 0.1 and "sample_step" not in ds.scene(i).metadata.extra
+        expected += len(planning_times(entry.frames, 5, future, 0.1))
+    assert expected > len(ds.entries) and len(ds) == expected
+
+
 @pytest.mark.parametrize("preset", sorted(HORIZON_PRESETS))
 def test_presets_give_the_paper_horizons(tmp_path, preset):
     write_data_folder(tmp_path, [synthetic_scene("n1", 0, 90)])

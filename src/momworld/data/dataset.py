@@ -7,11 +7,14 @@ future-query targets, future ego and slot-agent states, GT boxes for the metrics
 came from. Samples are ordered scene by scene; scenes are loaded lazily into a small cache that
 each DataLoader worker holds for itself. Every scene file is checked against the manifest's
 sha256 (`momworld.data.integrity`) when the dataset is made, before any work, and again when it
-is loaded if it changed on disk since.
+is loaded if it changed on disk since. A scene whose metadata names its planning step
+(`metadata.extra["sample_step"]`, a NAVSIM token's frame) yields that one sample, or none when
+the config's future does not fit after it (said once, on one warning line).
 """
 
 from __future__ import annotations
 
+import logging
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,6 +36,7 @@ from momworld.data.sampling import (
     DatasetError,
     history_valid,
     interval_steps,
+    pinned_time,
     planning_times,
     read_scene_header,
     scene_local_order,
@@ -45,6 +49,8 @@ from momworld.data.targets import eval_boxes, future_agents, future_ego, heading
 __all__ = ["MomWorldDataset", "Split"]
 
 Split = Literal["train", "val", "all"]
+log = logging.getLogger("momworld.data")
+_WARNED: set[tuple[str, int]] = set()  # (folder, dropped scenes) already said
 
 
 @dataclass
@@ -120,17 +126,31 @@ class MomWorldDataset(Dataset):
         self.entries: list[SceneEntry] = [e for e in manifest.scenes if e.network in keep]
         if own_split:  # the source's official split (nuScenes), not one by network
             self.entries = [e for e in manifest.scenes if split in ("all", e.split)]
+        self._samples = self._enumerate()  # (n, 2) scene index, step t
+
+    def _enumerate(self) -> np.ndarray:
+        """(n, 2) int64 (scene index, step t) of every sample; fills `self._steps`."""
         self._steps: list[_Steps] = []
-        samples = []
+        samples, dropped = [np.zeros((0, 2), np.int64)], 0
         for scene_index, entry in enumerate(self.entries):
             verify_scene_file(self.folder / entry.file, entry.sha256, self._repair)
-            dt, times = read_scene_header(self.folder / entry.file)
-            steps = _Steps.of(config, dt)
+            dt, times, pinned = read_scene_header(self.folder / entry.file)
+            steps = _Steps.of(self.config, dt)
             self._steps.append(steps)
-            t = planning_times(entry.frames, steps.sample, steps.future, dt, times)
+            if pinned is None:
+                t = planning_times(entry.frames, steps.sample, steps.future, dt, times)
+            else:  # the scene is for one planning step (a NAVSIM token's frame)
+                t = pinned_time(pinned, entry.frames, steps.future, dt, times)
+                dropped += not len(t)
             samples.append(np.stack([np.full_like(t, scene_index), t], axis=1))
-        self._samples = (np.concatenate(samples) if samples
-                         else np.zeros((0, 2), np.int64))  # (n, 2) scene index, step t
+        key = (str(self.folder.resolve()), dropped)
+        if dropped and key not in _WARNED:
+            _WARNED.add(key)
+            log.warning("warning: %s: %d of %d scenes name a planning step whose %.1f s future "
+                        "leaves the log; they yield no sample (shorten data.num_waypoints / "
+                        "data.rollout_steps to score them)", self.folder, dropped,
+                        len(self.entries), self.config.future_seconds)
+        return np.concatenate(samples)
 
     # -- indexing ---------------------------------------------------------------------------
     def __len__(self) -> int:

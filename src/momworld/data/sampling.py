@@ -1,7 +1,9 @@
 """Which planning times a log yields, the temporal-validity flag, and the split by network.
 
 A scene may carry its logged time stamps as `metadata.extra["step_times"]` (T floats, seconds);
-without them the steps are taken to be exactly `metadata.dt` apart.
+without them the steps are taken to be exactly `metadata.dt` apart. A scene may also name the one
+planning step it is for as `metadata.extra["sample_step"]` (a NAVSIM token's frame): it then
+yields that step only, when its future fits the config, and no other.
 """
 
 from __future__ import annotations
@@ -16,11 +18,13 @@ import numpy as np
 from momworld.data.errors import REPAIR_HINT, DatasetError
 
 __all__ = [
+    "SAMPLE_STEP_KEY",
     "STEP_TIMES_KEY",
     "DatasetError",
     "history_valid",
     "scene_local_order",
     "interval_steps",
+    "pinned_time",
     "planning_times",
     "read_scene_header",
     "split_networks",
@@ -28,6 +32,7 @@ __all__ = [
 ]
 
 STEP_TIMES_KEY = "step_times"
+SAMPLE_STEP_KEY = "sample_step"
 # a step counts as regular when its duration is within this fraction of dt
 _TOLERANCE = 0.25
 
@@ -76,6 +81,17 @@ def planning_times(num_steps: int, sample_steps: int, future_steps: int, dt: flo
     return times[count[times + future_steps] == count[times]]
 
 
+def pinned_time(step: int, num_steps: int, future_steps: int, dt: float,
+                step_times: np.ndarray | None = None) -> np.ndarray:
+    """The scene's one planning step `step` when it is inside the log and its whole future
+    (step + future_steps) is too and is regularly timed; else none. (0,) or (1,) int64."""
+    if not 0 <= step <= num_steps - 1 - future_steps:
+        return np.zeros(0, np.int64)
+    if not steps_regular(step_times, step, step + future_steps, dt):
+        return np.zeros(0, np.int64)
+    return np.array([step], np.int64)
+
+
 def split_networks(networks: list[str], val_fraction: float) -> tuple[list[str], list[str]]:
     """(train, val) network names; validation maps are never seen in training.
 
@@ -93,17 +109,22 @@ def split_networks(networks: list[str], val_fraction: float) -> tuple[list[str],
     return [x for x in names if x not in val], val
 
 
-def read_scene_header(path: str | Path) -> tuple[float, np.ndarray | None]:
-    """(dt, step_times or None) of a scene file, reading only its small metadata entry."""
+def read_scene_header(path: str | Path) -> tuple[float, np.ndarray | None, int | None]:
+    """(dt, step_times or None, sample_step or None) of a scene file, reading only its small
+    metadata entry."""
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(bytes(z["meta_json"]).decode())
         md = meta["metadata"]
         dt = float(md["dt"])
-        times = md.get("extra", {}).get(STEP_TIMES_KEY)
-    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        extra = md.get("extra", {})
+        times = extra.get(STEP_TIMES_KEY)
+        pinned = extra.get(SAMPLE_STEP_KEY)
+        pinned = None if pinned is None else int(pinned)
+    except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile,
+            zlib.error) as exc:
         raise DatasetError(f"{path}: not a readable scene file ({exc}); {REPAIR_HINT}") from exc
-    return dt, None if times is None else np.asarray(times, np.float64)
+    return dt, None if times is None else np.asarray(times, np.float64), pinned
 
 
 def scene_local_order(scene_of_sample: np.ndarray, seed: int, block_scenes: int = 8

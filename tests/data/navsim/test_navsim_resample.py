@@ -33,5 +33,6 @@ def test_ten_hz_keeps_logged_frames_and_feeds_the_navsim_horizon(navsim_root, tm
     times = np.diff(resampled.metadata.extra["step_times"])
     np.testing.assert_allclose(times, 0.1, atol=1e-6)
     dataset = MomWorldDataset(fast, data_config("4s-10hz"), split="val")
-    # 66 steps, 40 waypoints at 0.1 s: planning times every 0.5 s from 0 to 2.5 s
-    assert len(dataset) == 11 * 6 and dataset[0].targets.trajectory.shape == (40, 3)
+    # 66 steps, 40 waypoints at 0.1 s: each token planned once, at its frame (step 15)
+    assert len(dataset) == 11 and dataset[0].targets.trajectory.shape == (40, 3)
+    assert {dataset.sample_key(i)[1] for i in range(11)} == {15}

@@ -148,6 +148,28 @@ def test_splits_follow_navsim_filters(navsim_root, tmp_path):
                               workers=1))
         assert {e.split for e in read_manifest(out).scenes} == {split}
         dataset = MomWorldDataset(out, config, split=split)
-        # 11 scenes of 14 frames; planning times 0..5 have a 4 s future
-        assert len(dataset) == 11 * 6
+        # 11 scenes (tokens) of 14 frames: each planned once, at its token's frame
+        assert len(dataset) == 11
+        assert {dataset.sample_key(i)[1] for i in range(11)} == {3}
         assert dataset[3].targets.trajectory.shape == (8, 3)
+
+
+def test_dataset_yields_one_sample_per_token(converted, caplog):
+    """Each converted scene is one navsim token: the dataset plans it once, at its frame."""
+    from momworld.data.config import DataConfig
+    from momworld.data.dataset import MomWorldDataset
+
+    out, _ = converted
+    small = dict(max_agents=8, max_polylines=6, points_per_polyline=5, max_eval_boxes=10)
+    ds = MomWorldDataset(out, DataConfig(num_waypoints=8, rollout_steps=8, **small), "all")
+    entries = read_manifest(out).scenes
+    assert len(ds) == len(entries) == 8 * 11  # not every frame with a 4 s future
+    keys = [ds.sample_key(i) for i in range(len(ds))]
+    assert sorted(s for s, _ in keys) == list(range(len(entries)))
+    assert {t for _, t in keys} == {3}  # the token's frame
+    assert {ds.entries[s].scene_id for s, _ in keys} == {e.scene_id for e in entries}
+    assert ds[0].meta.scene_id == ds.entries[keys[0][0]].scene_id
+    # a 6 s future leaves the 5 s these scenes log after the token: no sample, one warning
+    with caplog.at_level("WARNING", logger="momworld.data"):
+        assert len(MomWorldDataset(out, DataConfig(**small), "all")) == 0
+    assert "88 of 88 scenes name a planning step" in caplog.text
