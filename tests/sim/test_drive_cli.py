@@ -76,6 +76,15 @@ CASES = [
     ("route-file-not-matching", ["{bad}", "--planner", "expert"], "is not in the network"),
     ("network-without-route", ["{short}", "--planner", "expert"], "routes of"),
     ("no-such-route-set", ["nowhere-v9", "--planner", "expert"], "no such route set"),
+    ("no-such-scenario-set", ["{net}", "--planner", "expert", "--scenarios", "nowhere-v9"],
+     "--scenarios nowhere-v9: not a scenario set"),
+    ("scenario-set-of-other-routes", ["{net}", "--planner", "expert", "--scenarios",
+                                      "adversarial"], "routes has events in it"),
+    ("bad-corrupt-kind", ["--planner", "momworld", "--corrupt", "blur:1"], "unknown kind"),
+    ("bad-corrupt-level", ["--planner", "base", "--corrupt", "agent_dropout:2"],
+     "is a probability in [0, 1]"),
+    ("corrupt-for-rules", ["--planner", "pdm-closed", "--corrupt", "agent_dropout:0.5"],
+     "--corrupt is for the momworld and base planners"),
 ]
 
 

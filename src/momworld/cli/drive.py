@@ -73,6 +73,41 @@ def _planner_spec(planner: str, checkpoint: Path | None, rate: float):
     return PlannerSpec(planner, "", rate), rate or 2.0
 
 
+def _scenarios(value: str, route_ids: list[str]) -> str:
+    """The scenario set to drive (`adversarial`: the frozen sumo-adversarial-v1, or a name or
+    JSON path), checked to load and to hold events for at least one route ("" for none)."""
+    if not value:
+        return ""
+    from momworld.sim.scenario_gen import ADVERSARIAL_SET
+    from momworld.sim.scenarios import ScenarioError, load_scenario_set
+
+    name = ADVERSARIAL_SET if value == "adversarial" else value
+    try:
+        scenario_set = load_scenario_set(name)
+    except (ScenarioError, KeyError, TypeError, ValueError) as exc:
+        raise UsageError(f"--scenarios {value}: not a scenario set "
+                         f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
+                         "give adversarial, a set name or a JSON file") from None
+    if not any(scenario_set.for_route(r) for r in route_ids):
+        raise UsageError(f"--scenarios {value}: none of the {len(route_ids)} routes has events "
+                         f"in it (its route set: {scenario_set.route_set})")
+    return str(Path(name).resolve()) if Path(name).suffix else name
+
+
+def _corruption(value: str, planner: str) -> str:
+    """The checked `--corrupt` setting ("" for none); only the model planners read it."""
+    if not value:
+        return ""
+    from momworld.data.corruptions import CorruptionError, parse_corruptions
+
+    if planner not in ("momworld", "base"):
+        raise UsageError(f"--corrupt is for the momworld and base planners, not {planner}")
+    try:
+        return "+".join(c.label for c in parse_corruptions(value))
+    except CorruptionError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def drive_command(
     sources: list[str] = typer.Argument(None, metavar="ROUTES_OR_NETS",
                                         help="Route-set names or JSON files, or SUMO .net.xml "
@@ -90,6 +125,13 @@ def drive_command(
     out: Path = typer.Option(Path("runs/drive"), "--out", help="Output folder (resumable)."),
     rate: float = typer.Option(0.0, "--rate", help="Planning rate in Hz (0: the preset's)."),
     clips: int = typer.Option(2, "--clips", help="Clips of the worst routes."),
+    scenarios: str = typer.Option("", "--scenarios", help="Scripted adversarial events: "
+                                                          "adversarial (sumo-adversarial-v1), "
+                                                          "or a scenario-set name or JSON."),
+    corrupt: str = typer.Option("", "--corrupt", help="Corrupt what the planner sees: "
+                                                      "KIND:LEVEL[+KIND:LEVEL] (momworld, "
+                                                      "base)."),
+    corrupt_seed: int = typer.Option(0, "--corrupt-seed", help="Seed of the corruption draws."),
 ) -> None:
     """Let a planner drive routes in SUMO against traffic; scores, tables and clips."""
     from momworld.cli.paths import check_output_dir
@@ -100,13 +142,19 @@ def drive_command(
         raise UsageError(f"--traffic {traffic}: choose reactive or replay")
     if routes < 1 or workers < 0 or clips < 0:
         raise UsageError("--routes must be at least 1, --workers and --clips at least 0")
+    corruption = _corruption(corrupt, planner)
     spec, hz = _planner_spec(planner, checkpoint, rate)
     check_output_dir(out)
     name, pairs = _route_source(list(sources or []), routes, seed)
+    scenario_set = _scenarios(scenarios, [r.route_id for r, _ in pairs])
     console = cli_console()
     console.print(f"driving {len(pairs)} routes of {name} with {planner} ({traffic} traffic, "
-                  f"planning {hz:g} Hz, {workers} workers) -> {out}")
-    request = DriveRequest(name, tuple(pairs), spec, traffic, seed, workers, out, clips, hz)
+                  f"planning {hz:g} Hz, {workers} workers"
+                  + (f", scenarios {scenario_set}" if scenario_set else "")
+                  + (f", corrupt {corruption} seed {corrupt_seed}" if corruption else "")
+                  + f") -> {out}")
+    request = DriveRequest(name, tuple(pairs), spec, traffic, seed, workers, out, clips, hz,
+                           scenario_set, corruption, corrupt_seed)
     result = run_drives(request, console)
     console.print(result.table)
     if result.skipped:

@@ -15,6 +15,7 @@ seed (`expert_log`); the expert itself, in replay, replays its own logged poses.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,6 +28,8 @@ from momworld.sim.infractions import DEFAULT_CONFIG
 from momworld.sim.observe import LiveObserver
 from momworld.sim.planners import DrivePlanner, ExpertDrivePlanner
 from momworld.sim.progress import RouteTracker, route_elements
+from momworld.sim.scenarios import ScenarioEvent, ScenarioExecutor
+from momworld.data.sumo.logger import EGO_ID
 from momworld.sim.simulation import EgoState, Frame, Simulation, sumo_seed
 
 __all__ = ["DriveConfig", "drive_route", "expert_log"]
@@ -120,11 +123,12 @@ def _logged_ego(log: DriveLog | None, step: int) -> EgoState | None:
 
 def drive_route(route, sim: Simulation, planner: DrivePlanner, traffic: str = "reactive",
                 seed: int = 0, replay: DriveLog | None = None,
-                config: DriveConfig = DriveConfig(), agent_radius: float | None = None
-                ) -> DriveLog:
+                config: DriveConfig = DriveConfig(), agent_radius: float | None = None,
+                events: Sequence[ScenarioEvent] = ()) -> DriveLog:
     """Drive `route` with `planner` (see the module docstring). replay: the expert's log of
-    this route and seed, needed for `traffic="replay"`. Returns the `DriveLog`; a planner
-    failure is recorded in it, never raised."""
+    this route and seed, needed for `traffic="replay"`; events: scripted adversarial events
+    (`ScenarioExecutor`, a step hook for this drive only; its log in `extra["events"]`).
+    Returns the `DriveLog`; a planner failure is recorded in it, never raised."""
     wall = time.perf_counter()
     elements = route_elements(route, sim.sumo_map)
     replay_agents: AgentTracks | None = None if replay is None else replay.scene.agents
@@ -135,10 +139,21 @@ def drive_route(route, sim: Simulation, planner: DrivePlanner, traffic: str = "r
     start = None if replay is None else replay.extra.get("sumo_time0")
     frame = sim.reset(route, traffic, seed, replay_agents, planner_driven=not driven_by_sumo,
                       agent_radius=agent_radius, start_time=start)
+    corruptor = getattr(planner, "corruptor", None)
+    if corruptor is not None:
+        corruptor.reset()  # draws keyed by the route's own planning steps
+    executor = ScenarioExecutor(events, ego_id=EGO_ID) if events else None
+    if executor is not None:
+        sim.step_hooks.append(executor)
     try:
-        return _loop(route, sim, planner, traffic, seed, elements, replay_agents, own_log,
-                     frame, config, wall)
+        log = _loop(route, sim, planner, traffic, seed, elements, replay_agents, own_log,
+                    frame, config, wall)
+        if executor is not None:
+            log.extra["events"] = executor.log
+        return log
     finally:
+        if executor is not None and executor in sim.step_hooks:
+            sim.step_hooks.remove(executor)
         sim.close()
 
 

@@ -8,7 +8,8 @@ planner is never called, the drive is only logged).
 - `momworld` / `base`: a trained run (MomWorld, or the base planner run) behind the public
   `StreamingPlanner`; observations made by the dataset's own code (`LiveObserver.current`),
   the refined plan, called at the preset's history interval (2 Hz for the 0.5 s presets)
-  unless a rate is given.
+  unless a rate is given; a `corruptor` (`LiveCorruptor`, `--corrupt`) changes what it sees,
+  and a dropped frame resets its history.
 - `pdm-closed`: PDM-Closed (15 IDM proposals scored by the PDM scorer) on the live window, the
   other agents forecast at constant velocity over its 4 s horizon (the closed-loop future is not
   known), signals held at their current state.
@@ -44,6 +45,7 @@ class DrivePlanner:
     interval = 0.5
     sumo_drives = False
     history_steps = 5
+    corruptor = None  # a `LiveCorruptor` of what the planner sees (model planners), reset per route
 
     def reset(self) -> None:
         """A new route begins."""
@@ -161,7 +163,12 @@ class ModelDrivePlanner(DrivePlanner):
 
     def plan(self, observer: LiveObserver, ego: EgoState) -> tuple[np.ndarray, float]:
         with torch.inference_mode():  # no autograd bookkeeping at all (cheaper than no_grad)
-            plan = self.streaming.step(observer.current(self.config), time=observer.time)
+            obs = observer.current(self.config)
+            if self.corruptor is not None:
+                obs, drop = self.corruptor.current(obs)
+                if drop:  # a dropped frame: no history for this call (v_t = 0)
+                    self.streaming.reset()
+            plan = self.streaming.step(obs, time=observer.time)
         self.history_valid.append(float(self.streaming.last_valid.reshape(-1)[0]))
         return plan[0].double().cpu().numpy(), self.waypoint_interval
 

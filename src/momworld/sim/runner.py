@@ -3,10 +3,12 @@
 Each route is one task: a worker (forked from a fork server; one libsumo simulation, one BLAS
 and torch thread per worker; the worker dies with the run, `process_guard`) drives it and writes
 `DIR/routes/<route>-<key>.json` (its scores) and `DIR/logs/<route>-<key>.drive.npz` (the
-drive), each atomically. The key hashes the route, the planner, the traffic mode, the seed and
-the checkpoint's bytes: a rerun skips every route whose result file exists, and the same seed
-gives the same numbers. The run ends with `DIR/results.json` (per route and summary, every
-number named), `DIR/report.md` (the tables of `sim.tables`) and clips of the worst routes.
+drive), each atomically. The key hashes the route, the planner, the traffic mode, the seed,
+the checkpoint's bytes and, when given, the route's scripted events and the corruption: a
+rerun skips every route whose result file exists, and the same seed gives the same numbers.
+The run ends with `DIR/results.json` (per route and summary, every number named, the scenario
+set and corruption, a per-event-type table), `DIR/report.md` (the tables of `sim.tables`)
+and clips of the worst routes.
 
 The runner knows none of SUMO's details: it passes routes and a planner spec to `run_task`.
 """
@@ -24,8 +26,8 @@ from pathlib import Path
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.sim.planners import PlannerSpec
 
-__all__ = ["DriveRequest", "DriveTask", "RunResult", "checkpoint_hash", "run_drives",
-           "run_task", "task_key"]
+__all__ = ["DriveRequest", "DriveTask", "RunResult", "checkpoint_hash", "per_event_type",
+           "run_drives", "run_task", "task_key"]
 
 RESULTS_NAME = "results.json"
 REPORT_NAME = "report.md"
@@ -44,6 +46,9 @@ class DriveTask:
     key: str
     result_file: str
     log_file: str
+    events: tuple = ()  # the route's scripted events (`ScenarioEvent.to_dict`)
+    corrupt: str = ""  # `KIND:LEVEL[+...]` of what the planner sees ("" clean)
+    corrupt_seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -60,6 +65,9 @@ class DriveRequest:
     out: Path = Path("runs/drive")
     clips: int = 2
     planning_hz: float = 2.0
+    scenarios: str = ""  # scenario set name or JSON path ("" none)
+    corrupt: str = ""
+    corrupt_seed: int = 0
 
 
 @dataclass
@@ -86,10 +94,16 @@ def checkpoint_hash(checkpoint: str) -> str:
     return digest.hexdigest()
 
 
-def task_key(route: dict, planner: PlannerSpec, traffic: str, seed: int, ckpt_hash: str) -> str:
-    blob = json.dumps({"route": route, "planner": planner.name, "rate": planner.rate,
-                       "traffic": traffic, "seed": int(seed), "checkpoint": ckpt_hash},
-                      sort_keys=True)
+def task_key(route: dict, planner: PlannerSpec, traffic: str, seed: int, ckpt_hash: str,
+             events: tuple = (), corrupt: str = "", corrupt_seed: int = 0) -> str:
+    """The resume key; events and corruption enter it only when set (clean runs keep theirs)."""
+    blob = {"route": route, "planner": planner.name, "rate": planner.rate,
+            "traffic": traffic, "seed": int(seed), "checkpoint": ckpt_hash}
+    if events:
+        blob["events"] = list(events)
+    if corrupt:
+        blob["corrupt"], blob["corrupt_seed"] = corrupt, int(corrupt_seed)
+    blob = json.dumps(blob, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -124,9 +138,18 @@ def _planner(spec: PlannerSpec):
     return _CACHE["planners"][spec]
 
 
+def _corruptor(task: DriveTask):
+    if not task.corrupt:
+        return None
+    from momworld.data.corruptions import LiveCorruptor, parse_corruptions
+
+    return LiveCorruptor(parse_corruptions(task.corrupt), task.corrupt_seed)
+
+
 def _drive(task: DriveTask):
     from momworld.sim.drive import drive_route, expert_log
     from momworld.sim.routes import Route
+    from momworld.sim.scenarios import ScenarioEvent
 
     route = Route.from_dict(task.route)
     sim = _simulation(task.net_file)
@@ -136,8 +159,11 @@ def _drive(task: DriveTask):
         if key not in _CACHE["replay"]:
             _CACHE["replay"] = {key: expert_log(route, sim, task.seed)}  # one kept
         replay = _CACHE["replay"][key]
-    return route, drive_route(route, sim, _planner(task.planner), task.traffic, task.seed,
-                              replay)
+    planner = _planner(task.planner)
+    planner.corruptor = _corruptor(task)
+    events = tuple(ScenarioEvent.from_dict(e) for e in task.events)
+    return route, drive_route(route, sim, planner, task.traffic, task.seed, replay,
+                              events=events)
 
 
 def _result(task: DriveTask, route, log) -> dict:
@@ -154,7 +180,8 @@ def _result(task: DriveTask, route, log) -> dict:
             "realtime_factor": sim_seconds / max(log.wall_seconds, 1e-9),
             "planner_calls": int(latency.size),
             "planner_latency_ms_mean": float(latency.mean() * 1e3) if latency.size else None,
-            "log_file": Path(task.log_file).name, "error": ""}
+            "log_file": Path(task.log_file).name, "error": "",
+            "events": log.extra.get("events", [])}
 
 
 def run_task(task: DriveTask) -> dict:
@@ -176,16 +203,30 @@ def run_task(task: DriveTask) -> dict:
 
 
 # ------------------------------------------------------------------------ the run side
+def _route_events(request: DriveRequest) -> dict[str, tuple]:
+    """route id -> its events (as dicts) of the request's scenario set (ScenarioError)."""
+    if not request.scenarios:
+        return {}
+    from momworld.sim.scenarios import load_scenario_set
+
+    scenario_set = load_scenario_set(request.scenarios)
+    return {r.route_id: tuple(e.to_dict() for e in scenario_set.for_route(r.route_id))
+            for r, _ in request.routes}
+
+
 def _tasks(request: DriveRequest, out: Path) -> list[DriveTask]:
     ckpt = checkpoint_hash(request.planner.checkpoint)
+    events = _route_events(request)
     tasks = []
     for route, net_file in request.routes:
-        data = route.to_dict()
-        key = task_key(data, request.planner, request.traffic, request.seed, ckpt)
+        data, evs = route.to_dict(), events.get(route.route_id, ())
+        key = task_key(data, request.planner, request.traffic, request.seed, ckpt, evs,
+                       request.corrupt, request.corrupt_seed)
         stem = f"{route.route_id}-{key}"
         tasks.append(DriveTask(data, str(net_file), request.planner, request.traffic,
                                request.seed, key, str(out / "routes" / f"{stem}.json"),
-                               str(out / "logs" / f"{stem}.drive.npz")))
+                               str(out / "logs" / f"{stem}.drive.npz"), evs,
+                               request.corrupt, request.corrupt_seed))
     return tasks
 
 
@@ -274,9 +315,12 @@ def _write_run(request: DriveRequest, out: Path, results: list[dict], skipped: i
     data = {"route_set": request.route_set, "planner": request.planner.name,
             "checkpoint": request.planner.checkpoint, "traffic": request.traffic,
             "seed": request.seed, "planning_hz": request.planning_hz, "routes": len(results),
+            "scenario_set": request.scenarios, "corrupt": request.corrupt,
+            "corrupt_seed": request.corrupt_seed, "per_event_type": per_event_type(results),
             "failed_routes": [r["route_id"] for r in results if r.get("error")],
             "summary": summary, "per_route": results, "written": time.strftime("%Y-%m-%d")}
     atomic_write_bytes(out / RESULTS_NAME, (json.dumps(data, indent=1) + "\n").encode())
+    markdown += _robustness_markdown(request, data["per_event_type"])
     clips = _clips(request, out, results)
     if clips:
         markdown += "\nClips of the worst routes: " + ", ".join(
@@ -299,3 +343,49 @@ def _clips(request: DriveRequest, out: Path, results: list[dict]) -> list[str]:
             render_drive_clip(load_drive_log(out / "logs" / r["log_file"]), path)
         made.append(str(path))
     return made
+
+
+def per_event_type(results: list[dict]) -> dict[str, dict]:
+    """Per event type (routes holding at least one event of it that fired): routes, events
+    fired / skipped, mean Driving Score, success rate (%) and collisions (count over them)."""
+    from momworld.sim.events import COLLISIONS
+
+    out: dict[str, dict] = {}
+    for r in results:
+        score = r.get("score")
+        if not score:
+            continue
+        for kind in sorted({e["type"] for e in r.get("events", [])}):
+            states = [e["state"] for e in r["events"] if e["type"] == kind]
+            row = out.setdefault(kind, {"routes": 0, "fired": 0, "skipped": 0, "ds": [],
+                                        "success": [], "collisions": 0})
+            row["fired"] += sum(s in ("active", "done") for s in states)
+            row["skipped"] += states.count("skipped")
+            if not any(s in ("active", "done") for s in states):
+                continue
+            row["routes"] += 1
+            row["ds"].append(score.get("driving_score") or 0.0)
+            row["success"].append(100.0 * bool(score.get("success")))
+            row["collisions"] += sum(int(score.get("infractions", {}).get(k.value, 0))
+                                     for k in COLLISIONS)
+    for row in out.values():
+        ds, success = row.pop("ds"), row.pop("success")
+        row["driving_score"] = sum(ds) / len(ds) if ds else None
+        row["success_rate"] = sum(success) / len(success) if success else None
+    return out
+
+
+def _robustness_markdown(request: DriveRequest, rows: dict[str, dict]) -> str:
+    text = (f"\nScenario set: {request.scenarios or 'none'}; corruption: "
+            f"{request.corrupt or 'none'}" + (f" (seed {request.corrupt_seed})"
+                                              if request.corrupt else "") + "\n")
+    if not rows:
+        return text
+    text += ("\n| event type | routes | fired | skipped | Driving Score | success % | "
+             "collisions |\n|---|---|---|---|---|---|---|\n")
+    for kind, row in rows.items():
+        ds = "-" if row["driving_score"] is None else f"{row['driving_score']:.1f}"
+        sr = "-" if row["success_rate"] is None else f"{row['success_rate']:.1f}"
+        text += (f"| {kind} | {row['routes']} | {row['fired']} | {row['skipped']} | {ds} | "
+                 f"{sr} | {row['collisions']} |\n")
+    return text
