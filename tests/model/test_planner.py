@@ -74,6 +74,16 @@ def test_checkpoint_round_trip_and_config_mismatch(cfg, batch, tmp_path):
         MomWorld.load(tmp_path / "missing.safetensors")
 
 
+def test_a_config_json_of_another_run_beside_the_weights_is_refused(tmp_path):
+    cfg = tiny_config()
+    path = tmp_path / "m.safetensors"
+    make_model(cfg).save(path)
+    other = tiny_config("data.history_interval=1.0")
+    path.with_suffix(".json").write_text(other.to_json())  # same shapes, another time grid
+    with pytest.raises(CheckpointError, match="data.history_interval"):
+        MomWorld.load(path)
+
+
 def test_streaming_keeps_previous_queries_and_resets(cfg):
     model = make_model(cfg, perturb=0.05).eval()
     frames = [example_batch(cfg.data, 1, seed=s).inputs.current for s in range(4)]

@@ -40,6 +40,21 @@ def files(tmp_path_factory):
     vocab = arc_vocabulary(cfg.model.scorer.num_candidates, cfg.data.num_waypoints,
                            cfg.data.waypoint_interval, seed=1)
     save_model(MomWorld(cfg, vocab), root / "odd" / "checkpoints" / "last.safetensors")
+    # a camera preset (the loop renders no images) and a vector one on the 0.1 s grid
+    cam = preset_config("tiny", ["model.encoder.kind=camera",
+                                 "model.encoder.camera.backbone=resnet18",
+                                 "model.encoder.camera.width=8",
+                                 "model.encoder.camera.lifting_layers=1"])
+    vocab = arc_vocabulary(cam.model.scorer.num_candidates, cam.data.num_waypoints,
+                           cam.data.waypoint_interval, seed=1)
+    save_model(MomWorld(cam, vocab), root / "camera" / "checkpoints" / "last.safetensors")
+    tiny = preset_config("tiny")
+    save_model(MomWorld(tiny, vocab), root / "tiny" / "checkpoints" / "last.safetensors")
+    # a run whose config JSON was swapped for another preset's
+    swapped = root / "swapped" / "checkpoints" / "last.safetensors"
+    save_model(MomWorld(tiny, vocab), swapped)
+    swapped.with_suffix(".json").write_text(
+        preset_config("tiny", ["data.history_interval=1.0"]).to_json())
     # a route file whose routes do not fit their network
     routes = tiny_routes(net, 1)
     bad = RouteSet("bad", 1, tuple(r.__class__(**{**r.to_dict(), "edges": ("nope",) + r.edges[1:],
@@ -49,6 +64,7 @@ def files(tmp_path_factory):
     # a network without a route of 300 m through a junction: one straight road
     (root / "short.net.xml").write_text(_ONE_ROAD)
     return {"tmp": root, "net": net, "odd": root / "odd", "bad": root / "bad.json",
+            "camera": root / "camera", "tiny": root / "tiny", "swapped": root / "swapped",
             "short": root / "short.net.xml"}
 
 
@@ -69,6 +85,12 @@ CASES = [
      "no such checkpoint"),
     ("other-preset", ["--planner", "momworld", "--checkpoint", "{odd}"],
      "not a whole number of simulator steps"),
+    ("camera-preset", ["--planner", "momworld", "--checkpoint", "{camera}"],
+     "builds vector observations only"),
+    ("swapped-config", ["--planner", "base", "--checkpoint", "{swapped}"],
+     "not the config last.safetensors was saved with"),
+    ("rate-misses-history", ["--planner", "momworld", "--checkpoint", "{tiny}", "--rate", "1"],
+     "never meets its history interval"),
     ("checkpoint-for-rules", ["--planner", "pdm-closed", "--checkpoint", "{odd}"],
      "--checkpoint is for the momworld and base planners"),
     ("bad-traffic", ["--planner", "expert", "--traffic", "ghost"], "choose reactive or replay"),

@@ -62,6 +62,23 @@ def test_a_planner_that_steers_off_the_road_ends_off_road_before_sumo_sees_it(wo
     assert again.termination == Termination.COMPLETED
 
 
+def test_each_route_starts_with_a_reset_planner(world):
+    _, routes, sim = world
+    planner = stopping_planner()
+    seen = []
+
+    def plan(observer, ego, inner=planner.plan):
+        seen.append(("plan", observer.time))
+        return inner(observer, ego)
+
+    planner.plan, planner.reset = plan, lambda: seen.append(("reset", None))
+    for route in routes:
+        drive_route(replace(route, time_limit=1.0), sim, planner, "reactive", 0, config=LOOP)
+    resets = [k for k, (what, _) in enumerate(seen) if what == "reset"]
+    assert len(resets) == 2 and resets[0] == 0  # once per route, before its first plan
+    assert seen[resets[1] + 1] == ("plan", 0.0)
+
+
 @pytest.mark.parametrize("make, words", [(nan_planner, "NaN"), (raising_planner, "scripted")])
 def test_a_failing_planner_ends_the_route_with_the_reason(world, make, words):
     _, routes, sim = world

@@ -61,7 +61,7 @@ def _planner_spec(planner: str, checkpoint: Path | None, rate: float):
             raise UsageError(f"--planner {planner} needs --checkpoint RUN (a trained run "
                              "folder or .safetensors file)")
         try:
-            streaming = load_streaming(checkpoint)
+            streaming = load_streaming(checkpoint, rate)
         except (CheckpointError, ValueError, OSError) as exc:
             raise UsageError(f"--checkpoint {checkpoint}: {exc}") from None
         hz = rate or 1.0 / streaming.model.config.data.history_interval

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import torch
 from safetensors import SafetensorError
+from safetensors import safe_open
 from safetensors.torch import load_file, save
 
 from momworld.data.scene_io import atomic_write_bytes
@@ -63,9 +64,36 @@ def _read_config(path: Path):
     if not cfg_file.exists():
         raise CheckpointError(f"{cfg_file}: config JSON missing beside checkpoint {path}")
     try:
-        return MomWorldConfig.from_json(cfg_file.read_text())
+        config = MomWorldConfig.from_json(cfg_file.read_text())
     except (ConfigError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"{cfg_file}: not a valid MomWorld config ({exc})") from exc
+    _check_stored_config(path, config)
+    return config
+
+
+def _check_stored_config(path: Path, config) -> None:
+    """The config saved inside the safetensors metadata must equal the JSON beside it in its
+    model and data parts (a JSON copied from another run or preset would rebuild another
+    model around these weights, or plan on another time grid)."""
+    from momworld.config import ConfigError, MomWorldConfig, config_diff
+
+    try:
+        with safe_open(str(path), "pt") as fh:
+            text = (fh.metadata() or {}).get("momworld_config")
+    except (SafetensorError, OSError) as exc:
+        raise CheckpointError(f"{path}: cannot read safetensors ({exc})") from exc
+    if text is None:
+        return  # written without it: the JSON is all there is
+    try:
+        stored = MomWorldConfig.from_json(text)
+    except (ConfigError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{path}: its stored config is not a valid MomWorld config "
+                              f"({exc})") from exc
+    diff = config_diff(stored.model, config.model, "model.") + \
+        config_diff(stored.data, config.data, "data.")
+    if diff:
+        raise CheckpointError(f"{config_path(path)}: not the config {path.name} was saved with "
+                              f"(another run or preset); differs in: {'; '.join(diff[:4])}")
 
 
 def load_model(path: str | Path, config=None,

@@ -139,6 +139,7 @@ def drive_route(route, sim: Simulation, planner: DrivePlanner, traffic: str = "r
     start = None if replay is None else replay.extra.get("sumo_time0")
     frame = sim.reset(route, traffic, seed, replay_agents, planner_driven=not driven_by_sumo,
                       agent_radius=agent_radius, start_time=start)
+    planner.reset()  # a new route: no history, no state of the previous drive
     corruptor = getattr(planner, "corruptor", None)
     if corruptor is not None:
         corruptor.reset()  # draws keyed by the route's own planning steps

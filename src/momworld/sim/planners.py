@@ -32,7 +32,8 @@ from momworld.sim.observe import LiveObserver
 from momworld.sim.simulation import EgoState
 
 __all__ = ["PLANNERS", "ConstantVelocityDrivePlanner", "DrivePlanner", "ExpertDrivePlanner",
-           "ModelDrivePlanner", "PDMClosedDrivePlanner", "PlannerSpec", "crop_map", "forecast_scene",
+           "ModelDrivePlanner", "PDMClosedDrivePlanner", "PlannerSpec", "closed_loop_problem",
+           "crop_map", "forecast_scene",
            "load_streaming", "make_planner"]
 
 PLANNERS = ("momworld", "base", "pdm-closed", "constant-velocity", "expert")
@@ -178,19 +179,46 @@ def _multiple_of_step(seconds: float) -> bool:
     return abs(steps - round(steps)) < 1e-6 and round(steps) >= 1
 
 
-def load_streaming(checkpoint: str | Path):
-    """The streaming planner of a run folder or `.safetensors` file (CheckpointError,
-    ValueError for a preset that does not plan on the simulator's 0.1 s grid)."""
-    from momworld.model import load_planner
+def closed_loop_problem(config, rate: float = 0.0) -> str | None:
+    """Why a checkpoint of `config` (a `MomWorldConfig`) cannot drive here at `rate` Hz (0:
+    its preset's), or None. The loop builds vector observations on the simulator's 0.1 s grid
+    and follows each plan until the next call, so the preset must plan on that grid, encode
+    vectors (the loop renders no camera images), plan at least one planning interval ahead,
+    and be called at a rate whose interval divides its history interval (else no call ever
+    finds the call one history interval earlier, and v_t stays 0 all route)."""
+    from momworld.model.config import EncoderKind
 
-    streaming = load_planner(Path(checkpoint))
-    data = streaming.model.config.data
+    data, model = config.data, config.model
     for field_name in ("history_interval", "waypoint_interval"):
         value = float(getattr(data, field_name))
         if not _multiple_of_step(value):
-            raise ValueError(f"{checkpoint}: its preset's data.{field_name} = {value} s is not "
-                             f"a whole number of simulator steps ({SIM_DT} s); closed-loop "
-                             "driving needs a preset planned on a 0.1 s grid")
+            return (f"its preset's data.{field_name} = {value} s is not a whole number of "
+                    f"simulator steps ({SIM_DT} s); closed-loop driving needs a preset planned "
+                    "on a 0.1 s grid")
+    if model.encoder.kind != EncoderKind.VECTOR:
+        return (f"its preset encodes {model.encoder.kind.value} images (model.encoder.kind); "
+                "the closed loop builds vector observations only")
+    interval = 1.0 / rate if rate > 0 else float(data.history_interval)
+    if data.horizon + 1e-9 < interval:
+        return (f"its plans cover {data.horizon:g} s, less than the {interval:g} s between "
+                "planning calls")
+    calls = float(data.history_interval) / interval
+    if abs(calls - round(calls)) > 1e-6 or round(calls) < 1:
+        return (f"planning every {interval:g} s never meets its history interval "
+                f"(data.history_interval = {data.history_interval:g} s): choose a rate whose "
+                "interval divides it")
+    return None
+
+
+def load_streaming(checkpoint: str | Path, rate: float = 0.0):
+    """The streaming planner of a run folder or `.safetensors` file (CheckpointError, or
+    ValueError for a preset that cannot drive here at `rate`: `closed_loop_problem`)."""
+    from momworld.model import load_planner
+
+    streaming = load_planner(Path(checkpoint))
+    problem = closed_loop_problem(streaming.model.config, rate)
+    if problem is not None:
+        raise ValueError(f"{checkpoint}: {problem}")
     return streaming
 
 
@@ -211,5 +239,6 @@ def make_planner(spec: PlannerSpec) -> DrivePlanner:
     if spec.name in ("momworld", "base"):
         if not spec.checkpoint:
             raise ValueError(f"planner {spec.name} needs --checkpoint RUN (a trained run folder)")
-        return ModelDrivePlanner(spec.name, load_streaming(spec.checkpoint), spec.rate)
+        return ModelDrivePlanner(spec.name, load_streaming(spec.checkpoint, spec.rate),
+                                 spec.rate)
     raise ValueError(f"unknown planner {spec.name!r}; choose one of {', '.join(PLANNERS)}")
