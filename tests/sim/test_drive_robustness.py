@@ -119,6 +119,6 @@ def test_the_model_planner_sees_the_corrupted_observation(world):
     assert sum(int(o.agent_mask.sum()) for o in clean.seen) > 0
     assert all(int(o.agent_mask.sum()) == 0 for o in hidden.seen)
     np.testing.assert_array_equal(clean.seen[0].map_mask, hidden.seen[0].map_mask)
-    assert clean.resets == hidden.resets == 0
+    assert clean.resets == hidden.resets == 1  # the route's own reset, before its first call
     dropped, _ = _spy_drive(world, "dropped_frame:1")
-    assert dropped.resets == len(dropped.seen)  # every call without history
+    assert dropped.resets == 1 + len(dropped.seen)  # and every call without history

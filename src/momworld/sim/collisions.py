@@ -21,7 +21,7 @@ from momworld.sim.drive_log import DriveLog
 from momworld.sim.events import DEFAULT_CONFIG, Event, EventKind, InfractionConfig, make_event
 from momworld.sim.log_geometry import DriveGeometry, drive_geometry
 
-__all__ = ["collision_events", "first_contacts", "ttc_violations"]
+__all__ = ["collision_events", "first_contacts", "time_to_collision", "ttc_violations"]
 
 
 def first_contacts(log: DriveLog, geo: DriveGeometry) -> tuple[np.ndarray, np.ndarray]:
@@ -99,10 +99,21 @@ def ttc_violations(log: DriveLog, geo: DriveGeometry | None = None,
     """(S,) bool: ego and agents moved on at constant velocity for each of `times` seconds
     overlap (time to collision under ~0.95 s), counting agents ahead of the ego that it is not
     touching already, while the ego moves (nuPlan's TTC within bound)."""
+    return np.isfinite(time_to_collision(log, geo, times, min_speed, cfg))
+
+
+def time_to_collision(log: DriveLog, geo: DriveGeometry | None = None,
+                      times: tuple[float, ...] | np.ndarray = (0.3, 0.6, 0.9),
+                      min_speed: float = 5e-3, cfg: InfractionConfig = DEFAULT_CONFIG
+                      ) -> np.ndarray:
+    """(S,) seconds: the first of `times` at which the ego box and an agent's box, both moved
+    on at constant velocity, overlap (inf: none does), over the agents ahead of the ego that
+    it is not touching already, while the ego moves (nuPlan's time-to-collision rule)."""
     geo = geo or drive_geometry(log.scene)
+    times = np.sort(np.asarray(times, np.float64))
     st, valid = log.scene.agents.states, log.scene.agents.valid
-    out = np.zeros(geo.num_steps, bool)
-    if st.shape[1] == 0:
+    out = np.full(geo.num_steps, np.inf)
+    if st.shape[1] == 0 or times.size == 0:
         return out
     ego_half = np.array([log.scene.ego.length, log.scene.ego.width]) / 2.0
     half = st[..., [AgentIndex.LENGTH, AgentIndex.WIDTH]] / 2.0
@@ -112,19 +123,19 @@ def ttc_violations(log: DriveLog, geo: DriveGeometry | None = None,
     moving = geo.speed > min_speed
     speed_sum = geo.speed[:, None] + np.hypot(st[..., AgentIndex.VX], st[..., AgentIndex.VY])
     reach_all = np.hypot(*ego_half) + np.hypot(half[..., 0], half[..., 1])  # (S, A)
-    close = (rel * rel).sum(-1) <= (reach_all + speed_sum * max(times)) ** 2
+    close = (rel * rel).sum(-1) <= (reach_all + speed_sum * times[-1]) ** 2
     s, a = np.nonzero(valid & ahead & close & moving[:, None])
     now = box_overlap(geo.poses[s, :2], geo.poses[s, 2], ego_half, st[s, a, :2],
                       st[s, a, AgentIndex.HEADING], half[s, a])
     s, a = s[~now], a[~now]  # agents the ego touches already are a collision, not a TTC
     reach = reach_all[s, a]
     vel_rel = st[s, a, AgentIndex.VX:AgentIndex.VY + 1] - geo.velocity[s]
-    for t in times:
+    for t in times[::-1]:  # latest first: an earlier hit overwrites
         d = rel[s, a] + vel_rel * t
         near = (d * d).sum(-1) <= reach ** 2
         hit = box_overlap(geo.poses[s[near], :2] + geo.velocity[s[near]] * t,
                           geo.poses[s[near], 2], ego_half,
                           st[s[near], a[near], :2] + st[s[near], a[near], 3:5] * t,
                           st[s[near], a[near], AgentIndex.HEADING], half[s[near], a[near]])
-        out[s[near][hit]] = True
+        out[s[near][hit]] = t
     return out

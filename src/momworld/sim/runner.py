@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from momworld.data.scene_io import atomic_write_bytes
+from momworld.sim.event_outcomes import event_markdown, per_event_type
 from momworld.sim.planners import PlannerSpec
 
 __all__ = ["DriveRequest", "DriveTask", "RunResult", "checkpoint_hash", "per_event_type",
@@ -167,9 +168,12 @@ def _drive(task: DriveTask):
 
 
 def _result(task: DriveTask, route, log) -> dict:
+    from momworld.sim.event_outcomes import event_outcomes
+    from momworld.sim.log_geometry import drive_geometry
     from momworld.sim.scores import score_drive
 
-    score = score_drive(log, route.tags)
+    geo = drive_geometry(log.scene)
+    score = score_drive(log, route.tags, geo=geo)
     sim_seconds = log.scene.num_steps * log.scene.dt
     latency = log.planner_latency
     return {"key": task.key, "route_id": route.route_id, "network": route.network,
@@ -181,7 +185,7 @@ def _result(task: DriveTask, route, log) -> dict:
             "planner_calls": int(latency.size),
             "planner_latency_ms_mean": float(latency.mean() * 1e3) if latency.size else None,
             "log_file": Path(task.log_file).name, "error": "",
-            "events": log.extra.get("events", [])}
+            "events": event_outcomes(log, geo, log.extra.get("events", []), score.events)}
 
 
 def run_task(task: DriveTask) -> dict:
@@ -345,47 +349,8 @@ def _clips(request: DriveRequest, out: Path, results: list[dict]) -> list[str]:
     return made
 
 
-def per_event_type(results: list[dict]) -> dict[str, dict]:
-    """Per event type (routes holding at least one event of it that fired): routes, events
-    fired / skipped, mean Driving Score, success rate (%) and collisions (count over them)."""
-    from momworld.sim.events import COLLISIONS
-
-    out: dict[str, dict] = {}
-    for r in results:
-        score = r.get("score")
-        if not score:
-            continue
-        for kind in sorted({e["type"] for e in r.get("events", [])}):
-            states = [e["state"] for e in r["events"] if e["type"] == kind]
-            row = out.setdefault(kind, {"routes": 0, "fired": 0, "skipped": 0, "ds": [],
-                                        "success": [], "collisions": 0})
-            row["fired"] += sum(s in ("active", "done") for s in states)
-            row["skipped"] += states.count("skipped")
-            if not any(s in ("active", "done") for s in states):
-                continue
-            row["routes"] += 1
-            row["ds"].append(score.get("driving_score") or 0.0)
-            row["success"].append(100.0 * bool(score.get("success")))
-            row["collisions"] += sum(int(score.get("infractions", {}).get(k.value, 0))
-                                     for k in COLLISIONS)
-    for row in out.values():
-        ds, success = row.pop("ds"), row.pop("success")
-        row["driving_score"] = sum(ds) / len(ds) if ds else None
-        row["success_rate"] = sum(success) / len(success) if success else None
-    return out
-
-
 def _robustness_markdown(request: DriveRequest, rows: dict[str, dict]) -> str:
     text = (f"\nScenario set: {request.scenarios or 'none'}; corruption: "
             f"{request.corrupt or 'none'}" + (f" (seed {request.corrupt_seed})"
                                               if request.corrupt else "") + "\n")
-    if not rows:
-        return text
-    text += ("\n| event type | routes | fired | skipped | Driving Score | success % | "
-             "collisions |\n|---|---|---|---|---|---|---|\n")
-    for kind, row in rows.items():
-        ds = "-" if row["driving_score"] is None else f"{row['driving_score']:.1f}"
-        sr = "-" if row["success_rate"] is None else f"{row['success_rate']:.1f}"
-        text += (f"| {kind} | {row['routes']} | {row['fired']} | {row['skipped']} | {ds} | "
-                 f"{sr} | {row['collisions']} |\n")
-    return text
+    return text + event_markdown(rows)

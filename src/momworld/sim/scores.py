@@ -228,10 +228,11 @@ class DriveScore:
 
 
 def score_drive(log: DriveLog, tags: Sequence[str] = (), reference_progress: float | None = None,
-                cfg: InfractionConfig = InfractionConfig()) -> DriveScore:
+                cfg: InfractionConfig = InfractionConfig(), geo: DriveGeometry | None = None
+                ) -> DriveScore:
     """Events, Bench2Drive record and nuPlan score of one drive; `tags` are its route's
-    abilities (default `log.extra['tags']`)."""
-    geo = drive_geometry(log.scene)
+    abilities (default `log.extra['tags']`); geo: its `drive_geometry` when already built."""
+    geo = geo or drive_geometry(log.scene)
     events = detect_infractions(log, geo, cfg)
     tags = tuple(tags) or tuple(log.extra.get("tags", ()))
     record = route_record(log, events, geo, tags, cfg)
