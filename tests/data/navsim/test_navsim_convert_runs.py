@@ -18,7 +18,7 @@ def _argv(root, out, *more):
 
 def test_workers_shards_and_resume(navsim_root, tmp_path, capsys):
     split = tmp_path / "three.yaml"  # three logs on three maps: 33 scenes
-    split.write_text("log_names: ['net-a-000', 'net-b-011', 'net-c-020']\n")
+    split.write_text("log_names: ['net-a-000', 'net-b-011', 'net-c-020']\nframe_interval: 1\n")
     single, pooled, sharded = tmp_path / "single", tmp_path / "pooled", tmp_path / "sharded"
     assert run_cli(_argv(navsim_root, single, "--workers", "1", "--split", split)) == 0
     assert run_cli(_argv(navsim_root, pooled, "--workers", "2", "--split", split)) == 0

@@ -12,15 +12,13 @@ OpenScene stores a boolean). Networks map onto nuPlan's four locations in name o
 from __future__ import annotations
 
 import hashlib
-import os
 import pickle
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from momworld.data.conversion import staged_output
 from momworld.data.manifest import ManifestError, read_manifest
 from momworld.data.navsim.gpkg_write import MapIds, write_nuplan_map
 from momworld.data.navsim.logs import LOG_DT, NavsimError
@@ -133,16 +131,8 @@ def export_navsim(data: Path, out: Path, split: str = "trainval") -> ExportSumma
         raise NavsimError(f"{data}: {len(networks)} networks, nuPlan has {len(LOCATIONS)} "
                           "locations")
     locations = dict(zip(networks, LOCATIONS))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with staged_output(out, NavsimError) as staging:
         frames = _write_all(Path(data), manifest, locations, staging, split)
-        if out.exists():
-            out.rmdir()
-        os.replace(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return ExportSummary(len(manifest.scenes), frames, len(networks), out)
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from momworld.data.camera_refs import CAMERAS_KEY
 from momworld.data.sampling import STEP_TIMES_KEY
 from momworld.data.schema import AgentIndex, AgentTracks, EgoIndex, EgoTrack, Scene, SceneMetadata
 
@@ -54,6 +55,10 @@ def resample_scene(scene: Scene, factor: int) -> Scene:
     times = np.asarray(extra.get(STEP_TIMES_KEY, np.arange(scene.num_steps) * scene.dt))
     extra[STEP_TIMES_KEY] = np.round(_lerp(times, lo, frac), 6).tolist()
     extra["logged_steps"] = (np.arange(scene.num_steps) * factor).tolist()
+    if isinstance(extra.get(CAMERAS_KEY), dict):  # images only at the logged frames
+        frames = extra[CAMERAS_KEY]["frames"]
+        extra[CAMERAS_KEY] = {**extra[CAMERAS_KEY], "frames": [
+            frames[k // factor] if k % factor == 0 else {} for k in range(steps)]}
     if "sample_step" in extra:
         extra["sample_step"] = int(extra["sample_step"]) * factor
     meta = scene.metadata

@@ -13,12 +13,21 @@ Agent boxes: centre = rear axle + R(ego heading) (x, y), heading = ego heading +
 velocity = R(ego heading) (vx, vy), as navsim's metric cache builds its tracked objects
 (`gt_boxes_oriented_box` and `rotate_vector` by `ego_state.rear_axle`: the frame the PDM
 scores are computed in; the lidar extrinsics play no part there).
+
+Cameras: each frame's OpenScene `cams` dict (CAM_F0 ... CAM_B0: `data_path` relative to
+navsim's `sensor_blobs/<split>` folder, `sensor2lidar_rotation` / `sensor2lidar_translation`,
+`cam_intrinsic`) becomes `extra["cameras"]` (`momworld.data.camera_refs`): the camera pose is
+lidar2ego (the frame's `lidar2ego_rotation` quaternion and translation, rear-axle frame)
+composed with sensor2lidar, moved 1.461 m back to the box centre. The cams dict carries no
+image size: width and height are None (nuPlan's cameras are 1920 x 1080; read the file).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from momworld.data.camera_refs import (CAMERAS_KEY, camera_entry, pose_matrix,
+                                       quaternion_matrix)
 from momworld.data.navsim.logs import LOG_DT, NavsimError, frame_poses
 from momworld.data.navsim.map_crop import MapIndex, crop_map, densified
 from momworld.data.sampling import STEP_TIMES_KEY
@@ -126,6 +135,36 @@ def light_states(frames: list[dict], map_data: MapData, known: set[str], log: st
     return lights, sorted(signals)
 
 
+def camera_refs(frames: list[dict], log: str) -> dict | None:
+    """`extra["cameras"]` of the frames (None when no frame has a camera)."""
+    if not any(f.get("cams") for f in frames):
+        return None
+    per_frame = []
+    for frame in frames:
+        cams = {}
+        if frame.get("cams"):
+            try:
+                lidar = pose_matrix(quaternion_matrix(frame["lidar2ego_rotation"]),
+                                    frame["lidar2ego_translation"])
+            except KeyError as exc:
+                raise NavsimError(f"{log}: frame {frame['token']} has cameras but no {exc}") \
+                    from None
+            lidar[0, 3] -= CENTRE_OFFSET  # rear axle -> box centre
+            for name, cam in sorted(frame["cams"].items()):
+                try:
+                    sensor = pose_matrix(cam["sensor2lidar_rotation"],
+                                         cam["sensor2lidar_translation"])
+                    cams[str(name)] = camera_entry(str(cam["data_path"]), cam["cam_intrinsic"],
+                                                   lidar @ sensor,
+                                                   timestamp_us=cam.get("timestamp"))
+                except (KeyError, TypeError, ValueError) as exc:
+                    raise NavsimError(f"{log}: frame {frame['token']} camera {name} has a "
+                                      f"missing or bad field ({exc})") from None
+        per_frame.append(cams)
+    return {"root": None, "root_hint": "navsim sensor_blobs/<split> (OPENSCENE_DATA_ROOT)",
+            "frames": per_frame}
+
+
 def _commands(frames: list[dict]) -> np.ndarray:
     onehot = np.array([np.asarray(f["driving_command"], np.float64).reshape(-1)[:4]
                        for f in frames])
@@ -156,6 +195,9 @@ def build_scene(frames: list[dict], index: MapIndex, history: int, log: str) -> 
              "ego_reference": "centre", "source_reference": "rear_axle",
              "rear_axle_to_centre": CENTRE_OFFSET, "traffic_lights": "logged",
              "signal_connectors": signals, "map_polygons": polygons}
+    cameras = camera_refs(frames, log)
+    if cameras is not None:
+        extra[CAMERAS_KEY] = cameras
     metadata = SceneMetadata(scene_id=str(current["token"]), network=extra["map_location"],
                              seed=0, dt=LOG_DT, source="navsim", extra=extra)
     return Scene(metadata=metadata, ego=EgoTrack(ego, EGO_LENGTH, EGO_WIDTH),

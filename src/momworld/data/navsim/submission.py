@@ -15,13 +15,12 @@ axle (1.461 m behind the current centre).
 
 from __future__ import annotations
 
-import io
-import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from momworld.data.navsim.foreign_pickle import Named, dump_foreign
 from momworld.data.navsim.logs import NavsimError
 from momworld.data.navsim.scene import CENTRE_OFFSET
 from momworld.data.scene_io import atomic_write_bytes
@@ -40,25 +39,6 @@ class SubmissionInfo:
     email: str = ""
     institution: str = ""
     country: str = ""
-
-
-class _Named:
-    """An object pickled as an instance of the class `target` names, with `state` as fields."""
-
-    def __init__(self, target: tuple[str, str], state: dict) -> None:
-        self.target, self.state = target, state
-
-
-class _Pickler(pickle._Pickler):  # the Python pickler: its `save` can be extended
-    def save(self, obj, save_persistent_id=True):  # noqa: D401 - pickle's own signature
-        if isinstance(obj, _Named):
-            module, name = obj.target
-            self.write(pickle.GLOBAL + f"{module}\n{name}\n".encode())  # the class
-            self.write(pickle.EMPTY_TUPLE + pickle.NEWOBJ)  # cls.__new__(cls)
-            super().save(obj.state)
-            self.write(pickle.BUILD)  # instance.__dict__.update(state)
-            return
-        super().save(obj, save_persistent_id)
 
 
 def rear_axle_poses(plans: np.ndarray, offset: float = CENTRE_OFFSET) -> np.ndarray:
@@ -81,17 +61,15 @@ def submission_bytes(tokens: list[str], poses: np.ndarray, interval: float,
     if abs(count * interval - HORIZON) > 1e-6:
         raise NavsimError(f"plans: {count} poses at {interval:g} s cover {count * interval:g} "
                           f"s; navsim scores a {HORIZON:g} s plan (8 at 0.5 s or 40 at 0.1 s)")
-    sampling = _Named(_SAMPLING, {"num_poses": count, "time_horizon": HORIZON,
+    sampling = Named(*_SAMPLING, {"num_poses": count, "time_horizon": HORIZON,
                                   "interval_length": interval})
-    predictions = {str(t): _Named(_TRAJECTORY, {"poses": p.astype(np.float32),
+    predictions = {str(t): Named(*_TRAJECTORY, {"poses": p.astype(np.float32),
                                                 "trajectory_sampling": sampling})
                    for t, p in zip(tokens, poses)}
     submission = {"team_name": info.team_name, "authors": info.authors, "email": info.email,
                   "institution": info.institution, "country / region": info.country,
                   "predictions": [predictions]}
-    buffer = io.BytesIO()
-    _Pickler(buffer, protocol=2).dump(submission)
-    return buffer.getvalue()
+    return dump_foreign(submission, protocol=2)
 
 
 def token_samples(dataset) -> list[tuple[int, str]]:

@@ -32,21 +32,16 @@ with the same arguments skips the scenes whose file hash matches the manifest.
 
 from __future__ import annotations
 
-import hashlib
-import multiprocessing
 import time
-from concurrent.futures import FIRST_COMPLETED, wait
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from momworld.data.manifest import (MANIFEST_NAME, Manifest, ManifestError, SceneEntry,
-                                    read_manifest, write_manifest)
+from momworld.data.conversion import (ConversionRun, previous_entries, run_jobs, shard_folder,
+                                      write_scene)
+from momworld.data.manifest import SceneEntry
 from momworld.data.nuscenes.devkit import load_devkit, official_splits
 from momworld.data.nuscenes.tables import NuScenesError
-from momworld.data.process_guard import worker_pool
-from momworld.data.scene_io import save_scene
 
 __all__ = ["VERSIONS", "ConvertConfig", "ConvertSummary", "NuScenesError", "convert"]
 
@@ -75,8 +70,7 @@ class ConvertConfig:
 
     @property
     def own_folder(self) -> Path:
-        index, count = self.shard
-        return self.out if count == 1 else self.out / "shards" / f"shard-{index}-of-{count}"
+        return shard_folder(self.out, self.shard)
 
 
 @dataclass
@@ -95,30 +89,6 @@ class ConvertSummary:
                 f"keyframes in {self.seconds:.1f} s = {self.scenes_per_minute:,.1f} scenes/min")
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def _previous(config: ConvertConfig) -> dict[str, SceneEntry]:
-    """Entries of earlier runs into this folder whose files are intact."""
-    entries: dict[str, SceneEntry] = {}
-    for folder in dict.fromkeys((config.out, config.own_folder)):
-        if not (folder / MANIFEST_NAME).is_file():
-            continue
-        try:
-            manifest = read_manifest(folder)
-        except ManifestError as exc:
-            raise NuScenesError(str(exc)) from None
-        if manifest.arguments != config.arguments():
-            raise NuScenesError(f"{config.out} holds scenes made with other arguments "
-                                f"({manifest.arguments}): use another --out")
-        for entry in manifest.scenes:
-            file = config.out / entry.file
-            if file.is_file() and _sha256(file) == entry.sha256:
-                entries[entry.scene_id] = entry
-    return entries
-
-
 def _convert_one(name: str, split: str) -> SceneEntry:
     """Build and write one scene (in a worker, from the forked `_STATE`)."""
     from momworld.data.nuscenes.scene import build_scene
@@ -126,43 +96,16 @@ def _convert_one(name: str, split: str) -> SceneEntry:
     nusc, maps, out = _STATE["nusc"], _STATE["maps"], _STATE["out"]
     record = _STATE["scenes"][name]
     location = nusc.get("log", record["log_token"])["location"]
-    scene = build_scene(nusc, maps[location], record, split)
-    file = f"scenes/{name}.npz"
-    data = save_scene(scene, out / file)
-    frames = scene.num_steps
-    return SceneEntry(scene_id=name, file=file, network=location, frames=frames,
-                      sha256=hashlib.sha256(data).hexdigest(),
-                      agents_per_frame=float(scene.agents.valid.sum() / max(frames, 1)),
-                      split=split)
-
-
-def _run(todo: list[tuple[str, str]], workers: int, on_entry: Callable[[SceneEntry], None]
-         ) -> None:
-    if workers == 1 or len(todo) == 1:
-        for name, split in todo:
-            on_entry(_convert_one(name, split))
-        return
-    with worker_pool(min(workers, len(todo)), multiprocessing.get_context("fork")) as pool:
-        pending = {pool.submit(_convert_one, n, s): n for n, s in todo}
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in finished:
-                name = pending.pop(future)
-                try:
-                    on_entry(future.result())
-                except BrokenProcessPool:
-                    raise NuScenesError(f"a worker died while converting {name}; finished "
-                                        "scenes are kept: re-run the same command") from None
+    return write_scene(build_scene(nusc, maps[location], record, split), out, split)
 
 
 def convert(config: ConvertConfig, on_scene: Callable[[str], None] | None = None,
             on_plan: Callable[[int], None] | None = None) -> ConvertSummary:
     """Convert the missing scenes of this shard; raises `NuScenesError` (one line, the file)."""
-    from momworld.data.sumo.generate import GenerateError, merge_shards
-
     start = time.perf_counter()
     config.check()
-    done = _previous(config)  # a foreign folder is refused before the devkit loads
+    done = previous_entries(config.out, config.own_folder, config.arguments(), NuScenesError)
+    # (a foreign folder is refused before the devkit loads)
     nusc, maps = load_devkit(Path(config.dataroot), config.version)
     splits = official_splits(nusc, config.version)
     index, count = config.shard
@@ -171,30 +114,24 @@ def convert(config: ConvertConfig, on_scene: Callable[[str], None] | None = None
     todo = [(n, splits[n]) for n in mine if n not in done]
     _STATE.update(nusc=nusc, maps=maps, out=Path(config.out),
                   scenes={s["name"]: s for s in nusc.scene})
-    config.out.mkdir(parents=True, exist_ok=True)
-    manifest = Manifest(arguments=config.arguments(),
-                        scenes=[done[n] for n in mine if n in done])
-    write_manifest(config.own_folder, manifest)
-    summary = ConvertSummary(skipped=len(manifest.scenes))
+    run = ConversionRun(config.out, config.shard, config.arguments(),
+                        [done[n] for n in mine if n in done], NuScenesError)
+    summary = ConvertSummary(skipped=len(run.manifest.scenes))
     if on_plan is not None:
         on_plan(len(todo))
 
     def on_entry(entry: SceneEntry) -> None:
-        manifest.scenes.append(entry)
-        write_manifest(config.own_folder, manifest)
+        run.record([entry])
         summary.scenes += 1
         summary.frames += entry.frames
         if on_scene is not None:
             on_scene(entry.scene_id)
 
     try:
-        _run(todo, config.workers, on_entry)
+        run_jobs(todo, _convert_one, config.workers, on_entry, NuScenesError,
+                 describe=lambda job: job[0])
     finally:
         _STATE.clear()
-    if count > 1:
-        try:
-            merge_shards(config.out)
-        except GenerateError as exc:
-            raise NuScenesError(str(exc)) from None
+    run.finish()
     summary.seconds = time.perf_counter() - start
     return summary

@@ -16,14 +16,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from momworld.data.conversion import staged_output
 from momworld.data.manifest import ManifestError, read_manifest
 from momworld.data.nuscenes.can_bus import pose_message, rear_axle_motion
 from momworld.data.nuscenes.expansion import expansion_json
@@ -221,7 +219,7 @@ def export_nuscenes(data: Path, out: Path, version: str = "v1.0-mini",
     except ManifestError as exc:
         raise ExportError(str(exc)) from None
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):  # before any scene is read
         raise ExportError(f"--out {out}: exists and is not an empty folder")
     networks = sorted({e.network for e in manifest.scenes})
     if len(networks) > len(LOCATIONS):
@@ -252,14 +250,6 @@ def export_nuscenes(data: Path, out: Path, version: str = "v1.0-mini",
                                   "last_sample_token": samples[-1], "name": name,
                                   "description": f"momworld {entry.scene_id}"})
     maps = _maps_and_logs(tables, entries, locations, scenes)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with staged_output(out, ExportError) as staging:
         _write({**tables.t, **_static_tables()}, maps, staging, version, messages)
-        if out.exists():
-            out.rmdir()
-        os.replace(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return ExportSummary(len(entries), keyframes, annotations, out)

@@ -1,0 +1,121 @@
+"""Pickles of navsim / nuPlan objects, read and written without either devkit installed.
+
+Reading (`load_foreign`): a restricted unpickler. numpy arrays, paths and plain containers are
+rebuilt as themselves; every other class the pickle names (navsim dataclasses, nuPlan's
+`DetectionsTracks`, `Agent`, `OrientedBox`, `StateSE2`, enums, ...) becomes a `Foreign` record
+of its module, class name, constructor arguments and state, so nothing outside this list is
+ever imported or run. `field(obj, name)` reads a record's attribute whether the class kept it
+in `__dict__` or in `__slots__` (nuPlan's `StateSE2`, `StateVector2D`, `TimePoint`).
+
+Writing (`dump_foreign`): `Named(module, class, state)` pickles as an instance of that class
+with `state` as its attributes (what the devkit's own pickles hold), `Call(module, class, args)`
+as the call `class(*args)` (enums: `TrackedObjectType(0)`), so the devkits unpickle their own
+classes.
+"""
+
+from __future__ import annotations
+
+import io
+import pickle
+from typing import Any
+
+__all__ = ["Call", "Foreign", "Named", "dump_foreign", "field", "load_foreign"]
+
+_REAL = {("builtins", n) for n in ("set", "frozenset", "complex", "slice", "range",
+                                   "bytearray", "list", "dict", "tuple", "int", "float",
+                                   "str", "bool", "bytes", "object")}
+_REAL |= {("collections", "OrderedDict"), ("collections", "defaultdict"),
+          ("pathlib", "PosixPath"), ("pathlib", "PurePosixPath"), ("pathlib", "Path"),
+          ("copyreg", "_reconstructor"), ("_codecs", "encode")}
+_NUMPY = ("numpy", "numpy.core.multiarray", "numpy._core.multiarray", "numpy.core.numeric",
+          "numpy._core.numeric", "numpy.dtypes")
+
+
+class Foreign:
+    """An instance of a class this process does not import: `module`, `name` (class),
+    `args` (constructor or call arguments) and `state` (what the pickle set on it)."""
+
+    module = ""
+    name = ""
+
+    def __new__(cls, *args, **kwargs):
+        obj = object.__new__(cls)
+        obj.args, obj.state = args, {}
+        return obj
+
+    def __init__(self, *args, **kwargs) -> None:  # a pickled call: state stays empty
+        pass
+
+    def __setstate__(self, state) -> None:
+        if isinstance(state, tuple) and len(state) == 2:  # (__dict__ or None, __slots__)
+            merged = dict(state[0] or {})
+            merged.update(state[1] or {})
+            state = merged
+        self.state = dict(state) if isinstance(state, dict) else {"": state}
+
+    def __repr__(self) -> str:
+        return f"Foreign({self.module}.{self.name})"
+
+
+def field(obj: Any, *names: str, default: Any = None) -> Any:
+    """The first of `names` that `obj` (a `Foreign` record, a dict or an object) holds."""
+    for name in names:
+        if isinstance(obj, Foreign) and name in obj.state:
+            return obj.state[name]
+        if isinstance(obj, dict) and name in obj:
+            return obj[name]
+        if not isinstance(obj, (Foreign, dict)) and hasattr(obj, name):
+            return getattr(obj, name)
+    return default
+
+
+class _Unpickler(pickle.Unpickler):
+    _classes: dict = {}
+
+    def find_class(self, module: str, name: str):
+        if (module, name) in _REAL or module in _NUMPY or module.startswith("numpy."):
+            return super().find_class(module, name)
+        key = (module, name)
+        if key not in self._classes:
+            self._classes[key] = type(name, (Foreign,), {"module": module, "name": name})
+        return self._classes[key]
+
+
+def load_foreign(data: bytes) -> Any:
+    """Unpickle `data` with foreign classes as `Foreign` records (see the module docstring)."""
+    return _Unpickler(io.BytesIO(data)).load()
+
+
+class Named:
+    """Pickled as an instance of `module.name` whose attributes are `state`."""
+
+    def __init__(self, module: str, name: str, state: dict) -> None:
+        self.module, self.name, self.state = module, name, state
+
+
+class Call:
+    """Pickled as the call `module.name(*args)`."""
+
+    def __init__(self, module: str, name: str, args: tuple) -> None:
+        self.module, self.name, self.args = module, name, tuple(args)
+
+
+class _Pickler(pickle._Pickler):  # the Python pickler: its `save` can be extended
+    def save(self, obj, save_persistent_id=True):  # noqa: D401 - pickle's own signature
+        if isinstance(obj, (Named, Call)):
+            self.write(pickle.GLOBAL + f"{obj.module}\n{obj.name}\n".encode())
+            if isinstance(obj, Call):
+                super().save(obj.args)
+                self.write(pickle.REDUCE)
+                return
+            self.write(pickle.EMPTY_TUPLE + pickle.NEWOBJ)  # cls.__new__(cls)
+            super().save(obj.state)
+            self.write(pickle.BUILD)  # instance.__dict__.update(state) / __setstate__
+            return
+        super().save(obj, save_persistent_id)
+
+
+def dump_foreign(obj: Any, protocol: int = 4) -> bytes:
+    buffer = io.BytesIO()
+    _Pickler(buffer, protocol=protocol).dump(obj)
+    return buffer.getvalue()
