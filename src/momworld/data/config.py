@@ -2,9 +2,26 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-__all__ = ["DataConfig"]
+__all__ = ["AugmentConfig", "DataConfig"]
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Training-sample augmentation (applied to the training split only, never evaluated).
+
+    mirror: probability that a training sample is mirrored left-right with its map
+    (`momworld.data.augment.mirror_sample`: y, headings, lateral velocities, yaw rate, the
+    left / right route commands; right-hand traffic becomes left-hand traffic).
+    """
+
+    mirror: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.mirror <= 1.0:
+            raise ValueError(f"data.augment.mirror must be a probability in [0, 1], "
+                             f"got {self.mirror}")
 
 
 @dataclass(frozen=True)
@@ -30,6 +47,10 @@ class DataConfig:
     max_polylines: int = 64
     points_per_polyline: int = 20
     val_fraction: float = 0.25
+    # network kinds (name prefix: grid, spider, random, user...) kept out of both the training
+    # and the validation split: split "heldout" holds them (a family never trained on)
+    heldout_kinds: tuple[str, ...] = ()
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
 
     def __post_init__(self) -> None:
         for name in ("num_waypoints", "rollout_steps", "max_agents", "max_polylines",
@@ -44,6 +65,10 @@ class DataConfig:
             raise ValueError("data.points_per_polyline must be >= 2")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"data.val_fraction must be in [0, 1), got {self.val_fraction}")
+        bad = [k for k in self.heldout_kinds if not k or "-" in k]
+        if bad:
+            raise ValueError(f"data.heldout_kinds: {bad[0]!r} is not a network kind (the "
+                             "first part of a network's name, e.g. random)")
 
     @property
     def horizon(self) -> float:

@@ -48,7 +48,7 @@ from momworld.data.targets import eval_boxes, future_agents, future_ego, heading
 
 __all__ = ["MomWorldDataset", "Split"]
 
-Split = Literal["train", "val", "all"]
+Split = Literal["train", "val", "all", "heldout"]
 log = logging.getLogger("momworld.data")
 _WARNED: set[tuple[str, int]] = set()  # (folder, dropped scenes) already said
 
@@ -85,7 +85,8 @@ class MomWorldDataset(Dataset):
     """Samples of a data folder (`momworld generate` output) for one split.
 
     folder: holds manifest.json and the scene files. split: "train" or "val" (by network,
-    `DataConfig.val_fraction`; validation maps are never in training) or "all".
+    `DataConfig.val_fraction`; validation maps are never in training), "heldout" (the
+    networks of the kinds in `DataConfig.heldout_kinds`, in neither train nor val) or "all".
     vocab: (N, T, 3) trajectory vocabulary, or None. candidate_scores: sample index -> (N, 7)
     cached sub-score targets (`SubScore` order) of the vocabulary, or None.
     cache_size: scenes kept loaded (per DataLoader worker).
@@ -97,8 +98,9 @@ class MomWorldDataset(Dataset):
                  vocab: np.ndarray | None = None,
                  candidate_scores: Callable[[int], np.ndarray] | None = None,
                  cache_size: int = 16, memoize: int = 0) -> None:
-        if split not in ("train", "val", "all"):
-            raise DatasetError(f"split must be 'train', 'val' or 'all', got {split!r}")
+        if split not in ("train", "val", "all", "heldout"):
+            raise DatasetError(f"split must be 'train', 'val', 'heldout' or 'all', got "
+                               f"{split!r}")
         self.folder = Path(folder)
         self.config = config
         self.split = split
@@ -112,8 +114,12 @@ class MomWorldDataset(Dataset):
         self.manifest = manifest
         self.completeness = warn_if_partial(self.folder, manifest)  # one line if partial
         self._repair = repair_hint(self.folder, manifest)  # named by a damaged file's error
-        self.train_networks, self.val_networks = split_networks(manifest.networks,
-                                                                config.val_fraction)
+        kinds = set(config.heldout_kinds)
+        self.heldout_networks = [n for n in sorted(set(manifest.networks))
+                                 if n.split("-")[0] in kinds]
+        self.train_networks, self.val_networks = split_networks(
+            [n for n in manifest.networks if n not in self.heldout_networks],
+            config.val_fraction)
         own_split = bool(manifest.scenes) and all(e.split for e in manifest.scenes)
         if split == "val" and not self.val_networks and not own_split:
             raise DatasetError(
@@ -122,9 +128,13 @@ class MomWorldDataset(Dataset):
                 "is possible; generate scenes on at least 2 networks, set data.val_fraction "
                 "> 0, or use split='all'")
         keep = {"train": set(self.train_networks), "val": set(self.val_networks),
-                "all": set(manifest.networks)}[split]
+                "heldout": set(self.heldout_networks), "all": set(manifest.networks)}[split]
         self.entries: list[SceneEntry] = [e for e in manifest.scenes if e.network in keep]
-        if own_split:  # the source's official split (nuScenes), not one by network
+        if split == "heldout" and not self.heldout_networks:
+            raise DatasetError(f"{self.folder}: no network of the held-out kinds "
+                               f"({', '.join(sorted(kinds)) or 'none: set data.heldout_kinds'})"
+                               f"; its networks: {', '.join(sorted(set(manifest.networks)))}")
+        if own_split and split != "heldout":  # the source's official split (nuScenes)
             self.entries = [e for e in manifest.scenes if split in ("all", e.split)]
         self._samples = self._enumerate()  # (n, 2) scene index, step t
 

@@ -20,6 +20,11 @@ class TrainConfig:
     sample_cache: int = 20000  # built samples kept in memory by each loader process
     seed: int = 0
     checkpoint_every_steps: int = 100  # the `last` checkpoint is also written at each epoch end
+    # checkpoint selection without the reported validation networks: N of the training
+    # networks are held out of training; the validation loop (and so `best`, and early
+    # stopping) runs on them instead of the validation split (0: validate on the val split)
+    select_networks: int = 0
+    early_stop_patience: int = 0  # stop after N validations without a better loss (0: off)
 
     def __post_init__(self) -> None:
         if self.optimizer not in ("adam", "adamw"):
@@ -31,5 +36,8 @@ class TrainConfig:
         if self.checkpoint_every_steps < 1:
             raise ValueError("train.checkpoint_every_steps must be >= 1, "
                              f"got {self.checkpoint_every_steps}")
+        if self.select_networks < 0 or self.early_stop_patience < 0:
+            raise ValueError("train.select_networks and train.early_stop_patience must be "
+                             ">= 0")
         if self.precision not in ("auto", "32", "32-true", "16-mixed", "bf16-mixed"):
             raise ValueError(f"train.precision: unknown value {self.precision!r}")

@@ -18,7 +18,8 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-__all__ = ["MomWorldDataModule", "ResumableLoader", "ShardedEpochSampler"]
+__all__ = ["AugmentedDataset", "MomWorldDataModule", "NetworkSubset", "ResumableLoader",
+           "ShardedEpochSampler", "select_networks"]
 
 
 class ShardedEpochSampler(Sampler[int]):
@@ -30,7 +31,7 @@ class ShardedEpochSampler(Sampler[int]):
     """
 
     def __init__(self, size: int, shuffle: bool, seed: int, num_replicas: int = 1,
-                 rank: int = 0) -> None:
+                 rank: int = 0, with_epoch: bool = False) -> None:
         if size < 1:
             raise ValueError("the training split is empty")
         if not 0 <= rank < num_replicas:
@@ -39,6 +40,7 @@ class ShardedEpochSampler(Sampler[int]):
         self.num_replicas, self.rank = num_replicas, rank
         self.epoch = 0
         self.start = 0  # positions of this shard to skip (set on resume, used once)
+        self.with_epoch = with_epoch  # yield (index, epoch) pairs (for `AugmentedDataset`)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -59,7 +61,83 @@ class ShardedEpochSampler(Sampler[int]):
 
     def __iter__(self) -> Iterator[int]:
         start, self.start = self.start, 0
-        yield from self.shard()[start:].tolist()
+        if self.with_epoch:
+            yield from ((i, self.epoch) for i in self.shard()[start:].tolist())
+        else:
+            yield from self.shard()[start:].tolist()
+
+
+def select_networks(train_networks: list[str], count: int) -> list[str]:
+    """`count` of the (sorted) training networks, evenly spread over the sorted list, for
+    checkpoint selection (`train.select_networks`); at least one network stays in training."""
+    names = sorted(set(train_networks))
+    if count >= len(names):
+        raise ValueError(f"train.select_networks={count}: the training split has "
+                         f"{len(names)} network(s) and needs at least one left to train on")
+    return [names[i] for i in sorted({int((i + 0.5) * len(names) / count)
+                                      for i in range(count)})]
+
+
+class NetworkSubset(Dataset):
+    """The samples of `base` (a `MomWorldDataset`) whose scene is on one of `networks`, in
+    `base`'s order; other attributes are `base`'s (the candidate-score cache keeps indexing
+    `base`'s samples, so one cache serves the split and its subsets)."""
+
+    def __init__(self, base: Any, networks: list[str]) -> None:
+        keep = set(networks)
+        self.base, self.subset_networks = base, sorted(keep)
+        self.indices = [i for i in range(len(base))
+                        if base.entries[base.sample_key(i)[0]].network in keep]
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, index: int) -> Any:
+        return self.base[self.indices[index]]
+
+    def sample_key(self, index: int) -> tuple[int, int]:
+        return self.base.sample_key(self.indices[index])
+
+    @property
+    def networks(self) -> list[str]:
+        return self.subset_networks
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("base", "indices", "subset_networks"):  # during unpickling
+            raise AttributeError(name)
+        return getattr(self.base, name)
+
+
+class AugmentedDataset(Dataset):
+    """Training samples mirrored left-right with probability `data.augment.mirror`
+    (`momworld.data.augment`). Indexed by (index, epoch) pairs (`ShardedEpochSampler(...,
+    with_epoch=True)`): whether a sample is mirrored is a pure function of (seed, epoch,
+    index), so a resumed run and every loader worker draw alike."""
+
+    def __init__(self, base: Any, mirror: float, seed: int, vocab: np.ndarray | None) -> None:
+        from momworld.data.augment import mirror_index
+
+        self.base, self.mirror, self.seed = base, float(mirror), int(seed)
+        self.index = None if vocab is None else mirror_index(vocab)
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def mirrored(self, index: int, epoch: int) -> bool:
+        draw = np.random.default_rng([self.seed, 1_000_003, int(epoch), int(index)]).random()
+        return bool(draw < self.mirror)
+
+    def __getitem__(self, key: Any) -> Any:
+        from momworld.data.augment import mirror_sample
+
+        index, epoch = key if isinstance(key, tuple) else (key, 0)
+        sample = self.base[index]
+        return mirror_sample(sample, self.index) if self.mirrored(index, epoch) else sample
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("base", "mirror", "seed", "index"):  # during unpickling
+            raise AttributeError(name)
+        return getattr(self.base, name)
 
 
 class ResumableLoader(DataLoader):
@@ -99,6 +177,9 @@ class MomWorldDataModule(L.LightningDataModule):
     folder's target cache for this vocabulary (`momworld targets`, built for the training
     split) when there is one; without it they train without the sub-score terms
     (`has_targets` False). Validation samples carry no sub-score targets.
+    With `train.select_networks` = N, N training networks are taken out of training and the
+    validation loop runs on them (so `best` and early stopping never see the val split); with
+    `data.augment.mirror` > 0 training samples are mirrored (`AugmentedDataset`).
     """
 
     def __init__(self, folder: str | Path, config: Any, vocab: np.ndarray) -> None:
@@ -107,6 +188,7 @@ class MomWorldDataModule(L.LightningDataModule):
         self.train_set: Dataset | None = None
         self.val_set: Dataset | list | None = None
         self.has_targets = False
+        self.select_networks: list[str] = []  # `train.select_networks` picks, when set
 
     def _dataset(self, split: str, candidate_scores: Any = None) -> Dataset:
         from momworld.data.dataset import MomWorldDataset
@@ -125,7 +207,19 @@ class MomWorldDataModule(L.LightningDataModule):
         if (cache_folder(self.folder, self.vocab) / SPEC_NAME).is_file():
             cache = TargetCache(self.folder, self.vocab, dataset=train)  # checks the samples
             train, self.has_targets = self._dataset("train", cache), True
+        count = self.config.train.select_networks
+        if count:  # checkpoint selection on training networks held out of training
+            chosen = select_networks(train.train_networks, count)
+            self.select_networks = chosen
+            self.val_set = NetworkSubset(self._dataset("train"), chosen)
+            train = NetworkSubset(train, sorted(set(train.train_networks) - set(chosen)))
+        mirror = self.config.data.augment.mirror
+        if mirror > 0:
+            train = AugmentedDataset(train, mirror, self.config.train.seed,
+                                     self.vocab if self.has_targets else None)
         self.train_set = train
+        if count:
+            return
         no_val = self.config.data.val_fraction == 0  # data.val_fraction=0: no validation
         self.val_set = [] if no_val else self._dataset("val")
 
@@ -149,7 +243,8 @@ class MomWorldDataModule(L.LightningDataModule):
         assert self.train_set is not None, "call setup() first"
         world, rank = self._replica()
         sampler = ShardedEpochSampler(len(self.train_set), shuffle=True,
-                                      seed=self.config.train.seed, num_replicas=world, rank=rank)
+                                      seed=self.config.train.seed, num_replicas=world, rank=rank,
+                                      with_epoch=isinstance(self.train_set, AugmentedDataset))
         # the loader's own generator keeps data loading off the global RNG
         gen = torch.Generator().manual_seed(self.config.train.seed)
         return ResumableLoader(self.train_set, sampler, self.config.train.batch_size,

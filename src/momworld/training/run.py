@@ -255,9 +255,15 @@ def train(request: TrainRequest) -> TrainResult:
     checkpoints = RunCheckpoints(out / "checkpoints", config.train.checkpoint_every_steps, meta)
     digest, throughput = ReplicaDigest(), Throughput()
     module = MomWorldModule(model, config.train)
+    callbacks = [checkpoints, RngState(), digest, throughput]
+    if config.train.early_stop_patience and prep.datamodule.has_val:
+        from lightning.pytorch.callbacks import EarlyStopping
+
+        callbacks.append(EarlyStopping(monitor="val/loss", mode="min",
+                                       patience=config.train.early_stop_patience,
+                                       check_on_train_epoch_end=False))
     with _lightning_info(not request.quiet):
-        trainer = _trainer(request, config, accelerator,
-                           [checkpoints, RngState(), digest, throughput], prep.datamodule)
+        trainer = _trainer(request, config, accelerator, callbacks, prep.datamodule)
         trainer.fit(module, datamodule=prep.datamodule, ckpt_path=prep.resume_from,
                     weights_only=True)
         if prep.datamodule.has_val and checkpoints.validated_step != trainer.global_step \
@@ -273,6 +279,10 @@ def train(request: TrainRequest) -> TrainResult:
         summary = {**asdict(result), "out": str(out), "has_subscore_targets":
                    prep.datamodule.has_targets, "samples_per_second": result.samples_per_second,
                    "world_size": trainer.world_size, "precision": str(trainer.precision),
+                   "validation": (f"selection split of {len(prep.datamodule.select_networks)} "
+                                  "training network(s): " + ", ".join(
+                                      prep.datamodule.select_networks))
+                   if prep.datamodule.select_networks else "val split",
                    "accelerator": accelerator}
         text = json.dumps(summary, indent=1, sort_keys=True) + "\n"
         atomic_write_bytes(out / "summary.json", text.encode())

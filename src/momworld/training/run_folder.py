@@ -78,7 +78,7 @@ class RunRecord:
         out = []
         if self.preset != other.preset:
             out.append(f"preset ({other.preset!r} there, {self.preset!r} here)")
-        for key in _flat_diff(other.config, self.config):
+        for key in _flat_diff(_with_defaults(other.config), _with_defaults(self.config)):
             if key.split(" ")[0] not in RESUMABLE_KEYS:
                 out.append(key)
         if self.vocab.sha256 != other.vocab.sha256:
@@ -87,6 +87,17 @@ class RunRecord:
         if self.data_fingerprint != other.data_fingerprint:
             out.append(f"data ({other.data} there, {self.data} here: different scenes)")
         return out
+
+
+def _with_defaults(config: dict[str, Any]) -> dict[str, Any]:
+    """A recorded config with the fields added since it was written at their defaults (a
+    field added to the code with its default leaves a run the same run)."""
+    from momworld.config import ConfigError, MomWorldConfig
+
+    try:
+        return MomWorldConfig.from_dict(config).to_dict()
+    except (ConfigError, TypeError, ValueError):
+        return config
 
 
 def _flat_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
