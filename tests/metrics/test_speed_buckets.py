@@ -44,3 +44,19 @@ def test_buckets_measure_the_bias_per_driven_speed():
     md = speed_bucket_markdown({"planner": rows}, min_count=3)
     assert "| planner | 2-5 | 3 | 3.00 | 3.30 | +10.0% |" in md
     assert "(< 3 samples)" in md and "-50.0%" in md
+
+
+def test_current_speed_buckets_see_a_calibrated_planner_as_unbiased():
+    """Two samples at 6 m/s now: one brakes to 2 m/s, one speeds up to 10 m/s. A planner that
+    plans their mean (6 m/s) for both is calibrated: unbiased by current speed, but read as
+    +200 % and -40 % by driven speed (selection on the outcome)."""
+    gts = np.stack([_straight(2.0), _straight(10.0)])
+    plans = np.stack([_straight(6.0)] * 2)
+    by_driven = speed_buckets(plans, gts, 0.5)
+    assert [round(r.bias, 6) for r in by_driven] == [2.0, -0.4]
+    (row,) = speed_buckets(plans, gts, 0.5, by=np.array([6.0, 6.0]))
+    assert (row.low, row.count) == (5.0, 2) and row.bias == pytest.approx(0.0)
+    md = speed_bucket_markdown({"p": [row]}, min_count=1, bucket="current speed")
+    assert "| Method | current speed bucket (m/s) |" in md and "+0.0% | yes |" in md
+    with pytest.raises(ValueError, match="one speed per sample"):
+        speed_buckets(plans, gts, 0.5, by=np.array([6.0]))

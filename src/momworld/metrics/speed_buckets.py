@@ -1,6 +1,14 @@
-"""Does the plan follow the scene's speed? Per bucket of the driven (expert) speed: the planned
-vs driven mean speed (the relative bias), and the vocabulary's coverage of the expert futures
-(the oracle L2: the best entry's mean L2 to the expert future)."""
+"""Does the plan follow the scene's speed? Per speed bucket: the planned vs driven mean speed
+(the relative bias), and the vocabulary's coverage of the expert futures (the oracle L2: the best
+entry's mean L2 to the expert future).
+
+Two bucketings. By the driven (expert future) speed, the default: it selects samples on the
+outcome, so even a calibrated planner reads fast in the low buckets and slow in the high ones
+(regression to the mean: the samples of a high driven-speed bucket are those that accelerated
+more than their scene let anyone expect). By the current ego speed (`by=current speed`), an input
+of the planner: a planner whose mean plan matches the mean future at each input speed has zero
+bias in every bucket, so this is the view that says whether plans are too slow (the one that
+predicts crawling in closed loop)."""
 
 from __future__ import annotations
 
@@ -57,14 +65,18 @@ class SpeedBucket:
 
 def speed_buckets(plans: np.ndarray, gts: np.ndarray, dt: float, valid: np.ndarray | None = None,
                   vocab: np.ndarray | None = None,
-                  edges: tuple[float, ...] = SPEED_EDGES) -> list[SpeedBucket]:
-    """Bucket the samples by driven speed (the expert future's mean speed); plans, gts (S, T, 3)
-    in the same ego frames; valid (S,) bool (samples with a whole expert future). Empty buckets
-    are left out."""
+                  edges: tuple[float, ...] = SPEED_EDGES,
+                  by: np.ndarray | None = None) -> list[SpeedBucket]:
+    """Bucket the samples by driven speed (the expert future's mean speed), or by `by` (S,) m/s
+    when given (e.g. the current ego speed); plans, gts (S, T, 3) in the same ego frames; valid
+    (S,) bool (samples with a whole expert future). Empty buckets are left out."""
     valid = np.ones(len(gts), bool) if valid is None else np.asarray(valid, bool)
     driven, planned = mean_speed(gts, dt), mean_speed(plans, dt)
+    if by is not None and np.shape(by) != driven.shape:
+        raise ValueError(f"by: expected one speed per sample {driven.shape}, got {np.shape(by)}")
     oracle = None if vocab is None else oracle_l2(vocab, np.asarray(gts)[valid])
-    index = np.digitize(driven, edges[1:-1])  # (S,) bucket of each sample
+    key = driven if by is None else np.asarray(by, np.float64)
+    index = np.digitize(key, edges[1:-1])  # (S,) bucket of each sample
     rows = []
     for b, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
         mask = valid & (index == b)
@@ -77,10 +89,11 @@ def speed_buckets(plans: np.ndarray, gts: np.ndarray, dt: float, valid: np.ndarr
 
 
 def speed_bucket_markdown(per_method: dict[str, list[SpeedBucket]], min_count: int = 50,
-                          tolerance: float = 0.10) -> str:
+                          tolerance: float = 0.10, bucket: str = "driven speed") -> str:
     """One row per (method, bucket): samples, driven and planned speed, bias, whether the bias
-    is within the tolerance (only for buckets with >= min_count samples), oracle L2."""
-    head = ("| Method | driven speed bucket (m/s) | samples | driven (m/s) | planned (m/s) | "
+    is within the tolerance (only for buckets with >= min_count samples), oracle L2. `bucket`
+    names what the buckets are of (the first column's heading)."""
+    head = (f"| Method | {bucket} bucket (m/s) | samples | driven (m/s) | planned (m/s) | "
             f"bias | within {100 * tolerance:.0f}% | vocabulary oracle L2 (m) |")
     lines = [head, "|" + "---|" * 8]
     for name, rows in per_method.items():

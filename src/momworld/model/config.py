@@ -195,6 +195,10 @@ class ScorerConfig:
     # weight of log pi_imi in the inference score S_i: 0.03 in Eq. app_candidate_score (NAVSIM,
     # ranked by PDMS); open-loop (L2-ranked) presets may lean on imitation instead
     imitation_weight: float = 0.03
+    # tau of the imitation prior correction at inference: S_i - imitation_weight x tau x
+    # log prior_i, prior = the training split's mean imitation target (`MomWorld.
+    # imitation_log_prior`); 0: the paper's score
+    prior_correction: float = 0.0
     # BCE weights in SubScore order: NC, DAC, TTC, EP, DDC, LK, TLC
     subscore_weights: tuple[float, ...] = (3.0, 3.0, 4.0, 2.0, 1.0, 2.0, 3.0)
     # inference only: the decoder's matrix-product precision, and candidates per chunk on CPU
@@ -214,6 +218,9 @@ class ScorerConfig:
         if len(self.subscore_weights) != 7:
             raise ValueError("model.scorer.subscore_weights needs 7 values (NC, DAC, TTC, EP, "
                              f"DDC, LK, TLC), got {len(self.subscore_weights)}")
+        if self.prior_correction < 0:
+            raise ValueError("model.scorer.prior_correction must be >= 0, got "
+                             f"{self.prior_correction}")
         if self.imitation_weight < 0:
             raise ValueError("model.scorer.imitation_weight must be >= 0, got "
                              f"{self.imitation_weight}")

@@ -122,7 +122,9 @@ def load_model(path: str | Path, config=None,
         raise CheckpointError(f"{path}: no 'vocab' tensor; not a MomWorld checkpoint")
     model = MomWorld(saved, state["vocab"])
     expected = model.state_dict()
-    missing = sorted(set(expected) - set(state))
+    from momworld.model.planner import OPTIONAL_BUFFERS
+
+    missing = sorted(set(expected) - set(state) - set(OPTIONAL_BUFFERS))
     extra = sorted(set(state) - set(expected))
     wrong = [k for k in expected if k in state and state[k].shape != expected[k].shape]
     if missing or extra or wrong:

@@ -23,9 +23,12 @@ from momworld.model.harf import ResidualFusion, wrap_angle
 from momworld.model.memory import FutureWorldMemory
 from momworld.model.moflow import VectorField, euler_midpoint, flow_path, phi, phi_inverse
 from momworld.model.molwm import MoLWM, WorldRollout
-from momworld.model.scorer import CandidateScorer, ScoreOutput, plan_loss
+from momworld.model.scorer import CandidateScorer, ScoreOutput, imitation_target, plan_loss
 from momworld.model.target_encoding import encode_targets
 from momworld.model.validation import check_inputs, check_targets, check_vocabulary
+
+# buffers a checkpoint may lack (written by an older version): they load as zeros
+OPTIONAL_BUFFERS = ("imitation_prior_sum", "imitation_prior_count")
 
 if TYPE_CHECKING:  # momworld.config imports this package
     from momworld.config import MomWorldConfig
@@ -70,6 +73,11 @@ class MomWorld(nn.Module):
         m, d = config.model, config.data
         check_vocabulary(vocab, config)
         self.register_buffer("vocab", vocab.detach().to(torch.float32).clone())  # (N, T, 3)
+        # the imitation prior: the sum of the imitation targets over every training sample the
+        # loss has seen, and their number (`imitation_log_prior`, model.scorer.prior_correction)
+        n = vocab.shape[0]
+        self.register_buffer("imitation_prior_sum", torch.zeros(n, dtype=torch.float64))
+        self.register_buffer("imitation_prior_count", torch.zeros((), dtype=torch.float64))
         self.encoder = build_encoder(m)
         self.world = MoLWM(m, m.encoder.num_queries, d.max_agents)
         self.memory = FutureWorldMemory(m)
@@ -107,7 +115,34 @@ class MomWorld(nn.Module):
     def score(self, queries: torch.Tensor, memory: torch.Tensor | None,
               obs: Observation) -> ScoreOutput:
         context = queries if memory is None else torch.cat([queries, memory], dim=1)  # C_t
-        return self.scorer(self.vocab, context, ego_status_features(obs), self.candidate_index())
+        out = self.scorer(self.vocab, context, ego_status_features(obs), self.candidate_index())
+        sc = self.config.model.scorer
+        log_prior = self.imitation_log_prior() if sc.prior_correction > 0 else None
+        if log_prior is not None:  # S_i - w tau log prior_i (logit adjustment)
+            out.scores = out.scores - (sc.imitation_weight * sc.prior_correction
+                                       * log_prior[out.candidate_index].to(out.scores.dtype))
+            out.best = out.candidate_index[out.scores.argmax(dim=-1)]
+        return out
+
+    def imitation_log_prior(self) -> torch.Tensor | None:
+        """log prior_i (N,): the training split's mean imitation target of each vocabulary
+        entry (accumulated by `loss` in training), mixed with 10 % of the uniform distribution
+        so that an entry no training future was near gets a bounded correction (at most
+        tau w log(10 N)); None before training has seen a sample.
+
+        Why a prior correction: the imitation head is a classifier over the vocabulary, and
+        its argmax favours entries with a large share of the training targets. Standing still
+        is the most common future of the SUMO world and all standing futures are one point,
+        so a handful of stop entries hold ~25 % of the targets while a moving future is
+        shared among hundreds of entries; an uncertain head then plans to stop. Subtracting
+        tau log prior_i from log pi_imi (post-hoc logit adjustment, Menon et al., ICLR 2021)
+        ranks by how much the scene raises an entry above its base rate."""
+        count = float(self.imitation_prior_count)
+        if count <= 0:
+            return None
+        n = self.imitation_prior_sum.shape[0]
+        prior = self.imitation_prior_sum / count
+        return torch.log(0.9 * prior / prior.sum().clamp(min=1e-12) + 0.1 / n).float()
 
     def flow_context(self, rollout: WorldRollout | None, memory: torch.Tensor | None):
         p0 = None if rollout is None else rollout.initial.momentum
@@ -179,6 +214,12 @@ class MomWorld(nn.Module):
                                m.scorer.imitation_sigma, stride)
         terms.update(plan_terms)
         terms["plan"] = sum(plan_terms.values())
+        if self.training:  # the imitation prior over the whole vocabulary (no gradient)
+            with torch.no_grad():
+                t = imitation_target(self.vocab, tg.trajectory.to(self.vocab.dtype),
+                                     m.scorer.imitation_sigma, stride)  # (B, N)
+                self.imitation_prior_sum += t.sum(0).to(self.imitation_prior_sum.dtype)
+                self.imitation_prior_count += t.shape[0]
         terms["subscores_present"] = zero + float(tg.candidate_scores is not None)
         terms.update(self._world_terms(batch, output, zero))
         terms.update(self._flow_terms(tg.trajectory, output, zero))
@@ -231,6 +272,15 @@ class MomWorld(nn.Module):
                 {"params": gate, "lr": lr * m.refine.gate_lr_scale, "name": "harf_gate"}]
 
     # --- checkpoints ------------------------------------------------------------------------
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        """Checkpoints written before the imitation prior existed load with an empty prior
+        (no correction)."""
+        for name in OPTIONAL_BUFFERS:
+            key = prefix + name
+            if key not in state_dict:
+                state_dict[key] = torch.zeros_like(getattr(self, name))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def save(self, path) -> None:
         from momworld.model.io import save_model

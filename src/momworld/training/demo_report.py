@@ -12,6 +12,7 @@ import torch
 from momworld.data.collate import collate
 from momworld.data.dataset import MomWorldDataset
 from momworld.data.manifest import read_manifest
+from momworld.data.schema import EgoIndex
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.data.vocab import ego_futures, load_vocabulary
 from momworld.metrics.speed_buckets import speed_bucket_markdown, speed_buckets
@@ -180,23 +181,46 @@ def _captions(figs: dict[str, Path], result, gate: float) -> dict[str, str]:
     return text
 
 
+def current_speeds(dataset) -> np.ndarray:
+    """(S,) the ego's speed at each sample's planning step (m/s), an input of every planner."""
+    out = np.empty(len(dataset))
+    for i in range(len(dataset)):
+        scene_index, t = dataset.sample_key(i)
+        state = dataset.scene(scene_index).ego.states[t]
+        out[i] = np.hypot(state[EgoIndex.VX], state[EgoIndex.VY])
+    return out
+
+
 def _speed_section(result, val, vocab: np.ndarray) -> str:
-    """Planned vs driven speed per driven-speed bucket, and the vocabulary's oracle L2."""
+    """Planned vs driven speed per driven-speed bucket (with the vocabulary's oracle L2) and per
+    current-speed bucket."""
     gts = ego_futures(val)
     valid = result.method(REFINED).open_loop.valid
     dt = val.config.waypoint_interval
+    names = (REFINED, "Base planner", "Constant velocity")
     rows = {name: speed_buckets(result.method(name).plans, gts, dt, valid, vocab)
-            for name in (REFINED, "Base planner")}
-    worst = {name: max((abs(r.bias) for r in rs if r.count >= 50), default=float("nan"))
-             for name, rs in rows.items()}
-    words = "; ".join(f"{n}: largest |bias| {100 * w:.0f}%" if np.isfinite(w) else
-                      f"{n}: no bucket has 50 samples" for n, w in worst.items())
-    return ("### Speed per driven-speed bucket\n\nMean speed over the horizon of each plan "
-            "against the expert's (driven) mean speed, by bucket of the driven speed "
-            "(bias = planned / driven - 1; the target is within 10% in every bucket of >= 50 "
-            f"samples: {words}). The last column is the vocabulary's oracle L2: the mean L2 of the "
-            "best vocabulary entry to the expert future, the floor any candidate scorer can "
-            "reach.\n\n" + speed_bucket_markdown(rows))
+            for name in names}
+    now = current_speeds(val)
+    by_now = {name: speed_buckets(result.method(name).plans, gts, dt, valid, by=now)
+              for name in names}
+
+    def words(table):
+        worst = {n: max((abs(r.bias) for r in rs if r.count >= 50), default=float("nan"))
+                 for n, rs in table.items()}
+        return "; ".join(f"{n}: largest |bias| {100 * w:.0f}%" if np.isfinite(w) else
+                         f"{n}: no bucket has 50 samples" for n, w in worst.items())
+
+    return ("### Speed per bucket\n\nMean speed over the horizon of each plan against the "
+            "expert's (driven) mean speed (bias = planned / driven - 1; the target is within "
+            "10% in every bucket of >= 50 samples). By the current ego speed, a planner input, "
+            "a calibrated planner has no bias in any bucket: this table says whether plans are "
+            f"too slow ({words(by_now)}).\n\n"
+            + speed_bucket_markdown(by_now, bucket="current speed")
+            + "\nBy the driven speed, the samples are selected on their outcome, so even a "
+            "calibrated planner reads fast in the low buckets and slow in the high ones (constant "
+            f"velocity shows the pattern; {words(rows)}). The last column is the vocabulary's "
+            "oracle L2: the mean L2 of the best vocabulary entry to the expert future, the floor "
+            "any candidate scorer can reach.\n\n" + speed_bucket_markdown(rows))
 
 
 def _findings(result, gate: float, steps: dict[str, int | None]) -> str:
