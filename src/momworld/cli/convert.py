@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from momworld.cli.executor_options import executor_option, executor_spec, ray_address_option
 from momworld.cli.main import UsageError
 from momworld.cli.paths import check_output_dir, removed_if_refused
 from momworld.cli.progress import StageProgress, cli_console
@@ -41,6 +42,8 @@ def convert_nuscenes_command(
     out: Path = typer.Option(..., "--out", help="Data folder to create or resume."),
     workers: int = typer.Option(2, "--workers", help="Parallel worker processes."),
     shard: str = typer.Option("0/1", "--shard", help="Convert only scenes with index mod n == i."),
+    executor: str = executor_option(),
+    ray_address: str = ray_address_option(),
 ) -> None:
     """nuScenes keyframes (2 Hz) through nuscenes-devkit into scenes, official train/val split."""
     from momworld.data.nuscenes.convert import ConvertConfig, NuScenesError, convert
@@ -48,7 +51,8 @@ def convert_nuscenes_command(
     check_output_dir(out)
     try:
         config = ConvertConfig(dataroot=dataroot, version=version, out=out, workers=workers,
-                               shard=parse_shard(shard))
+                               shard=parse_shard(shard),
+                               executor=executor_spec(executor, ray_address))
         config.check()
     except NuScenesError as exc:
         raise UsageError(str(exc)) from None
@@ -107,15 +111,23 @@ def convert_navsim_command(
     shard: str = typer.Option("0/1", "--shard", help="Convert only logs with index mod n == i."),
     hz: int = typer.Option(2, "--hz", help="2: the logged frames (0.5 s presets); 10: "
                                            "interpolated for the navsim preset (0.1 s)."),
+    executor: str = executor_option(),
+    ray_address: str = ray_address_option(),
+    synthetic_scenes: Path = typer.Option(None, "--synthetic-scenes",
+                                          help="Two-stage splits (navhard_two_stage): navsim's "
+                                               "synthetic_scene_pickles folder (stage two)."),
 ) -> None:
-    """navsim scenes (OpenScene logs at 2 Hz, nuPlan maps) into scenes, one per token."""
+    """navsim scenes (OpenScene logs at 2 Hz, nuPlan maps) into scenes, one per token; with a
+    two-stage split also its stage-two synthetic scenes."""
     from momworld.data.navsim.convert import ConvertConfig, NavsimError, convert
     from momworld.data.navsim.filters import load_filter
 
     check_output_dir(out)
     try:
         config = ConvertConfig(logs=logs, maps=maps, out=out, workers=workers, hz=hz,
-                               scene_filter=load_filter(split, filters), shard=parse_shard(shard))
+                               executor=executor_spec(executor, ray_address),
+                               scene_filter=load_filter(split, filters), shard=parse_shard(shard),
+                               synthetic=synthetic_scenes)
         config.check()
     except NavsimError as exc:
         raise UsageError(str(exc)) from None
@@ -144,14 +156,18 @@ def export_navsim_command(
     data: Path = typer.Argument(..., help="A momworld data folder (e.g. from `generate`)."),
     out: Path = typer.Option(..., "--out", help="OpenScene-layout folder to write."),
     split: str = typer.Option("trainval", "--split", help="navsim_logs/<split> folder name."),
+    two_stage: bool = typer.Option(False, "--two-stage",
+                                   help="Also navhard's stage-two layout: synthetic scene "
+                                        "pickles and the navhard_two_stage split files."),
 ) -> None:
-    """A data folder's scenes as OpenScene log pickles plus a nuPlan GeoPackage per map."""
+    """A data folder's scenes as OpenScene log pickles plus a nuPlan GeoPackage per map (and
+    camera images); with --two-stage also navhard's stage-two scenes."""
     from momworld.data.navsim.export import export_navsim
     from momworld.data.navsim.logs import NavsimError
 
     check_output_dir(out)
     try:
-        summary = export_navsim(data, out, split=split)
+        summary = export_navsim(data, out, split=split, two_stage=two_stage)
     except NavsimError as exc:
         raise UsageError(str(exc)) from None
     typer.echo(summary.line())

@@ -19,9 +19,12 @@ not compensated.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
-__all__ = ["CAMERAS_KEY", "camera_entry", "camera_frames", "pose_matrix", "quaternion_matrix"]
+__all__ = ["CAMERAS_KEY", "camera_entry", "camera_frames", "pose_matrix", "quaternion_matrix",
+           "solid_jpeg"]
 
 CAMERAS_KEY = "cameras"
 
@@ -57,3 +60,16 @@ def camera_frames(extra: dict) -> list[dict]:
     """The per-step camera dicts of a scene's metadata (empty list when it has none)."""
     refs = extra.get(CAMERAS_KEY)
     return list(refs["frames"]) if isinstance(refs, dict) and "frames" in refs else []
+
+
+@functools.lru_cache(maxsize=64)
+def solid_jpeg(width: int, height: int, shade: int) -> bytes:
+    """A small real JPEG of one grey level (what the exporters write as camera files)."""
+    import io
+
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.new("RGB", (int(width), int(height)), (shade, shade, shade)).save(buffer, "JPEG",
+                                                                           quality=90)
+    return buffer.getvalue()

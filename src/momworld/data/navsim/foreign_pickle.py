@@ -7,16 +7,22 @@ of its module, class name, constructor arguments and state, so nothing outside t
 ever imported or run. `field(obj, name)` reads a record's attribute whether the class kept it
 in `__dict__` or in `__slots__` (nuPlan's `StateSE2`, `StateVector2D`, `TimePoint`).
 
-Writing (`dump_foreign`): `Named(module, class, state)` pickles as an instance of that class
-with `state` as its attributes (what the devkit's own pickles hold), `Call(module, class, args)`
-as the call `class(*args)` (enums: `TrackedObjectType(0)`), so the devkits unpickle their own
-classes.
+Writing (`dump_foreign`, the C pickler): `Named(module, class, state)` pickles as
+`copyreg._reconstructor(class, object, None)` with `state` set on it (what protocol 0/1 pickles
+of plain and `__slots__` classes hold), `Call(module, class, args)` as the call `class(*args)`
+(enums: `TrackedObjectType(0)`), so the devkits unpickle their own classes; while writing,
+importable stand-ins of those classes exist in `sys.modules` (the pickler checks names).
 """
 
 from __future__ import annotations
 
+import copyreg
 import io
 import pickle
+import sys
+import threading
+import types
+from contextlib import contextmanager
 from typing import Any
 
 __all__ = ["Call", "Foreign", "Named", "dump_foreign", "field", "load_foreign"]
@@ -37,6 +43,8 @@ class Foreign:
 
     module = ""
     name = ""
+    args: tuple = ()
+    state: dict = {}  # replaced per instance by __setstate__
 
     def __new__(cls, *args, **kwargs):
         obj = object.__new__(cls)
@@ -100,22 +108,64 @@ class Call:
         self.module, self.name, self.args = module, name, tuple(args)
 
 
-class _Pickler(pickle._Pickler):  # the Python pickler: its `save` can be extended
-    def save(self, obj, save_persistent_id=True):  # noqa: D401 - pickle's own signature
-        if isinstance(obj, (Named, Call)):
-            self.write(pickle.GLOBAL + f"{obj.module}\n{obj.name}\n".encode())
-            if isinstance(obj, Call):
-                super().save(obj.args)
-                self.write(pickle.REDUCE)
-                return
-            self.write(pickle.EMPTY_TUPLE + pickle.NEWOBJ)  # cls.__new__(cls)
-            super().save(obj.state)
-            self.write(pickle.BUILD)  # instance.__dict__.update(state) / __setstate__
-            return
-        super().save(obj, save_persistent_id)
+_LOCK = threading.Lock()
+
+
+@contextmanager
+def _stand_ins(classes: set[tuple[str, str]]):
+    """Importable stand-ins of `classes` while a pickle is written (the C pickler checks that a
+    class it names by module and name is that object); removed afterwards."""
+    added_modules, added_names, out = [], [], {}
+    with _LOCK:
+        try:
+            for module, name in sorted(classes):
+                parts = module.split(".")
+                for i in range(1, len(parts) + 1):
+                    prefix = ".".join(parts[:i])
+                    if prefix not in sys.modules:
+                        sys.modules[prefix] = types.ModuleType(prefix)
+                        added_modules.append(prefix)
+                holder = sys.modules[module]
+                if not hasattr(holder, name):
+                    cls = type(name, (), {"__module__": module, "__qualname__": name})
+                    setattr(holder, name, cls)
+                    added_names.append((holder, name))
+                out[(module, name)] = getattr(holder, name)
+            yield out
+        finally:
+            for holder, name in added_names:
+                delattr(holder, name)
+            for prefix in reversed(added_modules):
+                sys.modules.pop(prefix, None)
+
+
+def _named(obj, found: set) -> None:
+    stack = [obj]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, (Named, Call)):
+            found.add((item.module, item.name))
+            stack.append(item.state if isinstance(item, Named) else item.args)
+        elif isinstance(item, dict):
+            stack.extend(item.values())
+        elif isinstance(item, (list, tuple)):
+            stack.extend(item)
 
 
 def dump_foreign(obj: Any, protocol: int = 4) -> bytes:
-    buffer = io.BytesIO()
-    _Pickler(buffer, protocol=protocol).dump(obj)
-    return buffer.getvalue()
+    """Pickle `obj` with its `Named` / `Call` parts as the classes they name."""
+    classes: set = set()
+    _named(obj, classes)
+    with _stand_ins(classes) as table:
+        class _Pickler(pickle.Pickler):
+            def reducer_override(self, item):
+                if isinstance(item, Named):
+                    cls = table[(item.module, item.name)]  # object.__new__(cls), then state
+                    return copyreg._reconstructor, (cls, object, None), item.state
+                if isinstance(item, Call):
+                    return table[(item.module, item.name)], item.args
+                return NotImplemented
+
+        buffer = io.BytesIO()
+        _Pickler(buffer, protocol=protocol).dump(obj)
+        return buffer.getvalue()
