@@ -5,6 +5,15 @@ counter-clockwise from +x, wrapped to (-pi, pi]. Box positions are box centres.
 
 Glossary of shapes: T time steps of a scene log, A agents, L lanes, C lane connectors,
 J junctions, P points of a polyline.
+
+Optional metadata fields (`SceneMetadata.extra`, JSON): scenes converted from real datasets may
+carry `extra["cameras"]`, a reference per step to that step's camera image files with their
+calibration: {"root", "root_hint", "frames": [{channel: {"file", "timestamp_us", "width",
+"height", "intrinsics" (3 x 3), "cam_to_ego" (4 x 4, camera pose in the ego frame at that
+step: x forward, y left, z up on the ground at the ego reference point; camera axes x right,
+y down, z optical)}}]} with one dict per step ({} where a step has no image). Written by the
+nuScenes and NAVSIM converters; `momworld.data.camera_refs` documents and reads it. Scenes
+without it (generated worlds, older files) are unchanged.
 """
 
 from __future__ import annotations

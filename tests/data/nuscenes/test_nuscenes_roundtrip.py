@@ -24,7 +24,32 @@ def test_round_trip_through_the_devkit(nusc_source, nusc_root, tmp_path):
         lanes += check_lanes(src, conv)
         check_commands_and_lights(conv)
         assert conv.route, f"{name}: no lane under the ego"
+        check_cameras(nusc_root, conv)
     assert lanes >= 8
+
+
+def check_cameras(root, conv) -> None:
+    """Every keyframe references the six camera files with the rig's calibration (in the
+    momworld ego frame: the exporter's vehicle-frame extrinsics less the lidar offset)."""
+    import numpy as np
+    from PIL import Image
+
+    from momworld.data.cameras.rig import nuscenes_like_rig
+
+    rig = {c.name: c for c in nuscenes_like_rig().cameras}
+    refs = conv.metadata.extra["cameras"]
+    assert refs["root"] == str(root) and len(refs["frames"]) == conv.num_steps
+    stamps = conv.metadata.extra["first_timestamp_us"] + np.round(
+        np.array(conv.metadata.extra["step_times"]) * 1e6)
+    for frame, stamp in zip(refs["frames"], stamps):
+        assert set(frame) == set(rig)
+        for name, cam in frame.items():
+            np.testing.assert_allclose(cam["cam_to_ego"], rig[name].cam_to_ego, atol=1e-5)
+            np.testing.assert_allclose(cam["intrinsics"], rig[name].intrinsics, atol=1e-5)
+            assert (cam["width"], cam["height"]) == (rig[name].width, rig[name].height)
+            assert abs(cam["timestamp_us"] - stamp) <= 1
+        with Image.open(root / frame["CAM_FRONT"]["file"]) as image:
+            assert image.size == (rig["CAM_FRONT"].width, rig["CAM_FRONT"].height)
 
 
 def test_without_can_bus_the_poses_give_the_velocities(nusc_source, nusc_copy, tmp_path):

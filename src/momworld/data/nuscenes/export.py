@@ -4,7 +4,9 @@ For tests and benchmarks of the converter without the real download. Each scene 
 2 Hz keyframes; each keyframe gets one LIDAR_TOP sample_data with its ego_pose (the rear axle,
 `LIDAR_OFFSET` behind the momworld ego point, so that converting back gives that point) and one
 sample_annotation per agent present; the ego's velocities go to CAN bus `pose` messages at
-every source step. Networks become the nuScenes locations in order (the
+every source step; with cameras, one CAM_* sample_data per keyframe and camera of the data
+folder's rig (its own ego_pose, a small solid JPEG, the rig's intrinsics and extrinsics moved to
+the vehicle frame). Networks become the nuScenes locations in order (the
 devkit knows only those four names) with a map-expansion JSON each and a 1 x 1 raster; scene
 names are official split names (every fifth scene a validation one, and one of any two or
 more), so the official splits apply. Table tokens are hashes of what they name
@@ -21,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from momworld.data.camera_refs import solid_jpeg
 from momworld.data.conversion import staged_output
 from momworld.data.manifest import ManifestError, read_manifest
 from momworld.data.nuscenes.can_bus import pose_message, rear_axle_motion
@@ -67,13 +70,23 @@ def _quaternion(yaw: float) -> list[float]:
     return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
 
 
+def _rotation_quaternion(rotation: np.ndarray) -> list[float]:
+    """(3, 3) rotation -> (w, x, y, z), through pyquaternion (the devkit's own)."""
+    from pyquaternion import Quaternion
+
+    q = Quaternion(matrix=np.asarray(rotation, np.float64), atol=1e-6)
+    return [float(q.w), float(q.x), float(q.y), float(q.z)]
+
+
 def _chain(records: list[dict]) -> None:
     for a, b in zip(records[:-1], records[1:]):
         a["next"], b["prev"] = b["token"], a["token"]
 
 
 class _Tables:
-    def __init__(self) -> None:
+    def __init__(self, rig=None) -> None:
+        self.rig = rig
+        self.images: dict[str, bytes] = {}  # file -> JPEG bytes
         self.t: dict[str, list] = {name: [] for name in (
             "scene", "sample", "sample_data", "ego_pose", "sample_annotation", "instance", "log",
             "map", "calibrated_sensor", "sensor")}
@@ -84,19 +97,49 @@ class _Tables:
         self.t["calibrated_sensor"].append({
             "token": self.calib, "sensor_token": self.sensor, "translation": list(LIDAR_OFFSET),
             "rotation": _quaternion(-np.pi / 2), "camera_intrinsic": []})
+        for camera in rig.cameras if rig is not None else ():
+            sensor = token("sensor", camera.name)
+            self.t["sensor"].append({"token": sensor, "channel": camera.name,
+                                     "modality": "camera"})
+            pose = np.array(camera.cam_to_ego, np.float64)
+            self.t["calibrated_sensor"].append({
+                "token": token("calibrated_sensor", camera.name), "sensor_token": sensor,
+                "translation": [float(pose[0, 3] + LIDAR_OFFSET[0]),
+                                float(pose[1, 3] + LIDAR_OFFSET[1]), float(pose[2, 3])],
+                "rotation": _rotation_quaternion(pose[:3, :3]),
+                "camera_intrinsic": np.asarray(camera.intrinsics, float).tolist()})
+
+    def cameras(self, name: str, k: int, sample: str, stamp: int, pose: dict) -> list[dict]:
+        """The keyframe's CAM_* sample_data records (and their images, solid grey)."""
+        records = []
+        for i, camera in enumerate(self.rig.cameras if self.rig is not None else ()):
+            own = {**pose, "token": token(name, "ego_pose", camera.name, k)}
+            self.t["ego_pose"].append(own)
+            file = f"samples/{camera.name}/{name}__{camera.name}__{k}.jpg"
+            self.images[file] = solid_jpeg(camera.width, camera.height, 60 + 25 * i)
+            records.append({"token": token(name, "sample_data", camera.name, k),
+                            "sample_token": sample, "ego_pose_token": own["token"],
+                            "calibrated_sensor_token": token("calibrated_sensor", camera.name),
+                            "timestamp": stamp, "fileformat": "jpg", "is_key_frame": True,
+                            "height": camera.height, "width": camera.width, "prev": "",
+                            "next": "", "filename": file})
+        return records
 
     def keyframes(self, name: str, scene: Scene, steps: np.ndarray, start_us: int) -> list[str]:
         ego = scene.ego.states
         samples, datas = [], []
+        cams: dict[str, list] = {}
         for k, t in enumerate(steps):
             stamp = start_us + int(round(float(t) * scene.dt * 1e6))
             sample = token(name, "sample", k)
             yaw = float(ego[t, EgoIndex.HEADING])
             rear = ego[t, :2] - LIDAR_OFFSET[0] * np.array([np.cos(yaw), np.sin(yaw)])
             pose = token(name, "ego_pose", k)
-            self.t["ego_pose"].append({"token": pose, "timestamp": stamp,
-                                       "rotation": _quaternion(yaw),
-                                       "translation": [float(rear[0]), float(rear[1]), 0.0]})
+            pose_record = {"token": pose, "timestamp": stamp, "rotation": _quaternion(yaw),
+                           "translation": [float(rear[0]), float(rear[1]), 0.0]}
+            self.t["ego_pose"].append(pose_record)
+            for record in self.cameras(name, k, sample, stamp, pose_record):
+                cams.setdefault(record["calibrated_sensor_token"], []).append(record)
             samples.append({"token": sample, "timestamp": stamp, "prev": "", "next": "",
                             "scene_token": token(name, "scene")})
             datas.append({"token": token(name, "sample_data", k), "sample_token": sample,
@@ -108,6 +151,9 @@ class _Tables:
         _chain(datas)
         self.t["sample"] += samples
         self.t["sample_data"] += datas
+        for records in cams.values():  # one prev / next chain per camera
+            _chain(records)
+            self.t["sample_data"] += records
         return [s["token"] for s in samples]
 
     def agents(self, name: str, scene: Scene, steps: np.ndarray, samples: list[str]) -> int:
@@ -177,7 +223,7 @@ def _can_bus(scene: Scene, start_us: int) -> list[dict]:
 
 
 def _write(tables: dict, maps: dict[str, dict], root: Path, version: str,
-           can_bus: dict[str, list]) -> None:
+           can_bus: dict[str, list], images: dict[str, bytes] | None = None) -> None:
     from PIL import Image
 
     (root / version).mkdir(parents=True)
@@ -188,6 +234,9 @@ def _write(tables: dict, maps: dict[str, dict], root: Path, version: str,
         (root / "can_bus" / f"{name}_pose.json").write_text(json.dumps(messages))
     for name, records in tables.items():
         (root / version / f"{name}.json").write_text(json.dumps(records, indent=0))
+    for file, data in (images or {}).items():
+        (root / file).parent.mkdir(parents=True, exist_ok=True)
+        (root / file).write_bytes(data)
     for location, expansion in maps.items():
         (root / "maps" / "expansion" / f"{location}.json").write_text(json.dumps(expansion))
         Image.new("L", (1, 1)).save(root / "maps" / f"{token('map', location)}.png")
@@ -209,9 +258,11 @@ def _maps_and_logs(tables: _Tables, entries, locations: dict[str, str], scenes: 
 
 
 def export_nuscenes(data: Path, out: Path, version: str = "v1.0-mini",
-                    can_bus: bool = True) -> ExportSummary:
+                    can_bus: bool = True, cameras: bool = True) -> ExportSummary:
     """Write `data`'s scenes under `out` (must not exist or be empty) in the nuScenes layout,
-    with CAN bus `pose` messages per scene unless `can_bus` is False."""
+    with CAN bus `pose` messages per scene unless `can_bus` is False, and unless `cameras` is
+    False one small solid JPEG per keyframe and camera of the data folder's rig
+    (`cameras.json`, else the six-camera nuScenes-like rig), calibrated like nuScenes'."""
     if version not in _SPLIT_KEYS:
         raise ExportError(f"--version {version}: expected one of {', '.join(_SPLIT_KEYS)}")
     try:
@@ -228,7 +279,9 @@ def export_nuscenes(data: Path, out: Path, version: str = "v1.0-mini",
     locations = dict(zip(networks, LOCATIONS))
     entries = sorted(manifest.scenes, key=lambda e: e.scene_id)
     scenes = [load_scene(Path(data) / e.file) for e in entries]
-    tables = _Tables()
+    from momworld.data.cameras.rig import folder_rig
+
+    tables = _Tables(folder_rig(data) if cameras else None)
     names = _scene_names(version, len(entries))
     keyframes = annotations = 0
     messages: dict[str, list] = {}
@@ -251,5 +304,6 @@ def export_nuscenes(data: Path, out: Path, version: str = "v1.0-mini",
                                   "description": f"momworld {entry.scene_id}"})
     maps = _maps_and_logs(tables, entries, locations, scenes)
     with staged_output(out, ExportError) as staging:
-        _write({**tables.t, **_static_tables()}, maps, staging, version, messages)
+        _write({**tables.t, **_static_tables()}, maps, staging, version, messages,
+               tables.images)
     return ExportSummary(len(entries), keyframes, annotations, out)

@@ -1,9 +1,19 @@
-"""One nuScenes scene record -> a momworld `Scene` (tracks, map region, route, commands)."""
+"""One nuScenes scene record -> a momworld `Scene` (tracks, map region, route, commands).
+
+Cameras: each keyframe's CAM_* sample_data (the keyframe images, `filename` relative to the
+dataroot, `width` / `height`, its own `timestamp`) with its calibrated_sensor
+(`camera_intrinsic`; `rotation` (w, x, y, z) and `translation`: camera -> vehicle frame, the
+rear axle) becomes `extra["cameras"]` (`momworld.data.camera_refs`); the pose is moved from the
+vehicle frame to the scene's ego point (the LIDAR_TOP origin on the ground, same yaw) by
+subtracting the lidar's calibrated (x, y).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
+from momworld.data.camera_refs import (CAMERAS_KEY, camera_entry, pose_matrix,
+                                       quaternion_matrix)
 from momworld.data.commands import endpoint_commands
 from momworld.data.nuscenes.map_reader import read_map_region
 from momworld.data.nuscenes.tracks import SceneTracks, scene_tracks
@@ -57,6 +67,29 @@ def route_of(map_data: MapData, ego: np.ndarray, max_heading: float = np.radians
     return route
 
 
+def camera_refs(nusc, tracks: SceneTracks) -> dict | None:
+    """`extra["cameras"]` of the scene's keyframes (None when they hold no camera)."""
+    frames, any_camera = [], False
+    shift = np.eye(4)
+    shift[:2, 3] = -np.asarray(tracks.lidar_offset, np.float64)[:2]
+    for token in tracks.sample_tokens:
+        cams = {}
+        for channel, data_token in sorted(nusc.get("sample", token)["data"].items()):
+            record = nusc.get("sample_data", data_token)
+            calib = nusc.get("calibrated_sensor", record["calibrated_sensor_token"])
+            if nusc.get("sensor", calib["sensor_token"])["modality"] != "camera":
+                continue
+            pose = pose_matrix(quaternion_matrix(calib["rotation"]), calib["translation"])
+            cams[channel] = camera_entry(record["filename"], calib["camera_intrinsic"],
+                                         shift @ pose, record.get("width"), record.get("height"),
+                                         record["timestamp"])
+        any_camera |= bool(cams)
+        frames.append(cams)
+    if not any_camera:
+        return None
+    return {"root": str(nusc.dataroot), "root_hint": "the nuScenes dataroot", "frames": frames}
+
+
 def _metadata(scene: dict, location: str, tracks: SceneTracks, split: str,
               polygons: dict) -> SceneMetadata:
     extra = {STEP_TIMES_KEY: np.round(tracks.times, 6).tolist(), "split": split,
@@ -74,11 +107,15 @@ def build_scene(nusc, nusc_map, scene: dict, split: str) -> Scene:
     tracks = scene_tracks(nusc, scene)
     map_data, polygons = read_map_region(nusc_map, tracks.ego[:, :2])
     location = nusc.get("log", scene["log_token"])["location"]
+    metadata = _metadata(scene, location, tracks, split, polygons)
+    cameras = camera_refs(nusc, tracks)
+    if cameras is not None:
+        metadata.extra[CAMERAS_KEY] = cameras
     agents = AgentTracks(tracks.agents, tracks.valid, tracks.types, tracks.ids)
     # No light states in nuScenes: all GREEN ("no signal known"); metadata says "unknown".
     lights = np.full((len(tracks.times), len(map_data.connectors)), int(LightState.GREEN),
                      np.int64)
-    return Scene(metadata=_metadata(scene, location, tracks, split, polygons),
+    return Scene(metadata=metadata,
                  ego=EgoTrack(tracks.ego, EGO_LENGTH, EGO_WIDTH), agents=agents, map=map_data,
                  light_states=lights, route=route_of(map_data, tracks.ego),
                  commands=nuscenes_commands(tracks.ego))
