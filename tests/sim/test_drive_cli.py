@@ -4,30 +4,17 @@ status 2 and nothing written; a small run writes results, report and clip."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
-from momworld.cli.main import main
 from momworld.config import preset_config
 from momworld.model.example_inputs import arc_vocabulary
 from momworld.model.io import save_model
 from momworld.model.planner import MomWorld
 from momworld.sim.routes import RouteSet, load_route_set, save_route_set
+from cli_helpers import expect_refusal, run_cli as _run
 from sumo_world import tiny_network, tiny_routes
-
-
-def _run(argv: list[str]) -> int:
-    saved = sys.argv
-    sys.argv = ["momworld", *argv]
-    try:
-        main()
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    finally:
-        sys.argv = saved
-    return 0
 
 
 @pytest.fixture(scope="module")
@@ -115,11 +102,7 @@ def test_bad_input_is_one_line_and_writes_nothing(case, files, tmp_path, capsys)
     _, argv, phrase = case
     out = tmp_path / "out"
     argv = ["drive", *[a.format(**files) for a in argv], "--out", str(out)]
-    code = _run(argv)
-    err = capsys.readouterr().err
-    assert code == 2, err
-    assert phrase.format(**files) in " ".join(err.split())
-    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    expect_refusal(argv, capsys, phrase.format(**files))
     assert not out.exists()
 
 
