@@ -8,7 +8,7 @@ import shapely
 from momworld.data.schema import AgentIndex, EgoTrack
 from momworld.data.synthetic import ego_states_from_xy, straight_road_scene
 from momworld.metrics.pdm import build_pdm_scene, pdm_closed_plan
-from momworld.metrics.pdm.centreline import ego_lane_chain
+from momworld.metrics.pdm.centreline import ego_lane_chain, ego_lane_line
 
 
 def _two_lane_scene(ego_lane: int):
@@ -80,3 +80,28 @@ def test_pdm_closed_ranks_with_lane_keeping():
 
     assert np.argmax(R.pdms) == 1 and np.argmax(selection_score(R)) == 0
     np.testing.assert_allclose(selection_score(R), [(5 * 0.99 + 5 + 2 + 2) / 14, 12 / 14])
+
+
+def _lane_change_scene():
+    """The ego in the left lane (y = 0) at 10 m/s; the route turns into the junction from the
+    right lane (y = -3.5) only, so the ego has to change lanes before x = 150."""
+    scene = _two_lane_scene(0)
+    return replace(scene, route=["in_0", "in_1", "j_1", "out_1"])
+
+
+def test_a_needed_lane_change_is_drawn_across_not_back():
+    from momworld.data.route import LANE_CHANGE_LEAD, LANE_CHANGE_LENGTH
+
+    scene = _lane_change_scene()
+    t = 20  # ego at x = 20
+    assert ego_lane_chain(scene, t) == ["in_0", "in_1", "j_1", "out_1"]
+    line = np.asarray(ego_lane_line(scene, t, np.zeros(3)).coords)
+    assert (np.diff(line[:, 0]) > 0).all()  # always forward: no jump back to x = -50
+    before = line[line[:, 0] <= 20.0 + LANE_CHANGE_LEAD]
+    after = line[line[:, 0] >= 20.0 + LANE_CHANGE_LEAD + LANE_CHANGE_LENGTH]
+    np.testing.assert_allclose(before[:, 1], 0.0, atol=1e-9)  # on the ego's lane first
+    np.testing.assert_allclose(after[:, 1], -3.5, atol=1e-9)  # then on the lane into j_1
+    route_line = np.asarray(build_pdm_scene(scene, t).route_line.coords)
+    assert (np.diff(route_line[:, 0]) > 0).all()
+    plan = pdm_closed_plan(build_pdm_scene(scene, t))
+    assert (np.diff(plan[:, 0]) >= -1e-6).all() and plan[-1, 1] < -1.0  # moving over

@@ -17,7 +17,11 @@ import numpy as np
 
 from momworld.data.schema import MapData
 
-__all__ = ["element_starts", "locate_on_route", "route_path", "route_stages"]
+__all__ = ["LANE_CHANGE_LEAD", "LANE_CHANGE_LENGTH", "element_starts", "locate_on_route",
+           "route_path", "route_polyline", "route_stages"]
+
+LANE_CHANGE_LEAD = 10.0  # m from where a lane is entered (or the ego is) to a lane change
+LANE_CHANGE_LENGTH = 20.0  # m over which a lane change moves to the next lane
 
 
 def _elements(map_data: MapData) -> dict:
@@ -89,6 +93,62 @@ def route_path(route: list[str], map_data: MapData) -> list[str]:
             want = connectors[last].outgoing if last in connectors else None
             path.append(want if want in group else group[0])
     return path
+
+
+def _arc(points: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+
+
+def _project(points: np.ndarray, xy: np.ndarray) -> float:
+    """Arc length along the polyline `points` (P, 2) of the point nearest to `xy`."""
+    a, b = points[:-1], points[1:]
+    d = b - a
+    u = np.clip(((xy - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-12), 0.0, 1.0)
+    k = int(np.argmin(np.hypot(*(a + u[:, None] * d - xy).T)))
+    return float(_arc(points)[k] + u[k] * np.linalg.norm(d[k]))
+
+
+def _point_at(points: np.ndarray, s: float) -> np.ndarray:
+    arc = _arc(points)
+    return np.stack([np.interp(s, arc, points[:, 0]), np.interp(s, arc, points[:, 1])])
+
+
+def _up_to(points: np.ndarray, s: float) -> np.ndarray:
+    arc = _arc(points)
+    return np.concatenate([points[arc < s], _point_at(points, s)[None]])
+
+
+def _from(points: np.ndarray, s: float) -> np.ndarray:
+    arc = _arc(points)
+    return np.concatenate([_point_at(points, s)[None], points[arc > s]])
+
+
+def route_polyline(chain: list[str], map_data: MapData, start: np.ndarray | None = None
+                   ) -> np.ndarray:
+    """(P, 2) centreline of a chain of route elements (`route_path`), global frame. A lane
+    followed by another lane (a lane change onto a parallel lane of the same edge) is not
+    joined end to start, which would jump back by the edge's length: the line leaves the first
+    lane `LANE_CHANGE_LEAD` m after where it was entered (or after `start`, a point on the
+    chain's first element such as the ego's position) and meets the next lane
+    `LANE_CHANGE_LENGTH` m further on, both clipped to the lanes' ends."""
+    elements = _elements(map_data)
+    connectors = {c.id for c in map_data.connectors}
+    parts: list[np.ndarray] = []
+    for k, r in enumerate(chain):
+        points = np.asarray(elements[r].centerline, np.float64)
+        if k and r not in connectors and chain[k - 1] not in connectors and len(points) > 1:
+            prev = parts[-1]
+            begin = _project(prev, start) if k == 1 and start is not None else 0.0
+            length = float(_arc(prev)[-1])
+            s0 = min(begin + LANE_CHANGE_LEAD, max(length - LANE_CHANGE_LENGTH, begin))
+            s1 = min(_project(points, _point_at(prev, s0)) + LANE_CHANGE_LENGTH,
+                     float(_arc(points)[-1]))
+            parts[-1] = _up_to(prev, s0)
+            points = _from(points, s1)
+        parts.append(points)
+    if not parts:
+        return np.zeros((0, 2))
+    return np.concatenate(parts, 0)
 
 
 def locate_on_route(route: list[str], map_data: MapData, xy: np.ndarray,

@@ -47,6 +47,9 @@ __all__ = [
 # The PDM scoring convention of the cached sub-scores: part of every shard key, so a cache
 # computed under another convention is recomputed, never mixed in.
 TARGET_CONVENTION = "navsim"
+# the route centreline the progress sub-score is measured on: lane changes drawn across
+# (`data.route.route_polyline`); before, the line jumped back to the start of the next lane
+ROUTE_LINE = "lane-change-across"
 CACHE_FORMAT_VERSION = 2  # 2: a key per shard
 SCORE_SCALE = 254
 SPEC_NAME = "cache.json"
@@ -118,7 +121,8 @@ class CacheSpec:
             raise TargetCacheError(f"shard size must be >= 1, got {shard_size}")
         cfg = {name: getattr(dataset.config, name) for name in _CONFIG_FIELDS}
         digest = vocabulary_digest(vocab)
-        context = json.dumps([digest, cfg, dataset.split, TARGET_CONVENTION], sort_keys=True)
+        context = json.dumps([digest, cfg, dataset.split, TARGET_CONVENTION, ROUTE_LINE],
+                             sort_keys=True)
         return cls(digest, tuple(int(x) for x in vocab.shape), cfg, dataset.split, len(dataset),
                    sample_keys_digest(dataset), shard_size,
                    shard_keys(dataset, shard_size, context))

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from momworld.cli.main import main
+from cli_helpers import run_cli  # noqa: F401  (re-exported for the NAVSIM tests)
 from momworld.data.schema import AgentIndex, EgoIndex, Scene
 
 TURN, SHIFT = 0.7, np.array([664_000.0, 3_996_000.0])
@@ -47,16 +46,6 @@ def moved(scene: Scene) -> Scene:
     return scene
 
 
-def run_cli(argv: list[str]) -> int:
-    saved = sys.argv
-    sys.argv = ["momworld", *map(str, argv)]
-    try:
-        main()
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    finally:
-        sys.argv = saved
-    return 0
 
 
 def logs_of(root: Path) -> Path:

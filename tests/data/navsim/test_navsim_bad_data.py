@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from cli_helpers import expect_refusal
 from navsim_checks import logs_of, run_cli
 
 
@@ -59,6 +60,36 @@ def _missing_field(root: Path) -> tuple[Path, str]:
     return log, "frame 2 has no ego_dynamic_state"
 
 
+def _map_of(root: Path) -> Path:
+    log = _one_log(root)
+    location = pickle.loads(log.read_bytes())[0]["map_location"]
+    return root / "maps" / location / "momworld" / "map.gpkg"
+
+
+def _sql(path: Path, statement: str) -> None:
+    import sqlite3
+
+    with sqlite3.connect(path) as db:
+        # the GeoPackage's R-tree triggers call SpatiaLite functions sqlite3 lacks; attribute
+        # edits leave the geometry alone, so these stand-ins are never consulted for a read
+        for name in ("ST_IsEmpty", "ST_MinX", "ST_MaxX", "ST_MinY", "ST_MaxY"):
+            db.create_function(name, 1, lambda geometry: 0)
+        db.execute(statement)
+
+
+def _missing_map_table(root: Path) -> tuple[Path, str]:
+    gpkg = _map_of(root)
+    _sql(gpkg, "DROP TABLE baseline_paths")
+    return gpkg, "cannot read layer baseline_paths"
+
+
+def _dangling_boundary(root: Path) -> tuple[Path, str]:
+    gpkg = _map_of(root)
+    _sql(gpkg, "UPDATE lanes_polygons SET left_boundary_fid = 999999 "
+               "WHERE fid = (SELECT min(fid) FROM lanes_polygons)")
+    return gpkg, "has no boundaries"
+
+
 def _missing_log(root: Path) -> tuple[Path, str]:
     log = _one_log(root)
     log.unlink()
@@ -66,7 +97,8 @@ def _missing_log(root: Path) -> tuple[Path, str]:
 
 
 @pytest.mark.parametrize("breaks", [_time_gap, _dangling_light, _no_map, _truncated,
-                                    _missing_field, _missing_log],
+                                    _missing_field, _missing_log, _missing_map_table,
+                                    _dangling_boundary],
                          ids=lambda f: f.__name__.strip("_"))
 def test_bad_log(breaks, navsim_copy, tmp_path, capsys):
     bad, phrase = breaks(navsim_copy)
@@ -76,11 +108,7 @@ def test_bad_log(breaks, navsim_copy, tmp_path, capsys):
         split = tmp_path / "navtest.yaml"
         split.write_text(f"num_history_frames: 4\nlog_names:\n  - '{bad.stem}'\n")
         argv += ["--split", split]
-    capsys.readouterr()
-    assert run_cli(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in err
-    assert str(bad) in err and phrase in err, err
+    expect_refusal(argv, capsys, str(bad), phrase)
     assert not (tmp_path / "out").exists()
 
 

@@ -180,3 +180,35 @@ def test_two_stage_split_needs_its_synthetic_scenes(navhard_root, tmp_path, caps
                     navhard_root]) == 2
     assert "does not include synthetic scenes" in capsys.readouterr().err
     assert not out.exists()
+
+
+def _break_synthetic(root: Path, how: str) -> tuple[Path, str]:
+    from momworld.data.navsim.foreign_pickle import dump_foreign, load_foreign
+
+    files = sorted((root / "navhard_two_stage" / "synthetic_scene_pickles").glob("*.pkl"))
+    first = sorted((root / "navsim_logs" / SPLIT).glob("*.pkl"))[0].stem  # converted first
+    victim = next(f for f in files if load_foreign(f.read_bytes())["scene_metadata"]["log_name"]
+                  == first)
+    if how == "truncated":
+        victim.write_bytes(victim.read_bytes()[:300])
+        return victim, "not a readable synthetic scene pickle"
+    data = load_foreign(victim.read_bytes())
+    if how == "no map":
+        data["scene_metadata"]["map_name"] = "us-xx-nowhere"
+        phrase = "no map for location us-xx-nowhere"
+    else:  # a missing metadata field
+        del data["scene_metadata"]["corresponding_original_scene"]
+        phrase = "scene_metadata has no corresponding_original_scene"
+    victim.write_bytes(dump_foreign(data))
+    return victim, phrase
+
+
+@pytest.mark.parametrize("how", ["truncated", "no map", "missing field"])
+def test_bad_synthetic_scene(how, navhard_root, tmp_path, capsys):
+    from cli_helpers import expect_refusal
+
+    root = Path(shutil.copytree(navhard_root, tmp_path / "copy"))
+    bad, phrase = _break_synthetic(root, how)
+    out = tmp_path / "o"
+    expect_refusal(_argv(root, out, "--synthetic-scenes", bad.parent), capsys, str(bad), phrase)
+    assert not out.exists()

@@ -4,24 +4,10 @@ exits 2 and leaves no output folder behind."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
-
-from momworld.cli.main import main
-
-
-def _run(argv: list[str]) -> int:
-    saved = sys.argv
-    sys.argv = ["momworld", *argv]
-    try:
-        main()
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    finally:
-        sys.argv = saved
-    return 0
+from cli_helpers import expect_refusal, run_cli as _run
 
 
 def _edit(path: Path, change) -> None:
@@ -97,12 +83,9 @@ def test_bad_folder(case, nusc_copy, tmp_path, capsys):
     breaker, words = CASES[case]
     named = breaker(nusc_copy)
     out = tmp_path / "converted"
-    code = _run(["convert", "nuscenes", "--dataroot", str(nusc_copy), "--version", "v1.0-mini",
-                 "--out", str(out), "--workers", "1"])
-    err = capsys.readouterr().err.strip()
-    assert code == 2, err
-    assert len(err.splitlines()) == 1 and err.startswith("error:"), err
-    assert str(named) in err and words in err, err
+    err = expect_refusal(["convert", "nuscenes", "--dataroot", nusc_copy, "--version",
+                          "v1.0-mini", "--out", out, "--workers", "1"], capsys, str(named), words)
+    assert err.startswith("error:"), err
     assert not out.exists(), "a refused conversion left its output folder"
 
 

@@ -12,6 +12,7 @@ Writing (`dump_foreign`, the C pickler): `Named(module, class, state)` pickles a
 of plain and `__slots__` classes hold), `Call(module, class, args)` as the call `class(*args)`
 (enums: `TrackedObjectType(0)`), so the devkits unpickle their own classes; while writing,
 importable stand-ins of those classes exist in `sys.modules` (the pickler checks names).
+`Foreign` records are written back the same way (their state as a plain dict).
 """
 
 from __future__ import annotations
@@ -146,6 +147,9 @@ def _named(obj, found: set) -> None:
         if isinstance(item, (Named, Call)):
             found.add((item.module, item.name))
             stack.append(item.state if isinstance(item, Named) else item.args)
+        elif isinstance(item, Foreign):  # a record read by `load_foreign`, written back
+            found.add((item.module, item.name))
+            stack.extend([item.state, item.args])
         elif isinstance(item, dict):
             stack.extend(item.values())
         elif isinstance(item, (list, tuple)):
@@ -164,6 +168,11 @@ def dump_foreign(obj: Any, protocol: int = 4) -> bytes:
                     return copyreg._reconstructor, (cls, object, None), item.state
                 if isinstance(item, Call):
                     return table[(item.module, item.name)], item.args
+                if isinstance(item, Foreign):
+                    cls = table[(item.module, item.name)]
+                    if item.state:
+                        return copyreg._reconstructor, (cls, object, None), item.state
+                    return cls, item.args
                 return NotImplemented
 
         buffer = io.BytesIO()

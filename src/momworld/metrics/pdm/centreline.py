@@ -6,8 +6,8 @@ multi-lane road the ego is often in another of the edge's lanes, and proposals a
 start beside the ego: their first waypoints jumped sideways by a lane width. Like NAVSIM's
 PDM-Closed, which starts its centreline at the ego's current lane (`_get_starting_lane`), the
 path here begins with the route element the ego is on and chains the route onwards from it:
-the connector leaving that lane (else a lane change onto the next connector's incoming lane),
-the lane it leads to, and so on.
+the connector leaving that lane (else a lane change onto the next connector's incoming lane,
+drawn across from the ego's lane, `route_polyline`), the lane it leads to, and so on.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import numpy as np
 import shapely
 
 from momworld.data.geometry import to_local
-from momworld.data.route import locate_on_route, route_path, route_stages
+from momworld.data.route import locate_on_route, route_path, route_polyline, route_stages
 from momworld.data.schema import EgoIndex, Scene
 
 __all__ = ["ego_lane_chain", "ego_lane_line"]
@@ -30,8 +30,9 @@ def ego_lane_chain(scene: Scene, t: int) -> list[str]:
     if here < 0:
         return []
     stage = route_stages(route, m)
-    tail = [route[here]] + [r for r, s in zip(route, stage) if s > stage[here]]
-    return route_path(tail, m)
+    beside = [r for r, s in zip(route, stage) if s == stage[here] and r != route[here]]
+    tail = [route[here], *beside] + [r for r, s in zip(route, stage) if s > stage[here]]
+    return route_path(tail, m)  # the ego's element first; a lane change to `beside` if needed
 
 
 def ego_lane_line(scene: Scene, t: int, origin: np.ndarray) -> shapely.LineString | None:
@@ -40,9 +41,7 @@ def ego_lane_line(scene: Scene, t: int, origin: np.ndarray) -> shapely.LineStrin
     chain = ego_lane_chain(scene, t)
     if not chain:
         return None
-    m = scene.map
-    elements = {x.id: x for x in m.lanes} | {c.id: c for c in m.connectors}
-    line = np.concatenate([elements[r].centerline for r in chain], 0)
+    line = route_polyline(chain, scene.map, scene.ego.states[t, [EgoIndex.X, EgoIndex.Y]])
     keep = np.r_[True, np.linalg.norm(np.diff(line, axis=0), axis=1) > 1e-6]
     if keep.sum() < 2:
         return None

@@ -20,7 +20,7 @@ import numpy as np
 import shapely
 
 from momworld.data.geometry import pose_to_local, to_local, vector_to_local, wrap_angle
-from momworld.data.route import route_path
+from momworld.data.route import route_path, route_polyline
 from momworld.metrics.pdm.centreline import ego_lane_line
 from momworld.data.schema import AgentIndex, EgoIndex, LightState, Scene
 
@@ -175,8 +175,7 @@ def _route_geometry(scene: Scene, origin: np.ndarray):
     route_edges = {m.lanes[lanes[r]].edge_id for r in scene.route if r in lanes} - {""}
     on_route = [ln for ln in m.lanes if ln.id in scene.route or ln.edge_id in route_edges]
     route_conn_idx = [conns[r] for r in scene.route if r in conns]
-    line = np.concatenate([(m.lanes[lanes[r]] if r in lanes else m.connectors[conns[r]])
-                           .centerline for r in route_path(scene.route, m)], 0)
+    line = route_polyline(route_path(scene.route, m), m)  # lane changes drawn across
     keep = np.r_[True, np.linalg.norm(np.diff(line, axis=0), axis=1) > 1e-6]
     route_line = shapely.LineString(to_local(line[keep], origin))
     return on_route, route_conn_idx, route_line
