@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from momworld.cli.executor_options import executor_option, executor_spec, ray_address_option
 from momworld.cli.main import UsageError
 
 __all__ = ["register"]
@@ -132,6 +133,8 @@ def drive_command(
                                                       "KIND:LEVEL[+KIND:LEVEL] (momworld, "
                                                       "base)."),
     corrupt_seed: int = typer.Option(0, "--corrupt-seed", help="Seed of the corruption draws."),
+    executor: str = executor_option(),
+    ray_address: str = ray_address_option(),
 ) -> None:
     """Let a planner drive routes in SUMO against traffic; scores, tables and clips."""
     from momworld.cli.paths import check_output_dir
@@ -145,6 +148,7 @@ def drive_command(
     corruption = _corruption(corrupt, planner)
     spec, hz = _planner_spec(planner, checkpoint, rate)
     check_output_dir(out)
+    where = executor_spec(executor, ray_address)
     name, pairs = _route_source(list(sources or []), routes, seed)
     scenario_set = _scenarios(scenarios, [r.route_id for r, _ in pairs])
     console = cli_console()
@@ -154,7 +158,7 @@ def drive_command(
                   + (f", corrupt {corruption} seed {corrupt_seed}" if corruption else "")
                   + f") -> {out}")
     request = DriveRequest(name, tuple(pairs), spec, traffic, seed, workers, out, clips, hz,
-                           scenario_set, corruption, corrupt_seed)
+                           scenario_set, corruption, corrupt_seed, where)
     result = run_drives(request, console)
     console.print(result.table)
     if result.skipped:

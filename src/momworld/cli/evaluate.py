@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from momworld.cli.executor_options import executor_option, executor_spec, ray_address_option
+
 __all__ = ["register"]
 
 
@@ -42,6 +44,8 @@ def eval_command(
     corrupt_seed: int = typer.Option(0, "--corrupt-seed", help="seed of the corruptions"),
     subsets: bool = typer.Option(False, "--subsets", help="also the turning, braking, "
                                  "lane-change, yield and hard-split tables (two-stage EPDMS)"),
+    executor: str = executor_option(),
+    ray_address: str = ray_address_option(),
 ) -> None:
     """Evaluate MomWorld and the baselines (open loop, TPC, PDMS / EPDMS) on one split.
 
@@ -86,7 +90,8 @@ def eval_command(
             with StageProgress(console).stage("evaluation", "") as update:
                 md = evaluate_checkpoint(data, checkpoint, base, out, split, batch_size, pdm,
                                          console, lambda label, i, n: update(i, n, label),
-                                         subsets=subsets, pdm_convention=pdm_convention)
+                                         subsets=subsets, pdm_convention=pdm_convention,
+                                         executor=executor_spec(executor, ray_address))
     except (ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from None
     console.print(md)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from momworld.cli.executor_options import executor_option, executor_spec, ray_address_option
 from momworld.cli.main import UsageError
 from momworld.cli.paths import check_finite, check_output_dir, removed_if_refused
 from momworld.cli.progress import StageProgress, cli_console
@@ -74,6 +75,8 @@ def generate_command(
     warmup: float = typer.Option(20.0, "--warmup", help="Seconds of traffic before the ego."),
     sumo_arg: list[str] = typer.Option([], "--sumo-arg",
                                        help="Extra SUMO option, e.g. --sumo-arg=--scale=2."),
+    executor: str = executor_option(),
+    ray_address: str = ray_address_option(),
 ) -> None:
     """Simulate driving scenes with SUMO (the ego is SUMO's expert driver), logged at 10 Hz."""
     from momworld.data.sumo.generate import GenerateConfig, GenerateError, generate
@@ -88,7 +91,8 @@ def generate_command(
             shard=_shard(shard), nets=tuple(str(n) for n in net),
             networks=(0 if net else 4) if networks < 0 else networks,
             kinds=tuple(k.strip() for k in kinds.split(",") if k.strip()), density=density,
-            pedestrians=pedestrians, warmup=warmup, sumo_args=tuple(sumo_arg))
+            pedestrians=pedestrians, warmup=warmup, sumo_args=tuple(sumo_arg),
+            executor=executor_spec(executor, ray_address))
     except GenerateError as exc:
         raise UsageError(str(exc)) from None
     _check_same_arguments(config, hashes)

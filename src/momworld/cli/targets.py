@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from momworld.cli.executor_options import executor_option, executor_spec, ray_address_option
 from momworld.cli.progress import StageProgress, cli_console
 from momworld.cli.vocab import UsageError, open_dataset
 
@@ -30,6 +31,8 @@ def targets_command(
     workers: int = typer.Option(1, "--workers", help="parallel worker processes"),
     shard: str = typer.Option("0/1", "--shard", help="this machine's part i/n of the shards"),
     shard_size: int = typer.Option(32, "--shard-size", help="samples per cache shard"),
+    executor: str = executor_option(),
+    ray_address: str = ray_address_option(),
 ) -> None:
     """Score every vocabulary entry in every training sample (PDM sub-scores + imitation)."""
     from momworld.data.target_build import build_target_cache
@@ -47,11 +50,13 @@ def targets_command(
         table = load_vocabulary(vocab, dataset.config.num_waypoints)
     except VocabError as exc:
         raise UsageError(str(exc)) from exc
+    where = executor_spec(executor, ray_address)
     console = cli_console(stderr=True)
     with StageProgress(console).stage("targets") as update:
         try:
             report = build_target_cache(dataset, table, workers=workers, shard=part,
-                                        shard_size=shard_size, progress=update)
+                                        shard_size=shard_size, progress=update,
+                                        executor=where)
         except TargetCacheError as exc:
             raise UsageError(str(exc)) from exc
     console.print(report.summary())

@@ -14,22 +14,19 @@ subclass (one line naming the file).
 from __future__ import annotations
 
 import hashlib
-import multiprocessing
 import os
 import shutil
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, wait
-from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from pathlib import Path
 
 from momworld.data.errors import DataError
 from momworld.data.manifest import (MANIFEST_NAME, Manifest, ManifestError, SceneEntry,
                                     read_manifest, write_manifest)
-from momworld.data.process_guard import worker_pool
 from momworld.data.scene_io import save_scene
 from momworld.data.schema import Scene
+from momworld.executor import ExecutorSpec, Setup, WorkerLost, run_tasks
 
 __all__ = ["ConversionRun", "previous_entries", "run_jobs", "shard_folder", "staged_output",
            "write_scene"]
@@ -107,25 +104,26 @@ class ConversionRun:
 
 
 def run_jobs(jobs: Sequence[tuple], job: Callable, workers: int, on_result: Callable,
-             error: type[DataError], describe: Callable[[tuple], str]) -> None:
-    """`job(*args)` for every args tuple of `jobs`, in `workers` forked processes (in this one
-    for one worker or one job); `on_result(result)` in this process as each finishes. A worker
-    that dies is one line naming its job (`describe(args)`); finished jobs stay recorded."""
-    if workers == 1 or len(jobs) <= 1:
+             error: type[DataError], describe: Callable[[tuple], str], executor=None,
+             setup: Setup | None = None) -> None:
+    """`job(*args)` for every args tuple of `jobs` on the executor (`momworld.executor`; local:
+    `workers` forked processes, in this one for one worker or one job); `on_result(result)` in
+    this process as each finishes. `setup` prepares a worker (default: forked, nothing more). A
+    worker that dies is one line naming its job (`describe(args)`); finished jobs stay
+    recorded."""
+    executor = ExecutorSpec.of(executor)
+    if executor.in_process(workers if len(jobs) > 1 else 1):
         for args in jobs:
             on_result(job(*args))
         return
-    with worker_pool(min(workers, len(jobs)), multiprocessing.get_context("fork")) as pool:
-        pending = {pool.submit(job, *args): args for args in jobs}
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in finished:
-                args = pending.pop(future)
-                try:
-                    on_result(future.result())
-                except BrokenProcessPool:
-                    raise error(f"a worker died while converting {describe(args)}; finished "
-                                "scenes are kept: re-run the same command") from None
+    try:
+        with run_tasks(job, list(jobs), workers, executor,
+                       setup or Setup(context="fork")) as results:
+            for _, result in results:
+                on_result(result)
+    except WorkerLost as exc:
+        raise error(f"{exc} while converting {describe(jobs[exc.index])}; finished scenes "
+                    "are kept: re-run the same command") from None
 
 
 @contextmanager

@@ -13,10 +13,8 @@ Glossary: S samples, N vocabulary entries, T waypoints.
 from __future__ import annotations
 
 import json
-import multiprocessing
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,7 +23,6 @@ import numpy as np
 from momworld.data.config import DataConfig
 from momworld.data.errors import DataError
 from momworld.data.integrity import restore_verified_state, verified_state
-from momworld.data.process_guard import worker_pool
 from momworld.data.scene_io import atomic_write_bytes
 from momworld.data.schema import Scene
 from momworld.data.target_cache import (
@@ -42,6 +39,7 @@ from momworld.data.target_cache import (
 from momworld.data.target_shards import shard_problem, stale_shard_files
 from momworld.data.targets import trajectory
 from momworld.data.vocab import validate_vocabulary
+from momworld.executor import ExecutorSpec, Setup, WorkerLost, run_tasks
 
 __all__ = ["BuildReport", "build_target_cache", "imitation_distance", "pdm_subscores"]
 
@@ -139,7 +137,7 @@ def _compute_shard(out: Path, spec: CacheSpec, shard: int) -> tuple[int, int, fl
     write_array(paths["imitation"], imitation)
     seconds = time.perf_counter() - tick
     atomic_write_bytes(paths["done"], json.dumps(
-        {"start": start, "stop": stop, "seconds": round(seconds, 3),
+        {"start": start, "stop": stop,  # no timing: the cache's bytes depend on its inputs only
          "samples_sha256": spec.shard_keys[shard]}).encode())
     return shard, stop - start, seconds
 
@@ -170,35 +168,39 @@ def _prepare(dataset, vocab: np.ndarray, shard_size: int) -> tuple[Path, CacheSp
 
 
 def _run_shards(dataset, vocab: np.ndarray, scorer: Scorer, out: Path, spec: CacheSpec,
-                todo: list[int], workers: int) -> Iterator[int]:
-    """Compute the shards `todo`, in-process or in `workers` processes; yields each one's
-    sample count as it finishes. On an error the shards not yet started are cancelled."""
-    if workers <= 1 or len(todo) <= 1:
+                todo: list[int], workers: int, executor: ExecutorSpec) -> Iterator[int]:
+    """Compute the shards `todo`, in-process or on the executor's `workers` workers; yields
+    each one's sample count as it finishes. On an error the shards not yet started are
+    cancelled."""
+    if executor.in_process(workers if len(todo) > 1 else 1):
         _WORKER.update(dataset=dataset, vocab=vocab, scorer=scorer)
         for k in todo:
             yield _compute_shard(out, spec, k)[1]
         return
     init = (dataset.folder, dataset.config, dataset.split, vocab, scorer, verified_state())
-    ctx = multiprocessing.get_context("spawn")
-    with worker_pool(min(workers, len(todo)), ctx, _init_worker, init) as pool:
-        futures = [pool.submit(_compute_shard, out, spec, k) for k in todo]
-        try:
-            for fut in as_completed(futures):
-                yield fut.result()[1]
-        finally:
-            for fut in futures:
-                fut.cancel()
+    setup = Setup(context="spawn", initializer=_init_worker, initargs=init)
+    try:
+        with run_tasks(_compute_shard, [(out, spec, k) for k in todo], workers, executor,
+                       setup) as results:
+            for _, (_, samples, _) in results:
+                yield samples
+    except WorkerLost as exc:
+        raise TargetCacheError(f"{exc} while computing shard {todo[exc.index]}; finished "
+                               "shards are kept: rerun `momworld targets` to finish") from None
 
 
 def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
                        shard: tuple[int, int] = (0, 1), shard_size: int = 32,
                        scorer: Scorer = pdm_subscores,
-                       progress: Callable[[int, int], None] | None = None) -> BuildReport:
+                       progress: Callable[[int, int], None] | None = None,
+                       executor: ExecutorSpec | str | None = None) -> BuildReport:
     """Fill `DATA/targets/<vocab hash>/` for the samples of `dataset` (a `MomWorldDataset`).
 
     shard (i, n): this run takes the cache shards k with k % n == i. Finished shards are
     skipped. `progress(samples_done_now, samples_this_run)` is called after each shard.
+    executor: 'local' (default), 'ray', 'auto' or an `ExecutorSpec` (`momworld.executor`).
     """
+    executor = ExecutorSpec.of(executor)
     part, parts = shard
     if not (parts >= 1 and 0 <= part < parts):
         raise TargetCacheError(f"shard {part}/{parts}: expected i/n with 0 <= i < n")
@@ -215,7 +217,8 @@ def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
     total = sum(spec.shard_range(k)[1] - spec.shard_range(k)[0] for k in todo)
     tick, computed = time.perf_counter(), 0
     try:
-        for samples in _run_shards(dataset, vocab, scorer, out, spec, todo, workers):
+        for samples in _run_shards(dataset, vocab, scorer, out, spec, todo, workers,
+                                   executor):
             computed += samples
             if progress:
                 progress(computed, total)

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing
 import os
 import time
 from dataclasses import dataclass, field
@@ -69,6 +68,7 @@ class DriveRequest:
     scenarios: str = ""  # scenario set name or JSON path ("" none)
     corrupt: str = ""
     corrupt_seed: int = 0
+    executor: object = "local"  # 'local', 'ray', 'auto' or an `ExecutorSpec` (momworld.executor)
 
 
 @dataclass
@@ -242,21 +242,21 @@ def _finished(task: DriveTask) -> dict | None:
     return result if result.get("key") == task.key and not result.get("error") else None
 
 
-def _run_pool(tasks: list[DriveTask], workers: int, progress) -> list[dict]:
-    from concurrent.futures import FIRST_COMPLETED, wait
+def _run_pool(tasks: list[DriveTask], workers: int, progress, executor) -> list[dict]:
+    from momworld.executor import Setup, WorkerLost, run_tasks
 
-    from momworld.data.process_guard import worker_pool
-
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["momworld.sim.runner"])
+    setup = Setup(context="forkserver", preload=("momworld.sim.runner",),
+                  initializer=_init_worker)
     out = []
-    with worker_pool(max(1, min(workers, len(tasks))), context, _init_worker) as pool:
-        pending = {pool.submit(run_task, t) for t in tasks}
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                out.append(fut.result())
+    try:
+        with run_tasks(run_task, [(t,) for t in tasks], max(1, workers), executor,
+                       setup) as results:
+            for _, result in results:
+                out.append(result)
                 progress(out[-1])
+    except WorkerLost as exc:
+        raise RuntimeError(f"{exc} while driving route {tasks[exc.index].route['route_id']}; "
+                           "finished routes are kept: rerun the same command") from None
     return out
 
 
@@ -266,14 +266,18 @@ def run_drives(request: DriveRequest, console=None) -> RunResult:
     tasks = _tasks(request, out)
     done = {t.key: r for t in tasks if (r := _finished(t)) is not None}
     todo = [t for t in tasks if t.key not in done]
+    from momworld.executor import ExecutorSpec
+
+    executor = ExecutorSpec.of(request.executor)
     with _progress(console, len(tasks), len(done)) as advance:
-        if request.workers == 0:  # in this process, one route after the other
+        if todo and request.workers == 0 and executor.resolve() == "local":
+            # in this process, one route after the other
             fresh = []
             for t in todo:
                 fresh.append(run_task(t))
                 advance(fresh[-1])
         else:
-            fresh = _run_pool(todo, request.workers, advance) if todo else []
+            fresh = _run_pool(todo, request.workers, advance, executor) if todo else []
     by_key = done | {r["key"]: r for r in fresh}
     results = [by_key[t.key] for t in tasks]
     return _write_run(request, out, results, skipped=len(done))

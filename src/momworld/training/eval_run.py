@@ -20,10 +20,11 @@ __all__ = ["evaluate_checkpoint", "load_weights"]
 def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Path,
                         split: str = "val", batch_size: int = 16, pdm: bool = True,
                         console=None, progress=None, subsets: bool = False,
-                        pdm_convention: str = "navsim") -> str:
+                        pdm_convention: str = "navsim", executor=None) -> str:
     """Evaluate; writes OUT/results.json and OUT/results.md; returns the Markdown.
     `progress(label, done, total)` as in `evaluate_planners`; PDMS / EPDMS under
-    `pdm_convention` ('navsim', the default, or 'momworld')."""
+    `pdm_convention` ('navsim', the default, or 'momworld'); PDM scoring and PDM-Closed run on
+    `executor` (`momworld.executor`, default local)."""
     read_manifest(data)  # a bad data folder is named before any checkpoint is read
     model = load_weights(checkpoint)
     config = model.config
@@ -42,7 +43,8 @@ def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Pa
     if console is not None:
         console.print(f"evaluating {len(planners)} planners on {len(dataset)} {split} samples")
     result = evaluate_planners(planners, dataset, batch_size=batch_size, pdm=pdm,
-                               progress=progress, pdm_convention=pdm_convention)
+                               progress=progress, pdm_convention=pdm_convention,
+                               executor=executor)
     md = eval_markdown(result, f"Evaluation of {checkpoint}")
     summary = eval_summary(result)
     if subsets:  # turning, braking, lane-change, yield and hard-split tables (`hard_split`)

@@ -11,10 +11,8 @@ the device named.
 
 from __future__ import annotations
 
-import multiprocessing
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,10 +20,10 @@ import torch
 from torch.utils.data import DataLoader
 
 from momworld.data.collate import collate
-from momworld.data.process_guard import worker_pool
 from momworld.metrics.open_loop import OpenLoopResult, evaluate_open_loop
 from momworld.metrics.pdm import build_pdm_scene, score_each
 from momworld.metrics.pdm.conventions import DEFAULT_CONVENTION, Convention
+from momworld.executor import ExecutorSpec, Setup, WorkerLost, run_tasks
 from momworld.training.baselines import Planner
 
 __all__ = ["EvalResult", "MethodResult", "PDM_V1_KEYS", "PDM_V2_KEYS", "evaluate_planners"]
@@ -77,7 +75,8 @@ class EvalResult:
 
 
 def _plan_all(planner: Planner, batches: list, workers: int = 1,
-              progress: Callable[[int], None] | None = None) -> tuple[np.ndarray, float]:
+              progress: Callable[[int], None] | None = None,
+              executor: ExecutorSpec | str | None = None) -> tuple[np.ndarray, float]:
     """Plans (S, T, 3) in dataset order and planning frames per second. A planner that plans
     from the raw scene (`plan_sample(i)`) runs in worker processes; FPS is then per process.
     `progress(samples planned)` is called as they are done."""
@@ -85,7 +84,7 @@ def _plan_all(planner: Planner, batches: list, workers: int = 1,
         indices = list(range(sum(b.batch_size for b in batches)))
         start = time.perf_counter()
         done = _pool_map(_plan_chunk, [(planner, c) for c in _chunks(indices, workers)],
-                         workers, progress)
+                         workers, progress, executor)
         seconds = (time.perf_counter() - start) * max(1, min(workers, len(indices)))
         plans = np.stack([p for _, p in sorted(done, key=lambda r: r[0])])
         return plans, len(plans) / max(seconds, 1e-9)
@@ -132,27 +131,29 @@ def _plan_chunk(planner, indices: list[int]) -> list:
     return [(i, planner.plan_sample(i)) for i in indices]
 
 
-def _pool_map(fn, chunks: list, workers: int, progress: Callable[[int], None] | None) -> list:
-    """fn(*chunk) over chunks, in `workers` spawned processes (in this one if workers <= 1);
-    results concatenated in completion order (each item carries its sample index)."""
+def _pool_map(fn, chunks: list, workers: int, progress: Callable[[int], None] | None,
+              executor: ExecutorSpec | str | None = None) -> list:
+    """fn(*chunk) over chunks on the executor's `workers` workers (in this process for a local
+    run with workers <= 1); results concatenated in completion order (each item carries its
+    sample index)."""
     results: list = []
-    if workers <= 1 or len(chunks) <= 1:
+    executor = ExecutorSpec.of(executor)
+    if executor.in_process(workers if len(chunks) > 1 else 1):
         for chunk in chunks:
             results += fn(*chunk)
             if progress:
                 progress(len(results))
         return results
-    ctx = multiprocessing.get_context("spawn")
-    with worker_pool(min(workers, len(chunks)), ctx, _single_thread) as pool:
-        for fut in as_completed([pool.submit(fn, *chunk) for chunk in chunks]):
-            results += fut.result()
-            if progress:
-                progress(len(results))
+    try:
+        with run_tasks(fn, chunks, workers, executor, Setup(context="spawn")) as done:
+            for _, part in done:
+                results += part
+                if progress:
+                    progress(len(results))
+    except WorkerLost as exc:
+        raise RuntimeError(f"{exc} while evaluating chunk {exc.index} of {len(chunks)}; "
+                           "rerun the command") from None
     return results
-
-
-def _single_thread() -> None:
-    torch.set_num_threads(1)
 
 
 def _chunks(indices: list[int], workers: int) -> list[list[int]]:
@@ -162,7 +163,8 @@ def _chunks(indices: list[int], workers: int) -> list[list[int]]:
 
 def _pdm_scores(dataset, plans: dict[str, np.ndarray], interval: float, workers: int,
                 progress: Callable[[int], None] | None,
-                convention: str = DEFAULT_CONVENTION.value) -> dict[str, tuple[dict, dict]]:
+                convention: str = DEFAULT_CONVENTION.value,
+                executor: ExecutorSpec | str | None = None) -> dict[str, tuple[dict, dict]]:
     """Per planner name: (v1 metric -> (S,), v2 metric -> (S,)). Each planner's plan is scored
     as if submitted alone (`score_each`); EC compares it with the same planner's plan 0.5 s
     earlier in the same scene when the split holds that sample."""
@@ -176,7 +178,7 @@ def _pdm_scores(dataset, plans: dict[str, np.ndarray], interval: float, workers:
         items.append((i, stacked[i], None if prev is None else stacked[prev]))
     chunks = [(dataset, interval, [items[i] for i in c], convention)
               for c in _chunks(list(range(len(items))), workers)]
-    done = sorted(_pool_map(_score_chunk, chunks, workers, progress), key=lambda r: r[0])
+    done = sorted(_pool_map(_score_chunk, chunks, workers, progress, executor), key=lambda r: r[0])
     out = {}
     for p, name in enumerate(names):
         v1 = {k: np.array([r[1][k][p] for r in done]) for k in PDM_V1_KEYS}
@@ -188,10 +190,12 @@ def _pdm_scores(dataset, plans: dict[str, np.ndarray], interval: float, workers:
 def evaluate_planners(planners: Sequence[Planner], dataset, *, batch_size: int = 16,
                       pdm: bool = True, device: str = "cpu", workers: int = 2,
                       progress: Callable[[str, int, int], None] | None = None,
-                      pdm_convention: str = DEFAULT_CONVENTION.value) -> EvalResult:
+                      pdm_convention: str = DEFAULT_CONVENTION.value,
+                      executor: ExecutorSpec | str | None = None) -> EvalResult:
     """Plan all samples of `dataset` (a `MomWorldDataset`, in its order) with each planner and
     evaluate them on the same samples; PDMS / EPDMS under `pdm_convention` ('navsim' or
-    'momworld', `momworld.metrics.pdm.conventions`)."""
+    'momworld', `momworld.metrics.pdm.conventions`). PDM scoring and raw-scene planners
+    (PDM-Closed) run on `executor` ('local', 'ray', 'auto', `momworld.executor`)."""
     pdm_convention = Convention.parse(pdm_convention).value
     if len(dataset) == 0:
         raise ValueError(f"{dataset.folder}: the {dataset.split} split has no samples")
@@ -203,13 +207,15 @@ def evaluate_planners(planners: Sequence[Planner], dataset, *, batch_size: int =
     for planner in planners:
         cb = (lambda i, name=planner.name: progress(f"planning: {name}", i, len(dataset))) \
             if progress else None
-        plans[planner.name], fps[planner.name] = _plan_all(planner, batches, workers, cb)
+        plans[planner.name], fps[planner.name] = _plan_all(planner, batches, workers, cb,
+                                                           executor)
         if getattr(planner, "costs_nothing", False):
             fps[planner.name] = None
     scores = {}
     if pdm and cfg.horizon + 1e-9 >= PDM_HORIZON:
         cb = (lambda i: progress("PDM scoring", i, len(dataset))) if progress else None
-        scores = _pdm_scores(dataset, plans, cfg.waypoint_interval, workers, cb, pdm_convention)
+        scores = _pdm_scores(dataset, plans, cfg.waypoint_interval, workers, cb, pdm_convention,
+                             executor)
     elif pdm:
         notes.append(f"PDMS/EPDMS skipped: the preset's horizon ({cfg.horizon:g} s) is shorter "
                      f"than NAVSIM's {PDM_HORIZON:g} s")

@@ -53,6 +53,7 @@ class ConvertConfig:
     hz: int = 2  # 2: the logged frames; 10: resampled for the 0.1 s presets
     shard: tuple[int, int] = (0, 1)
     synthetic: Path | None = None  # navsim's synthetic_scene_pickles (two-stage splits)
+    executor: object = "local"  # where the logs are converted (`momworld.executor`)
 
     def check(self) -> None:
         if self.hz not in (2, 10):
@@ -235,7 +236,7 @@ def convert(config: ConvertConfig, on_log: Callable[[int], None] | None = None,
             for path in logs]
     try:
         run_jobs(jobs, convert_log, config.workers, on_entries, NavsimError,
-                 describe=lambda job: str(job[0]))
+                 describe=lambda job: str(job[0]), executor=config.executor)
     finally:
         _MAPS.clear()
     run.finish()

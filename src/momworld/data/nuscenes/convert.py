@@ -42,6 +42,7 @@ from momworld.data.conversion import (ConversionRun, previous_entries, run_jobs,
 from momworld.data.manifest import SceneEntry
 from momworld.data.nuscenes.devkit import load_devkit, official_splits
 from momworld.data.nuscenes.tables import NuScenesError
+from momworld.executor import Setup
 
 __all__ = ["VERSIONS", "ConvertConfig", "ConvertSummary", "NuScenesError", "convert"]
 
@@ -56,6 +57,7 @@ class ConvertConfig:
     out: Path
     workers: int = 2
     shard: tuple[int, int] = (0, 1)
+    executor: object = "local"  # where the scenes are converted (`momworld.executor`)
 
     def check(self) -> None:
         if self.version not in VERSIONS:
@@ -87,6 +89,15 @@ class ConvertSummary:
     def line(self) -> str:
         return (f"{self.scenes} scenes converted ({self.skipped} already there), {self.frames} "
                 f"keyframes in {self.seconds:.1f} s = {self.scenes_per_minute:,.1f} scenes/min")
+
+
+def _load_state(dataroot: str, version: str, out: str) -> None:
+    """A worker's devkit tables: inherited from the run when forked, loaded once otherwise
+    (a Ray worker, which gets the paths only)."""
+    if _STATE.get("out") == Path(out):
+        return
+    nusc, maps = load_devkit(Path(dataroot), version)
+    _STATE.update(nusc=nusc, maps=maps, out=Path(out), scenes={s["name"]: s for s in nusc.scene})
 
 
 def _convert_one(name: str, split: str) -> SceneEntry:
@@ -128,8 +139,10 @@ def convert(config: ConvertConfig, on_scene: Callable[[str], None] | None = None
             on_scene(entry.scene_id)
 
     try:
+        setup = Setup(context="fork", initializer=_load_state,
+                      initargs=(str(config.dataroot), config.version, str(config.out)))
         run_jobs(todo, _convert_one, config.workers, on_entry, NuScenesError,
-                 describe=lambda job: job[0])
+                 describe=lambda job: job[0], executor=config.executor, setup=setup)
     finally:
         _STATE.clear()
     run.finish()

@@ -16,10 +16,7 @@ interrupted run re-run with the same arguments skips the scenes whose file hash 
 from __future__ import annotations
 
 import hashlib
-import multiprocessing
 import time
-from concurrent.futures import FIRST_COMPLETED, wait
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -28,13 +25,13 @@ import numpy as np
 
 from momworld.data.manifest import (MANIFEST_NAME, Manifest, ManifestError, SceneEntry,
                                     read_manifest, write_manifest)
-from momworld.data.process_guard import worker_pool
 from momworld.data.sumo.logger import SceneRequest
 from momworld.data.sumo.mapping import read_map
 from momworld.data.sumo.networks import (KINDS, NetworkError, NetworkSpec, build_network,
                                          draw_network_specs, user_network_spec)
 from momworld.data.sumo.traffic import NoRouteError, TrafficConfig, choose_ego_route
 from momworld.data.sumo.worker import SceneTask, TaskResult, run_task
+from momworld.executor import ExecutorSpec, Setup, WorkerLost, run_tasks
 
 __all__ = ["GenerateConfig", "GenerateError", "GenerateSummary", "generate", "merge_shards",
            "scene_seed"]
@@ -61,6 +58,7 @@ class GenerateConfig:
     pedestrians: bool = False
     warmup: float = 20.0
     sumo_args: tuple[str, ...] = ()
+    executor: ExecutorSpec = ExecutorSpec()  # where the scenes run (not in the arguments)
 
     def __post_init__(self) -> None:
         if self.scenes < 1:
@@ -214,33 +212,23 @@ def _tasks(config: GenerateConfig, specs: list[NetworkSpec], files: list[Path],
     return tasks
 
 
-def _run_pool(tasks: list[SceneTask], workers: int,
-              on_result: Callable[[TaskResult], None]) -> None:
-    """Run tasks in worker processes forked from a clean fork server (which imports the worker
-    module once, and never libsumo's simulation); a SUMO start failure stops the run. The
-    workers die with this process, and an interruption (Ctrl-C) terminates them at once."""
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["momworld.data.sumo.worker"])
-    with worker_pool(min(workers, len(tasks)), context) as pool:
-        pending = {pool.submit(run_task, t): t.request.scene_id for t in tasks}
-        try:
-            while pending:
-                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for future in finished:
-                    scene_id = pending.pop(future)
-                    try:
-                        result = future.result()
-                    except BrokenProcessPool as exc:
-                        raise GenerateError(
-                            f"a worker process died while making {scene_id} (or one of "
-                            f"{', '.join(sorted(pending.values())[:4])}); finished scenes are "
-                            "kept: re-run the same command to resume") from exc
-                    on_result(result)
-                    if result.start_failure:
-                        raise GenerateError(result.error)
-        finally:
-            for future in pending:
-                future.cancel()
+def _run_pool(tasks: list[SceneTask], workers: int, on_result: Callable[[TaskResult], None],
+              executor: ExecutorSpec) -> None:
+    """Run tasks on the executor: locally in worker processes forked from a clean fork server
+    (which imports the worker module once, and never libsumo's simulation), or as Ray tasks;
+    a SUMO start failure stops the run. The workers die with this process, and an
+    interruption (Ctrl-C) stops them at once."""
+    setup = Setup(context="forkserver", preload=("momworld.data.sumo.worker",))
+    try:
+        with run_tasks(run_task, [(t,) for t in tasks], workers, executor, setup) as results:
+            for _, result in results:
+                on_result(result)
+                if result.start_failure:
+                    raise GenerateError(result.error)
+    except WorkerLost as exc:
+        raise GenerateError(
+            f"{exc} while making {tasks[exc.index].request.scene_id}; finished scenes are "
+            "kept: re-run the same command to resume") from None
 
 
 def generate(config: GenerateConfig, on_scene: Callable[[TaskResult], None] | None = None,
@@ -286,7 +274,7 @@ def generate(config: GenerateConfig, on_scene: Callable[[TaskResult], None] | No
             on_scene(result)
 
     if tasks:
-        _run_pool(tasks, config.workers, on_result)
+        _run_pool(tasks, config.workers, on_result, config.executor)
     if count > 1:
         merge_shards(config.out)
     summary.seconds = time.perf_counter() - start
