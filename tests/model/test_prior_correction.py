@@ -22,7 +22,7 @@ def _example(cfg, seed=0):
 def test_the_training_loss_accumulates_the_mean_imitation_target():
     cfg = tiny_config()
     model = make_model(cfg)
-    assert model.imitation_log_prior() is None  # nothing seen yet: no correction
+    assert model.imitation_prior_excess() is None  # nothing seen yet: no correction
     batches = [_example(cfg, seed) for seed in (0, 1)]
     model.train()
     for b in batches:
@@ -34,8 +34,9 @@ def test_the_training_loss_accumulates_the_mean_imitation_target():
     assert float(model.imitation_prior_count) == 6
     torch.testing.assert_close(model.imitation_prior_sum / 6, want.double(), rtol=1e-5, atol=1e-7)
     n = want.shape[0]
-    torch.testing.assert_close(model.imitation_log_prior(),
-                               torch.log(0.9 * want / want.sum() + 0.1 / n), rtol=1e-5, atol=1e-6)
+    excess = torch.log(n * want / want.sum()).clamp(min=0)  # common entries only
+    torch.testing.assert_close(model.imitation_prior_excess(), excess, rtol=1e-5, atol=1e-5)
+    assert (excess > 0).any() and (excess == 0).any()
 
 
 def test_the_correction_subtracts_w_tau_log_prior_and_moves_the_plan():
@@ -54,13 +55,14 @@ def test_the_correction_subtracts_w_tau_log_prior_and_moves_the_plan():
         after = corrected(batch.inputs).score
         unchanged = plain(batch.inputs).score  # tau = 0: the paper's score, prior or not
     torch.testing.assert_close(unchanged.scores, before.scores)
-    log_prior = corrected.imitation_log_prior()
-    assert abs(float(log_prior[top]) - float(torch.log(torch.tensor(0.9 + 0.1 / n)))) < 1e-6
-    torch.testing.assert_close(after.scores, before.scores - 2 * 0.5 * log_prior)
+    excess = corrected.imitation_prior_excess()
+    assert abs(float(excess[top]) - float(torch.log(torch.tensor(float(n))))) < 1e-5
+    assert float(excess.abs().sum() - excess[top]) == 0.0  # the rare entries are not promoted
+    torch.testing.assert_close(after.scores, before.scores - 2 * 0.5 * excess)
     torch.testing.assert_close(after.best, after.scores.argmax(-1))
-    # the frequent entry lost 2 x 0.5 x log(0.9 N + 0.1) against every other one
+    # the frequent entry lost 2 x 0.5 x log N against every other one
     gap = before.scores[0, top] - before.scores[0].topk(2).values[1]
-    assert (int(after.best[0]) != top) == bool(gap < float(torch.log(torch.tensor(0.9 * n + 0.1))))
+    assert (int(after.best[0]) != top) == bool(gap < float(torch.log(torch.tensor(float(n)))))
 
 
 def test_a_checkpoint_without_the_prior_loads_with_no_correction(tmp_path):
@@ -77,4 +79,4 @@ def test_a_checkpoint_without_the_prior_loads_with_no_correction(tmp_path):
         del state[key]
     save_file(state, str(path), metadata=meta)
     old = load_model(path)
-    assert old.imitation_log_prior() is None
+    assert old.imitation_prior_excess() is None

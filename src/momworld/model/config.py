@@ -196,8 +196,8 @@ class ScorerConfig:
     # ranked by PDMS); open-loop (L2-ranked) presets may lean on imitation instead
     imitation_weight: float = 0.03
     # tau of the imitation prior correction at inference: S_i - imitation_weight x tau x
-    # log prior_i, prior = the training split's mean imitation target (`MomWorld.
-    # imitation_log_prior`); 0: the paper's score
+    # max(0, log(N prior_i)), prior = the training split's mean imitation target
+    # (`MomWorld.imitation_prior_excess`); 0: the paper's score
     prior_correction: float = 0.0
     # BCE weights in SubScore order: NC, DAC, TTC, EP, DDC, LK, TLC
     subscore_weights: tuple[float, ...] = (3.0, 3.0, 4.0, 2.0, 1.0, 2.0, 3.0)

@@ -74,7 +74,7 @@ class MomWorld(nn.Module):
         check_vocabulary(vocab, config)
         self.register_buffer("vocab", vocab.detach().to(torch.float32).clone())  # (N, T, 3)
         # the imitation prior: the sum of the imitation targets over every training sample the
-        # loss has seen, and their number (`imitation_log_prior`, model.scorer.prior_correction)
+        # loss has seen, and their number (`imitation_prior_excess`, model.scorer.prior_correction)
         n = vocab.shape[0]
         self.register_buffer("imitation_prior_sum", torch.zeros(n, dtype=torch.float64))
         self.register_buffer("imitation_prior_count", torch.zeros((), dtype=torch.float64))
@@ -117,32 +117,33 @@ class MomWorld(nn.Module):
         context = queries if memory is None else torch.cat([queries, memory], dim=1)  # C_t
         out = self.scorer(self.vocab, context, ego_status_features(obs), self.candidate_index())
         sc = self.config.model.scorer
-        log_prior = self.imitation_log_prior() if sc.prior_correction > 0 else None
-        if log_prior is not None:  # S_i - w tau log prior_i (logit adjustment)
+        excess = self.imitation_prior_excess() if sc.prior_correction > 0 else None
+        if excess is not None:  # S_i - w tau max(0, log(N prior_i)) (clipped logit adjustment)
             out.scores = out.scores - (sc.imitation_weight * sc.prior_correction
-                                       * log_prior[out.candidate_index].to(out.scores.dtype))
+                                       * excess[out.candidate_index].to(out.scores.dtype))
             out.best = out.candidate_index[out.scores.argmax(dim=-1)]
         return out
 
-    def imitation_log_prior(self) -> torch.Tensor | None:
-        """log prior_i (N,): the training split's mean imitation target of each vocabulary
-        entry (accumulated by `loss` in training), mixed with 10 % of the uniform distribution
-        so that an entry no training future was near gets a bounded correction (at most
-        tau w log(10 N)); None before training has seen a sample.
+    def imitation_prior_excess(self) -> torch.Tensor | None:
+        """max(0, log(N prior_i)) (N,): how far each vocabulary entry's share of the training
+        split's imitation targets (accumulated by `loss` in training) exceeds the uniform
+        share 1 / N, in log units; None before training has seen a sample.
 
-        Why a prior correction: the imitation head is a classifier over the vocabulary, and
-        its argmax favours entries with a large share of the training targets. Standing still
-        is the most common future of the SUMO world and all standing futures are one point,
-        so a handful of stop entries hold ~25 % of the targets while a moving future is
-        shared among hundreds of entries; an uncertain head then plans to stop. Subtracting
-        tau log prior_i from log pi_imi (post-hoc logit adjustment, Menon et al., ICLR 2021)
-        ranks by how much the scene raises an entry above its base rate."""
+        Why: the imitation head is a classifier over the vocabulary, and its argmax favours
+        entries with a large share of the training targets. Standing still is the most common
+        future of the SUMO world and all standing futures are one point, so a handful of stop
+        entries hold ~25 % of the targets while a moving future is shared among hundreds of
+        entries; an uncertain head (an unseen network) then plans to stop. Subtracting tau
+        times this excess from log pi_imi is post-hoc logit adjustment (Menon et al., ICLR
+        2021), clipped at the uniform share: common entries are discounted, rare ones are not
+        promoted (unclipped, the entries no training future was near, e.g. off the road, gain
+        the most)."""
         count = float(self.imitation_prior_count)
         if count <= 0:
             return None
         n = self.imitation_prior_sum.shape[0]
-        prior = self.imitation_prior_sum / count
-        return torch.log(0.9 * prior / prior.sum().clamp(min=1e-12) + 0.1 / n).float()
+        share = self.imitation_prior_sum / self.imitation_prior_sum.sum().clamp(min=1e-12)
+        return torch.log((n * share).clamp(min=1e-12)).clamp(min=0.0).float()
 
     def flow_context(self, rollout: WorldRollout | None, memory: torch.Tensor | None):
         p0 = None if rollout is None else rollout.initial.momentum
