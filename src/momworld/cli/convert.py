@@ -205,15 +205,16 @@ def export_navsim_submission_command(
         if not picked:
             raise UsageError(f"{data}: no navsim token samples (convert it with `momworld "
                              "convert navsim`)")
-        loader = DataLoader(Subset(dataset, [i for i, _ in picked]), batch_size=batch_size,
+        loader = DataLoader(Subset(dataset, [i for i, _, _ in picked]), batch_size=batch_size,
                             collate_fn=collate)
         planner = ModelPlanner("MomWorld", model)
         import numpy as np
 
         plans = np.concatenate([planner.plan(batch) for batch in loader])
-        write_submission(out, [t for _, t in picked], plans,
+        write_submission(out, [t for _, t, _ in picked], plans,
                          model.config.data.waypoint_interval,
-                         SubmissionInfo(team_name, authors, email, institution, country))
+                         SubmissionInfo(team_name, authors, email, institution, country),
+                         frozenset(t for _, t, stage in picked if stage == 2))
     except DataError as exc:
         raise UsageError(str(exc)) from None
     typer.echo(f"{len(picked)} plans written to {out}")

@@ -63,6 +63,14 @@ def test_filter_yaml(tmp_path):
     loaded = load_filter("navtest", tmp_path)
     assert (loaded.name, loaded.num_frames, loaded.log_names) == ("navtest", 14, ("log",))
     assert loaded.tokens == {"abc", "def"}
+    # navsim's all_scenes / navmini: frame_interval null = num_frames (non-overlapping windows)
+    (folder / "all_scenes.yaml").write_text(
+        "num_history_frames: 4\nnum_future_frames: 10\nframe_interval: null\n"
+        "has_route: true\nmax_scenes: null\nlog_names: null\ntokens: null\n")
+    assert load_filter("all_scenes", tmp_path).frame_interval == 14
+    (folder / "capped.yaml").write_text("max_scenes: 10\n")
+    with pytest.raises(NavsimError, match="max_scenes 10 is not supported"):
+        load_filter("capped", tmp_path)
     with pytest.raises(NavsimError, match="navhard.yaml: no such scene filter file"):
         load_filter("navhard", tmp_path)
     with pytest.raises(NavsimError, match="--filters"):

@@ -48,11 +48,21 @@ def test_submission_unpickles_as_the_devkit_classes(fake_devkit):
     data = submission_bytes(["aaaa", "bbbb"], plans, 0.5, SubmissionInfo(team_name="t"))
     loaded = pickle.loads(data)
     assert loaded["team_name"] == "t" and "country / region" in loaded
-    (predictions,) = loaded["predictions"]
+    (predictions,) = loaded["predictions"]  # navsim v1.x
+    assert loaded["first_stage_predictions"] == [predictions]  # navsim v2
+    assert loaded["second_stage_predictions"] == [{}]
     trajectory = predictions["bbbb"]
     assert type(trajectory) is Trajectory
     np.testing.assert_allclose(trajectory.poses, plans[1], atol=1e-6)
     assert trajectory.trajectory_sampling == TrajectorySampling(8, 4.0, 0.5)
+
+
+def test_stage_two_tokens_go_to_the_second_stage(fake_devkit):
+    plans = np.zeros((3, 8, 3))
+    loaded = pickle.loads(submission_bytes(["a", "b", "c"], plans, 0.5,
+                                           stage_two=frozenset({"c"})))
+    assert set(loaded["first_stage_predictions"][0]) == {"a", "b"}
+    assert set(loaded["second_stage_predictions"][0]) == {"c"}
 
 
 def test_horizon_checked():

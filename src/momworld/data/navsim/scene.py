@@ -10,7 +10,8 @@ to rear 1.127 m), with the velocity of that point (rear-axle velocity plus yaw r
 sideways); `metadata.extra` records `source_reference: rear_axle` and the offset, so the PDM
 scorer's rear-axle option (`metrics/pdm/conventions.py`) describes the logged convention.
 Agent boxes: centre = rear axle + R(ego heading) (x, y), heading = ego heading + box yaw,
-velocity = R(ego heading) (vx, vy), as navsim's metric cache builds its tracked objects
+velocity = R(ego heading) (vx, vy) (zero for the static names: navsim makes them
+`StaticObject`s, which have no velocity), as navsim's metric cache builds its tracked objects
 (`gt_boxes_oriented_box` and `rotate_vector` by `ego_state.rear_axle`: the frame the PDM
 scores are computed in; the lidar extrinsics play no part there).
 
@@ -86,10 +87,13 @@ def agent_tracks(frames: list[dict], rear: np.ndarray) -> AgentTracks:
         yaw = np.full(len(cols), rear[t, 2])
         states[t, cols, :2] = rear[t, :2] + _rotate(boxes[:, :2], yaw)
         states[t, cols, 2] = _wrap(yaw + boxes[:, 6])
-        states[t, cols, 3:5] = _rotate(velocity, yaw)
+        kinds = np.array([int(NAME_TYPES.get(str(n), AgentType.STATIC)) for n in anns["gt_names"]],
+                         np.int64)
+        moving = (kinds != int(AgentType.STATIC))[:, None]  # navsim: static objects, no velocity
+        states[t, cols, 3:5] = np.where(moving, _rotate(velocity, yaw), 0.0)
         states[t, cols, 5:7] = boxes[:, 3:5]
         valid[t, cols] = True
-        types[cols] = [int(NAME_TYPES.get(str(n), AgentType.STATIC)) for n in anns["gt_names"]]
+        types[cols] = kinds
     return AgentTracks(states, valid, types, list(ids))
 
 

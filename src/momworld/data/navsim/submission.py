@@ -1,8 +1,12 @@
 """Plans in NAVSIM's submission layout, to score them with the official devkit.
 
 navsim's `run_create_submission_pickle.py` writes `submission.pkl`: a dict with `team_name`,
-`authors`, `email`, `institution`, `country / region` and `predictions: [ {token:
-Trajectory} ]`, where `navsim.common.dataclasses.Trajectory` holds `poses` (num_poses, 3),
+`authors`, `email`, `institution`, `country / region` and, since navsim v2,
+`first_stage_predictions: [ {token: Trajectory} ]` (the log scenes) and
+`second_stage_predictions: [ {token: Trajectory} ]` (navhard's synthetic stage-two scenes,
+empty for one-stage splits), which `run_pdm_score_from_submission.py` reads; navsim v1.x read
+`predictions: [ {token: Trajectory} ]`, written too (the stage-one plans) so either devkit
+scores the file. `Trajectory` `navsim.common.dataclasses.Trajectory` holds `poses` (num_poses, 3),
 x, y, heading of the future rear axle in the current rear-axle frame, and a nuPlan
 `TrajectorySampling` (8 poses at 0.5 s, or 40 at 0.1 s: a 4 s horizon). This module writes
 that file without navsim installed: the two classes are pickled by their navsim / nuPlan
@@ -52,8 +56,10 @@ def rear_axle_poses(plans: np.ndarray, offset: float = CENTRE_OFFSET) -> np.ndar
 
 
 def submission_bytes(tokens: list[str], poses: np.ndarray, interval: float,
-                     info: SubmissionInfo = SubmissionInfo()) -> bytes:
-    """The pickled submission of (S, T, 3) rear-axle poses, one plan per token."""
+                     info: SubmissionInfo = SubmissionInfo(),
+                     stage_two: frozenset[str] = frozenset()) -> bytes:
+    """The pickled submission of (S, T, 3) rear-axle poses, one plan per token; tokens in
+    `stage_two` go to the second-stage predictions."""
     count = poses.shape[1]
     if poses.ndim != 3 or poses.shape[2] != 3 or len(tokens) != len(poses):
         raise NavsimError(f"plans: expected (tokens, T, 3), got {poses.shape} for "
@@ -66,25 +72,31 @@ def submission_bytes(tokens: list[str], poses: np.ndarray, interval: float,
     predictions = {str(t): Named(*_TRAJECTORY, {"poses": p.astype(np.float32),
                                                 "trajectory_sampling": sampling})
                    for t, p in zip(tokens, poses)}
+    first = {t: p for t, p in predictions.items() if t not in stage_two}
+    second = {t: p for t, p in predictions.items() if t in stage_two}
     submission = {"team_name": info.team_name, "authors": info.authors, "email": info.email,
                   "institution": info.institution, "country / region": info.country,
-                  "predictions": [predictions]}
+                  "first_stage_predictions": [first], "second_stage_predictions": [second],
+                  "predictions": [first]}
     return dump_foreign(submission, protocol=2)
 
 
-def token_samples(dataset) -> list[tuple[int, str]]:
-    """(sample index, navsim token) of the samples planned at a scene's current frame."""
+def token_samples(dataset) -> list[tuple[int, str, int]]:
+    """(sample index, navsim token, stage: 1, or 2 for navhard's synthetic scenes) of the
+    samples planned at a scene's current frame."""
     picked = []
     for index in range(len(dataset)):
         scene_index, t = dataset.sample_key(index)
         extra = dataset.scene(scene_index).metadata.extra
         if extra.get("sample_step") == t and "token" in extra:
-            picked.append((index, str(extra["token"])))
+            stage = int((extra.get("two_stage") or {}).get("stage", 1))
+            picked.append((index, str(extra["token"]), stage))
     return picked
 
 
 def write_submission(path: Path, tokens: list[str], plans: np.ndarray, interval: float,
-                     info: SubmissionInfo = SubmissionInfo()) -> None:
+                     info: SubmissionInfo = SubmissionInfo(),
+                     stage_two: frozenset[str] = frozenset()) -> None:
     """(S, T, 3) momworld plans (box centre) written as navsim's submission.pkl."""
     atomic_write_bytes(Path(path), submission_bytes(tokens, rear_axle_poses(plans), interval,
-                                                    info))
+                                                    info, stage_two))
