@@ -228,3 +228,31 @@ def test_paired_gap_and_traffic_table():
                               samples=100)
     assert "Reactive vs replayed traffic" in md and "| expert |" in md and "| 4 |" in md
     assert "15.0 [" in md  # DS gap: mean of 0, 10, 20, 30
+
+
+def test_closed_loop_comfort_filters_as_nuplan():
+    """nuPlan's closed-loop extraction: a step of 3 m/s^2 in acceleration is 3 m/s^3 of
+    filtered longitudinal jerk (window 15), inside the 4.13 bound; a constant jerk of
+    2 m/s^3 reads as 2; a straight drive has no lateral terms."""
+    from momworld.sim.scores import nuplan_comfort_profiles
+
+    dt = 0.1
+    accel = np.r_[np.full(50, 1.0), np.full(50, -2.0)]
+    speed = 10.0 + np.r_[0.0, np.cumsum(accel[:-1]) * dt]
+    p = nuplan_comfort_profiles(np.zeros_like(speed), speed, dt)
+    assert np.abs(p.lon_jerk).max() == pytest.approx(3.0, abs=0.05)
+    assert np.abs(p.lat_accel).max() == 0.0 and np.abs(p.yaw_rate).max() == 0.0
+    ramp = 2.0 * np.arange(60) * dt - 3.0  # acceleration from -3 m/s^2 at 2 m/s^3
+    speed = 10.0 + np.r_[0.0, np.cumsum(ramp[:-1]) * dt]
+    p = nuplan_comfort_profiles(np.zeros_like(speed), speed, dt)
+    np.testing.assert_allclose(p.lon_jerk[15:-15], 2.0, atol=1e-6)
+    # an even window of 8 centres between two samples, as in nuPlan (scipy's filter)
+    np.testing.assert_allclose(p.lon_accel[15:-15], (ramp[14:-16] + ramp[15:-15]) / 2, atol=1e-6)
+
+
+def test_a_drive_records_which_comfort_bound_it_leaves():
+    hard = drive_log(stop_at(60.0, 15.0, 10.0, decel=6.0))  # brakes at 6 m/s^2 (bound -4.05)
+    outside = score_drive(hard).comfort_outside
+    assert outside["lon_accel"] > 0.0 and outside["yaw_rate"] == 0.0
+    assert score_drive(hard).to_dict()["comfort_outside"] == outside
+    assert score_drive(drive_log(constant_speed(10.0, 10.0))).comfort_outside["lon_accel"] == 0.0

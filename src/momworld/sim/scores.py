@@ -39,7 +39,7 @@ import numpy as np
 from momworld.data.schema import AgentIndex, AgentType
 from momworld.metrics.closed_loop import (INFRACTION_PENALTIES, Infraction, RouteRecord,
                                           comfort, efficiency, route_score, success_rate)
-from momworld.metrics.pdm.comfort import ComfortBounds, comfort_profiles
+from momworld.metrics.pdm.comfort import ComfortBounds, ComfortProfiles
 from momworld.sim.bootstrap import Estimate, bootstrap, bootstrap_ratio, finite
 from momworld.sim.drive_log import DriveLog, Termination
 from momworld.sim.infractions import (COLLISIONS, Event, EventKind, InfractionConfig,
@@ -48,7 +48,8 @@ from momworld.sim.infractions import (COLLISIONS, Event, EventKind, InfractionCo
 from momworld.sim.log_geometry import DriveGeometry, drive_geometry
 
 __all__ = ["BENCH2DRIVE_ABILITIES", "DriveScore", "Estimate", "NuPlanScore", "bootstrap", "bootstrap_ratio",
-           "driving_direction_score", "nuplan_score", "paired_gap", "route_record",
+           "comfort_failures", "driving_direction_score", "nuplan_comfort_profiles", "nuplan_score",
+           "paired_gap", "route_record",
            "score_drive", "step_comfort", "summarise"]
 
 CHECKPOINT_SECONDS = 2.0
@@ -59,6 +60,7 @@ MAX_OVERSPEED = 2.23  # m/s, nuPlan's speed-limit compliance scale
 MIN_PROGRESS_RATIO = 0.2
 MIN_REFERENCE_PROGRESS = 10.0
 NUPLAN_WEIGHTS = {"progress": 5.0, "ttc": 5.0, "speed_limit": 4.0, "comfort": 2.0}
+COMFORT_BOUNDS = ("lon_accel", "lat_accel", "jerk", "lon_jerk", "yaw_rate", "yaw_accel")
 # Bench2Drive's ability groups a static route can test, from the route tags (overtaking and
 # emergency braking need scripted events, which static routes do not have)
 BENCH2DRIVE_ABILITIES = {"merging": ("merging", "lane_change"),
@@ -81,19 +83,53 @@ def _counts(events: Sequence[Event]) -> dict[Infraction, int]:
     return out
 
 
+def nuplan_comfort_profiles(heading: np.ndarray, speed: np.ndarray, dt: float
+                            ) -> ComfortProfiles:
+    """Comfort signals of a driven track (S,) the way nuPlan's closed-loop metrics extract
+    them (nuplan-devkit `metrics/utils/state_extractors.py`, sampled at 10 Hz): longitudinal
+    acceleration (here the step difference of the speed), lateral acceleration (speed x the
+    step yaw rate) and the acceleration magnitude, each smoothed by a Savitzky-Golay filter
+    (window 8, order 2); jerk and longitudinal jerk: the first derivative of the smoothed
+    magnitude / longitudinal acceleration, window 15, order 2; yaw rate and yaw acceleration:
+    first (order 2) and second (order 3) derivative of the unwrapped heading, window 5. The
+    open-loop PDM comfort (`metrics.pdm.comfort_profiles`, NAVSIM's 4 s plans) differentiates
+    the speed itself and the jerk over a window of 8: on a 10 Hz drive that reads a step of
+    3 m/s^2 in acceleration as 4.6 m/s^3 of jerk, where nuPlan reads 3.0."""
+    from scipy.signal import savgol_filter
+
+    def sg(x: np.ndarray, window: int, order: int, deriv: int = 0) -> np.ndarray:
+        window = min(window, x.shape[-1])
+        return savgol_filter(x, window, min(order, window - 1), deriv=deriv, delta=dt,
+                             axis=-1, mode="interp")
+
+    yaw = np.unwrap(heading, axis=-1)
+    step = lambda x: np.concatenate([np.zeros_like(x[..., :1]), np.diff(x, axis=-1) / dt], -1)
+    lon, lat = step(speed), speed * step(yaw)
+    lon_s, lat_s, mag_s = sg(lon, 8, 2), sg(lat, 8, 2), sg(np.hypot(lon, lat), 8, 2)
+    return ComfortProfiles(lon_s, lat_s, sg(mag_s, 15, 2, 1), sg(lon_s, 15, 2, 1),
+                           sg(yaw, 5, 2, 1), sg(yaw, 5, 3, 2))
+
+
+def comfort_failures(geo: DriveGeometry, dt: float, bounds: ComfortBounds = ComfortBounds()
+                     ) -> dict[str, np.ndarray]:
+    """(S,) bool per nuPlan comfort bound: the steps outside it (`nuplan_comfort_profiles`)."""
+    if geo.num_steps < 2:
+        return {name: np.zeros(geo.num_steps, bool) for name in COMFORT_BOUNDS}
+    p = nuplan_comfort_profiles(geo.poses[:, 2], geo.speed, dt)
+    return {"lon_accel": (p.lon_accel <= bounds.min_lon_accel)
+            | (p.lon_accel >= bounds.max_lon_accel),
+            "lat_accel": np.abs(p.lat_accel) >= bounds.max_abs_lat_accel,
+            "jerk": np.abs(p.jerk) >= bounds.max_abs_jerk,
+            "lon_jerk": np.abs(p.lon_jerk) >= bounds.max_abs_lon_jerk,
+            "yaw_rate": np.abs(p.yaw_rate) >= bounds.max_abs_yaw_rate,
+            "yaw_accel": np.abs(p.yaw_accel) >= bounds.max_abs_yaw_accel}
+
+
 def step_comfort(geo: DriveGeometry, dt: float, bounds: ComfortBounds = ComfortBounds()
                  ) -> np.ndarray:
-    """(S,) bool: each step inside nuPlan's comfort bounds (filtered as `metrics.pdm.comfort`)."""
-    if geo.num_steps < 2:
-        return np.ones(geo.num_steps, bool)
-    p = comfort_profiles(geo.poses[None, :, 2], geo.speed[None], dt)
-    ok = (p.lon_accel > bounds.min_lon_accel) & (p.lon_accel < bounds.max_lon_accel)
-    ok &= np.abs(p.lat_accel) < bounds.max_abs_lat_accel
-    ok &= np.abs(p.jerk) < bounds.max_abs_jerk
-    ok &= np.abs(p.lon_jerk) < bounds.max_abs_lon_jerk
-    ok &= np.abs(p.yaw_rate) < bounds.max_abs_yaw_rate
-    ok &= np.abs(p.yaw_accel) < bounds.max_abs_yaw_accel
-    return ok[0]
+    """(S,) bool: each step inside all of nuPlan's comfort bounds (`comfort_failures`)."""
+    fails = comfort_failures(geo, dt, bounds)
+    return ~np.any(np.stack(list(fails.values())), 0)
 
 
 def _efficiency_checkpoints(log: DriveLog, geo: DriveGeometry) -> tuple[np.ndarray, np.ndarray]:
@@ -216,6 +252,7 @@ class DriveScore:
     events: list[dict]
     nuplan: NuPlanScore
     record: RouteRecord = field(repr=False)
+    comfort_outside: dict[str, float] = field(default_factory=dict)  # % of steps, per bound
 
     def to_dict(self) -> dict:
         out = {k: v for k, v in asdict(self).items() if k not in ("record", "nuplan")}
@@ -242,7 +279,9 @@ def score_drive(log: DriveLog, tags: Sequence[str] = (), reference_progress: flo
         success_rate([record]) == 100.0, record.driven_km,
         round((log.scene.num_steps - 1) * log.scene.dt, 6),
         {k.value: n for k, n in record.infractions.items()}, [e.to_dict() for e in events],
-        nuplan_score(log, events, geo, reference_progress), record)
+        nuplan_score(log, events, geo, reference_progress), record,
+        {k: 100.0 * float(v.mean()) if v.size else 0.0
+         for k, v in comfort_failures(geo, log.scene.dt).items()})
 
 
 def _penalty(record: RouteRecord) -> float:
