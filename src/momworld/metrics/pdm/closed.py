@@ -147,19 +147,37 @@ def selection_score(r) -> np.ndarray:
     return r.nc * r.dac * r.ddc * r.tlc * weighted
 
 
-def _select(scene: PDMScene, convention: str) -> tuple[np.ndarray, float, float]:
-    from momworld.metrics.pdm.scorer import compose, multiplicative, score_raw
+def _selection(proposals: np.ndarray, raw) -> tuple[np.ndarray, float, float]:
+    """The best proposal and its weighted progress (v1, v2) from the proposals' raw scores."""
+    from momworld.metrics.pdm.scorer import compose, multiplicative
 
-    proposals = idm_proposals(scene)
-    raw = score_raw(scene, proposals, SIM_DT, convention=convention)
     best = int(np.argmax(selection_score(compose(raw))))
     v1, v2 = multiplicative(raw)
     return proposals[best], float(raw.progress[best] * v1[best]), float(raw.progress[best] *
                                                                          v2[best])
 
 
+def _select(scene: PDMScene, convention: str) -> tuple[np.ndarray, float, float]:
+    from momworld.metrics.pdm.scorer import score_raw
+
+    proposals = idm_proposals(scene)
+    return _selection(proposals, score_raw(scene, proposals, SIM_DT, convention=convention))
+
+
+def closed_key(convention: Convention | str) -> str:
+    """The scene cache's key of PDM-Closed's selection under `convention`."""
+    return f"closed/{Convention.parse(convention).value}"
+
+
+def remember_selection(scene: PDMScene, convention: Convention | str, proposals: np.ndarray,
+                       raw) -> None:
+    """Cache PDM-Closed's selection from its proposals' raw scores (15 rows), simulated in a
+    batch with other plans (`scorer.score_batch`)."""
+    scene.cache[closed_key(convention)] = _selection(proposals, raw)
+
+
 def _cached(scene: PDMScene, convention: Convention | str) -> tuple[np.ndarray, float, float]:
-    key = f"closed/{Convention.parse(convention).value}"
+    key = closed_key(convention)
     if key not in scene.cache:
         scene.cache[key] = _select(scene, Convention.parse(convention).value)
     return scene.cache[key]

@@ -14,6 +14,8 @@ lane (the lanes of the same road, the "roadblock"), so a lane change is still on
 
 from __future__ import annotations
 
+import weakref
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -24,7 +26,8 @@ from momworld.data.route import route_path, route_polyline
 from momworld.metrics.pdm.centreline import ego_lane_line
 from momworld.data.schema import AgentIndex, EgoIndex, LightState, Scene
 
-__all__ = ["EgoStart", "PDMScene", "build_pdm_scene", "sample_ego", "SIM_DT", "valid_polygon"]
+__all__ = ["EgoStart", "PDMScene", "SIM_DT", "WorldMap", "build_pdm_scene", "sample_ego",
+           "scene_world_map", "valid_polygon", "world_map"]
 
 SIM_DT = 0.1  # the scorer's simulation step (10 Hz)
 PAST_SECONDS = 1.5  # history used by history comfort (HC)
@@ -198,9 +201,110 @@ def _prepared_union(polys: list) -> object:
     return geom
 
 
-def build_pdm_scene(scene: Scene, t: int, horizon: float = 4.0) -> PDMScene:
+@dataclass
+class WorldMap:
+    """A scene's map geometry in the world frame, built once and moved rigidly to each step's ego
+    frame (`build_pdm_scene`): every outline repaired (`valid_polygon`), the drivable-area,
+    on-route and junction unions, the on-route connectors and the route centreline.
+
+    lane_polygons (L,), connector_polygons (C,), junction_polygons (J,): shapely arrays;
+    centerlines: the L lane centrelines concatenated (M, 2) with their split offsets (L-1,);
+    route_connector_index (R,) int; route_line (P, 2) world coordinates."""
+
+    lane_polygons: np.ndarray
+    connector_polygons: np.ndarray
+    junction_polygons: np.ndarray
+    centerlines: np.ndarray
+    centerline_splits: np.ndarray
+    drivable: object
+    route_area: object
+    junction_area: object
+    route_connector_index: np.ndarray
+    route_line: np.ndarray
+
+
+def _union(polys) -> object:
+    """Union of valid polygons; on a GEOS robustness failure (nearly coincident edges), the
+    union snapped to a 1 mm grid. Not prepared."""
+    polys = list(polys)
+    try:
+        return shapely.union_all(polys) if polys else shapely.Polygon()
+    except shapely.errors.GEOSException:
+        return shapely.union_all(polys, grid_size=UNION_GRID)
+
+
+def _route_elements(scene: Scene) -> tuple[list[str], list[int], np.ndarray]:
+    """On-route lane ids (route lanes and the lanes sharing their edges), on-route connector
+    indices, and the route centreline (P, 2) in the world frame."""
+    m = scene.map
+    lanes, conns = m.lane_index, m.connector_index
+    route_edges = {m.lanes[lanes[r]].edge_id for r in scene.route if r in lanes} - {""}
+    on_route = [ln.id for ln in m.lanes if ln.id in scene.route or ln.edge_id in route_edges]
+    route_conn_idx = [conns[r] for r in scene.route if r in conns]
+    line = route_polyline(route_path(scene.route, m), m)  # lane changes drawn across
+    keep = np.r_[True, np.linalg.norm(np.diff(line, axis=0), axis=1) > 1e-6]
+    return on_route, route_conn_idx, line[keep]
+
+
+def world_map(scene: Scene) -> WorldMap:
+    """The `WorldMap` of `scene` (see `scene_world_map` for the cached one)."""
+    m = scene.map
+    lane_polys = np.array([_polygon(ln) for ln in m.lanes] or [], dtype=object)
+    conn_polys = np.array([_polygon(c) for c in m.connectors] or [], dtype=object)
+    junction_polys = np.array([valid_polygon(j.polygon) for j in m.junctions] or [], dtype=object)
+    on_route, route_conn_idx, line = _route_elements(scene)
+    route_ids = set(on_route)
+    route_polys = [p for ln, p in zip(m.lanes, lane_polys) if ln.id in route_ids]
+    route_polys += [conn_polys[i] for i in route_conn_idx]
+    centre = [ln.centerline for ln in m.lanes]
+    splits = np.cumsum([len(c) for c in centre])[:-1] if centre else np.zeros(0, int)
+    return WorldMap(
+        lane_polys, conn_polys, junction_polys,
+        np.concatenate(centre, 0) if centre else np.zeros((0, 2)), splits,
+        _union(list(lane_polys) + list(conn_polys) + list(junction_polys)),
+        _union(route_polys), _union(junction_polys),
+        np.asarray(route_conn_idx, np.int64), line)
+
+
+_WORLD_MAPS: OrderedDict = OrderedDict()  # (id(scene), id(map), route) -> (scene ref, WorldMap)
+_WORLD_MAPS_KEPT = 16
+
+
+def scene_world_map(scene: Scene) -> WorldMap:
+    """`world_map(scene)`, cached for the last 16 scenes (by identity of the scene, its map and
+    its route: a dataset's cached scenes are built once, whatever the number of steps)."""
+    key = (id(scene), id(scene.map), tuple(scene.route))
+    hit = _WORLD_MAPS.get(key)
+    if hit is not None and hit[0]() is scene:
+        _WORLD_MAPS.move_to_end(key)
+        return hit[1]
+    built = world_map(scene)
+    _WORLD_MAPS[key] = (weakref.ref(scene), built)
+    while len(_WORLD_MAPS) > _WORLD_MAPS_KEPT:
+        _WORLD_MAPS.popitem(last=False)
+    return built
+
+
+def _moved(geoms, origin: np.ndarray):
+    """Geometries (a shapely array or one geometry) in the frame of `origin`: the same
+    `to_local` applied to every vertex (bitwise equal to transforming the inputs first wherever
+    a vertex is an input vertex; the vertices GEOS computed, e.g. union crossings, differ by
+    float rounding, ~1e-13 m)."""
+    return shapely.transform(geoms, lambda xy: to_local(xy, origin))
+
+
+def _prepared(geom) -> object:
+    shapely.prepare(geom)
+    return geom
+
+
+def build_pdm_scene(scene: Scene, t: int, horizon: float = 4.0, shared_map: bool = True
+                    ) -> PDMScene:
     """Prepare `scene` at log step `t` for scoring plans over `horizon` seconds (at 10 Hz).
 
+    shared_map: the map geometry (repaired outlines, drivable-area unions) is built once per
+    scene in the world frame (`scene_world_map`) and moved rigidly to the ego frame at t;
+    False rebuilds it in the ego frame from the lanes (the earlier path, kept for comparison).
     Raises ValueError if t is outside the log, or the map has no lanes or the route is empty
     (the scorer needs a drivable area and a route centreline for progress).
     """
@@ -217,19 +321,12 @@ def build_pdm_scene(scene: Scene, t: int, horizon: float = 4.0) -> PDMScene:
     t0 = t * scene.dt
     times = t0 + SIM_DT * np.arange(steps + 1)
     boxes, vel, valid, types = _agents(scene, t, times, origin)
-
     m = scene.map
-    local_lanes = [_local_lane(ln, origin) for ln in m.lanes]
-    local_conns = [_local_lane(c, origin) for c in m.connectors]
-    lane_polys = [_polygon(ln) for ln in local_lanes]
-    conn_polys = [_polygon(c) for c in local_conns]
-    junction_polys = [valid_polygon(to_local(j.polygon, origin)) for j in m.junctions]
-    on_route, route_conn_idx, route_line = _route_geometry(scene, origin)
-    route_ids = {ln.id for ln in on_route}
-    route_polys = [p for ln, p in zip(m.lanes, lane_polys) if ln.id in route_ids]
-    route_polys += [conn_polys[i] for i in route_conn_idx]
-    for p in lane_polys + conn_polys:
-        shapely.prepare(p)
+    if shared_map:
+        geometry = _moved_map(scene_world_map(scene), origin)
+    else:
+        geometry = _local_map(scene, origin)
+    lane_polys, route_conn_polys, route_conn_idx = geometry[0], geometry[5], geometry[6]
 
     i0, i1, w, inside = _interp_index(scene, times)
     red = (scene.light_states[:, route_conn_idx] == int(LightState.RED))
@@ -242,17 +339,53 @@ def build_pdm_scene(scene: Scene, t: int, horizon: float = 4.0) -> PDMScene:
     return PDMScene(
         horizon_steps=steps, start=_ego_start(ego_now),
         agent_boxes=boxes, agent_velocity=vel, agent_valid=valid, agent_types=types,
-        lane_polygons=lane_polys, lane_centerlines=[ln.centerline for ln in local_lanes],
+        lane_polygons=lane_polys, lane_centerlines=geometry[1],
         lane_bounds=np.array([p.bounds for p in lane_polys]).reshape(-1, 4),
-        drivable=_prepared_union(lane_polys + conn_polys + junction_polys),
-        route_area=_prepared_union(route_polys), junction_area=_prepared_union(junction_polys),
-        route_connectors=[conn_polys[i] for i in route_conn_idx], route_connector_red=red_steps,
-        route_line=route_line, speed_limit=float(limit),
+        drivable=geometry[2], route_area=geometry[3], junction_area=geometry[4],
+        route_connectors=route_conn_polys, route_connector_red=red_steps,
+        route_line=geometry[7], speed_limit=float(limit),
         past_states=_past(scene, t, origin), human_plan=_human(scene, t, times, origin),
         previous_start=_previous(scene, t), scene_id=scene.metadata.scene_id,
         past_keyframes=_past_keyframes(scene, t, origin),
         closed_line=ego_lane_line(scene, t, origin),
     )
+
+
+def _moved_map(world: WorldMap, origin: np.ndarray) -> tuple:
+    """The map fields of a `PDMScene` from the scene's `WorldMap` moved to the frame of
+    `origin`: lane polygons (prepared), centrelines, drivable / route / junction areas
+    (prepared), on-route connector polygons and indices, route line."""
+    lane_polys = list(_moved(world.lane_polygons, origin))
+    conn_polys = list(_moved(world.connector_polygons, origin))
+    for p in lane_polys + conn_polys:
+        shapely.prepare(p)
+    centre = np.split(to_local(world.centerlines, origin), world.centerline_splits)
+    idx = [int(i) for i in world.route_connector_index]
+    return (lane_polys, centre if lane_polys else [],
+            _prepared(_moved(world.drivable, origin)), _prepared(_moved(world.route_area,
+                                                                         origin)),
+            _prepared(_moved(world.junction_area, origin)), [conn_polys[i] for i in idx], idx,
+            shapely.LineString(to_local(world.route_line, origin)))
+
+
+def _local_map(scene: Scene, origin: np.ndarray) -> tuple:
+    """The same fields as `_moved_map`, rebuilt from the lanes in the frame of `origin`."""
+    m = scene.map
+    local_lanes = [_local_lane(ln, origin) for ln in m.lanes]
+    local_conns = [_local_lane(c, origin) for c in m.connectors]
+    lane_polys = [_polygon(ln) for ln in local_lanes]
+    conn_polys = [_polygon(c) for c in local_conns]
+    junction_polys = [valid_polygon(to_local(j.polygon, origin)) for j in m.junctions]
+    on_route, route_conn_idx, route_line = _route_geometry(scene, origin)
+    route_ids = {ln.id for ln in on_route}
+    route_polys = [p for ln, p in zip(m.lanes, lane_polys) if ln.id in route_ids]
+    route_polys += [conn_polys[i] for i in route_conn_idx]
+    for p in lane_polys + conn_polys:
+        shapely.prepare(p)
+    return (lane_polys, [ln.centerline for ln in local_lanes],
+            _prepared_union(lane_polys + conn_polys + junction_polys),
+            _prepared_union(route_polys), _prepared_union(junction_polys),
+            [conn_polys[i] for i in route_conn_idx], route_conn_idx, route_line)
 
 
 def _past(scene: Scene, t: int, origin: np.ndarray) -> np.ndarray:

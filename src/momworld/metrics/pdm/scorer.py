@@ -14,10 +14,11 @@ from momworld.metrics.pdm.context import MetricValue, make_context
 from momworld.metrics.pdm.conventions import DEFAULT_CONVENTION, Convention, ReferencePoint
 from momworld.metrics.pdm.pdms import apply_human_filter, epdms, pdms
 from momworld.metrics.pdm.scene import SIM_DT, PDMScene
-from momworld.metrics.pdm.tracker import Rollout, TrackerConfig, track_plans
+from momworld.metrics.pdm.tracker import (Rollout, TrackerConfig, interpolate_plans, simulate,
+                                          track_plans)
 
 __all__ = ["PDMResult", "RawScores", "check_plans", "compose", "from_centre", "score_each",
-           "score_plans", "score_raw", "simulate_plans"]
+           "score_batch", "score_plans", "score_raw", "simulate_plans"]
 
 METRICS = ("nc", "dac", "ttc", "c", "ddc", "tlc", "lk", "hc", "ec")
 
@@ -111,20 +112,82 @@ def score_raw(scene: PDMScene, plans: np.ndarray, interval: float,
               reference_point: ReferencePoint | str = ReferencePoint.CENTRE) -> RawScores:
     """Simulate checked plans (N, T, 3) and compute every sub-metric except EP."""
     rollout = simulate_plans(scene, plans, interval, convention=convention)
+    return _metrics(scene, rollout, previous, convention, reference_point)
+
+
+def _metrics(scene: PDMScene, rollout: Rollout, previous: Rollout | None,
+             convention: Convention | str, reference_point: ReferencePoint | str,
+             ec_rows: int | None = None) -> RawScores:
+    """Every sub-metric but EP of a simulated rollout; EC only for the first `ec_rows` rows
+    (all by default; the others get EC's neutral, invalid 1)."""
     in_scene = rollout
     if ReferencePoint.parse(reference_point) is ReferencePoint.REAR_AXLE:
         # the rear-axle frame's origin lies 1.461 m behind the scene's (the box centre)
         in_scene = replace(rollout, poses=rollout.poses - [PACIFICA.centre_offset, 0.0, 0.0])
     ctx = make_context(scene, in_scene, convention, reference_point)
     nc, first_hit = sm.no_collision(ctx)
+    if ec_rows is None or previous is None:
+        ec = sm.extended_comfort(ctx, previous)
+    else:
+        part = replace(ctx, centre=ctx.centre[:ec_rows],
+                       states=_rollout_rows(ctx.states, slice(0, ec_rows)))
+        head = sm.extended_comfort(part, previous)
+        n = ctx.num_candidates
+        ec = MetricValue(np.r_[head.values, np.ones(n - ec_rows)],
+                         np.r_[head.valid, np.zeros(n - ec_rows, bool)])
     metrics = {
         "nc": nc, "dac": sm.drivable_area_compliance(ctx),
         "ttc": sm.time_to_collision(ctx, first_hit), "c": sm.comfort(ctx),
         "ddc": sm.driving_direction_compliance(ctx), "tlc": sm.traffic_light_compliance(ctx),
-        "lk": sm.lane_keeping(ctx), "hc": sm.history_comfort(ctx),
-        "ec": sm.extended_comfort(ctx, previous),
+        "lk": sm.lane_keeping(ctx), "hc": sm.history_comfort(ctx), "ec": ec,
     }
     return RawScores(metrics, sm.ego_progress(ctx), rollout)
+
+
+def _rollout_rows(r: Rollout, rows: slice) -> Rollout:
+    return Rollout(**{f: getattr(r, f)[rows] for f in r.__dataclass_fields__})
+
+
+def _rows(raw: RawScores, rows: slice) -> RawScores:
+    """Rows `rows` of `raw` (a slice of candidates)."""
+    metrics = {k: MetricValue(v.values[rows], v.valid[rows]) for k, v in raw.metrics.items()}
+    return RawScores(metrics, raw.progress[rows], _rollout_rows(raw.rollout, rows))
+
+
+def score_batch(scene: PDMScene, plans: np.ndarray, interval: float,
+                previous: Rollout | None = None,
+                convention: Convention | str = DEFAULT_CONVENTION, human: bool = False
+                ) -> RawScores:
+    """`score_raw` of box-centre plans (N, T, 3), simulated in one batch with PDM-Closed's
+    proposals (and the logged human future when `human`) when the scene's cache lacks them:
+    the selection and the human filter's metrics are then cached on the scene from that same
+    simulation (one tracker run, one collision broad phase, one map query per sub-metric
+    instead of two or three). Results equal separate `score_raw` calls."""
+    from momworld.metrics.pdm.closed import closed_key, idm_proposals, remember_selection
+
+    conv = Convention.parse(convention).value
+    need_closed = closed_key(conv) not in scene.cache
+    need_human = human and scene.human_plan is not None and _human_key(conv) not in scene.cache
+    if not (need_closed or need_human):
+        return score_raw(scene, plans, interval, previous, conv)
+    cfg = TrackerConfig(convention=conv)
+    steps = scene.horizon_steps
+    groups = [interpolate_plans(plans, interval, steps, cfg.dt)]
+    proposals = idm_proposals(scene) if need_closed else None
+    if need_closed:
+        groups.append(interpolate_plans(proposals, SIM_DT, steps, cfg.dt))
+    if need_human:
+        groups.append(interpolate_plans(scene.human_plan[None], SIM_DT, steps, cfg.dt))
+    rollout = simulate(np.concatenate(groups, 0), scene.start, cfg)
+    n = len(plans)
+    raw = _metrics(scene, rollout, previous, conv, ReferencePoint.CENTRE, ec_rows=n)
+    at = n
+    if need_closed:
+        remember_selection(scene, conv, proposals, _rows(raw, slice(at, at + len(proposals))))
+        at += len(proposals)
+    if need_human:
+        _remember_human(scene, conv, _rows(raw, slice(at, at + 1)))
+    return _rows(raw, slice(0, n))
 
 
 def multiplicative(raw: RawScores) -> tuple[np.ndarray, np.ndarray]:
@@ -190,12 +253,34 @@ def score_plans(pdm_scene: PDMScene, plans: np.ndarray, interval: float, *,
     from momworld.metrics.pdm.closed import closed_reference
 
     plans = check_plans(plans, interval, pdm_scene.horizon_steps)
-    raw = score_raw(pdm_scene, plans, interval,
-                    _previous_rollout(pdm_scene, previous_plan, interval, convention),
-                    convention, reference_point)
+    raw = _score(pdm_scene, plans, interval,
+                 _previous_rollout(pdm_scene, previous_plan, interval, convention), convention,
+                 reference_point, human_filter)
     reference = closed_reference(pdm_scene, convention)
     human = _human_metrics(pdm_scene, convention) if human_filter else None
     return compose(raw, reference, human)
+
+
+def _score(scene: PDMScene, plans: np.ndarray, interval: float, previous: Rollout | None,
+           convention: Convention | str, reference_point: ReferencePoint | str,
+           human: bool) -> RawScores:
+    """score_raw, batched with PDM-Closed's proposals and the human future (`score_batch`)
+    for box-centre plans."""
+    if ReferencePoint.parse(reference_point) is ReferencePoint.CENTRE:
+        return score_batch(scene, plans, interval, previous, convention, human)
+    return score_raw(scene, plans, interval, previous, convention, reference_point)
+
+
+def _human_key(convention: Convention | str) -> str:
+    return f"human/{Convention.parse(convention).value}"
+
+
+def _remember_human(scene: PDMScene, convention: Convention | str, raw: RawScores) -> None:
+    """Cache the human filter's metrics from the human future's raw scores (1 row)."""
+    from momworld.metrics.pdm.closed import closed_reference
+
+    h = compose(raw, closed_reference(scene, convention))
+    scene.cache[_human_key(convention)] = {k: float(getattr(h, k)[0]) for k in METRICS + ("ep",)}
 
 
 def _human_metrics(pdm_scene: PDMScene, convention: Convention | str = DEFAULT_CONVENTION
@@ -207,22 +292,16 @@ def _human_metrics(pdm_scene: PDMScene, convention: Convention | str = DEFAULT_C
     if pdm_scene.human_plan is None:
         raise ValueError("human_filter: the log ends before the scoring horizon, so the "
                          "human future cannot be scored; use human_filter=False")
-    key = f"human/{Convention.parse(convention).value}"
+    key = _human_key(convention)
     if key not in pdm_scene.cache:
-        h = compose(score_raw(pdm_scene, pdm_scene.human_plan[None], SIM_DT,
-                              convention=convention),
-                    closed_reference(pdm_scene, convention))
-        pdm_scene.cache[key] = {k: float(getattr(h, k)[0]) for k in METRICS + ("ep",)}
+        _remember_human(pdm_scene, convention, score_raw(pdm_scene, pdm_scene.human_plan[None],
+                                                         SIM_DT, convention=convention))
     return pdm_scene.cache[key]
 
 
 def _take(raw: RawScores, i: int) -> RawScores:
     """Plan i of `raw` alone (leading dim kept)."""
-    cut = slice(i, i + 1)
-    metrics = {k: MetricValue(v.values[cut], v.valid[cut]) for k, v in raw.metrics.items()}
-    rollout = Rollout(**{f: getattr(raw.rollout, f)[cut]
-                         for f in raw.rollout.__dataclass_fields__})  # every field (N, S...)
-    return RawScores(metrics, raw.progress[cut], rollout)
+    return _rows(raw, slice(i, i + 1))
 
 
 def score_each(pdm_scene: PDMScene, plans: np.ndarray, interval: float, *,
@@ -241,9 +320,9 @@ def score_each(pdm_scene: PDMScene, plans: np.ndarray, interval: float, *,
     from momworld.metrics.pdm.closed import closed_reference
 
     plans = check_plans(plans, interval, pdm_scene.horizon_steps)
-    raw = score_raw(pdm_scene, plans, interval,
-                    _previous_rollout(pdm_scene, previous_plans, interval, convention),
-                    convention, reference_point)
+    raw = _score(pdm_scene, plans, interval,
+                 _previous_rollout(pdm_scene, previous_plans, interval, convention), convention,
+                 reference_point, human_filter)
     reference = closed_reference(pdm_scene, convention)
     human = _human_metrics(pdm_scene, convention) if human_filter else None
     parts = [_take(raw, i) for i in range(len(plans))]
