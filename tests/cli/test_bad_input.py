@@ -16,8 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from cli_helpers import expect_refusal, run_cli as _run
 
-from momworld.cli.main import main
 from momworld.config import preset_config
 from momworld.model.io import config_path, save_model
 from momworld.model.planner import MomWorld
@@ -163,18 +163,6 @@ def torch_vocab(cfg):
     return arc_vocabulary(cfg.model.scorer.num_candidates, d.num_waypoints, d.waypoint_interval)
 
 
-def _run(argv: list[str]) -> int:
-    saved = sys.argv
-    sys.argv = ["momworld", *argv]
-    try:
-        main()
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    finally:
-        sys.argv = saved
-    return 0
-
-
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
 def test_bad_input(case, tmp_path, data_dir, world, models, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -185,13 +173,7 @@ def test_bad_input(case, tmp_path, data_dir, world, models, capsys, monkeypatch)
     fill = lambda text: text.format(**{k: str(v) for k, v in names.items()})  # noqa: E731
     watched = [tmp_path, data_dir, world, models["ckpt"].parent]
     before = [_tree(folder) for folder in watched]
-    capsys.readouterr()
-    code = _run([fill(a) for a in case.argv])
-    out, err = capsys.readouterr()
-    assert code == case.code, out + err
-    assert "Traceback" not in out + err
-    assert fill(case.phrase) in err, err
-    assert len(err.strip().splitlines()) == 1, err
+    expect_refusal([fill(a) for a in case.argv], capsys, fill(case.phrase), code=case.code)
     assert [_tree(folder) for folder in watched] == before, "a refused command left files"
 
 
