@@ -79,13 +79,16 @@ PRESETS: dict[str, tuple[str, ...]] = {
     "nuscenes-3s": ("data.num_waypoints=6", "data.rollout_steps=6",
                     "model.scorer.num_candidates=8192"),
     # the built-in SUMO world: sized for CPU training; evaluated open loop (L2-ranked), so the
-    # candidate score leans on imitation (weight 1.0 on log pi_imi instead of NAVSIM's 0.03).
+    # candidate score leans on imitation (weight 4.0 on log pi_imi instead of NAVSIM's 0.03:
+    # the PDM sub-score terms pull the plan towards standing still on unseen networks; on a
+    # selection split of training networks, weight 4 vs 1 was -0.08 m L2 Avg [-0.13, -0.04]
+    # over 3 base-planner seeds on 6 networks and -0.25 m on 27 networks).
     # MoFlow recipe for runs of a few hundred steps: Adam moves the HARF gate logit b by ~lr
     # per step, so at the paper's b = -4 and lr 2e-4 sigma(b) cannot leave 0.018; here b
     # starts at 0 (sigma 0.5) and learns 50x faster, the vector field 5x (the gate still
     # closes where the flow does not help)
     "sumo-6s": ("data.num_waypoints=12", "data.rollout_steps=12", "data.max_polylines=48",
-                "data.points_per_polyline=10", "model.scorer.imitation_weight=1.0",
+                "data.points_per_polyline=10", "model.scorer.imitation_weight=4.0",
                 "model.dim=128", "model.ffn=512", "model.heads=4",
                 "model.scorer.num_candidates=1024", "model.refine.gate_init=0",
                 "model.refine.gate_lr_scale=50", "model.flow.lr_scale=5"),

@@ -42,6 +42,10 @@ class DemoBudget:
     max_steps: int
     batch_size: int
     overrides: tuple[str, ...] = ()
+    # SUMO traffic of the generated scenes (cars per hour per km of lane): the closed loop's
+    # 200; at `momworld generate`'s default 400 the networks gridlock and a quarter of the
+    # training futures stand still
+    density: float = 200.0
 
 
 BUDGETS = {
@@ -50,7 +54,9 @@ BUDGETS = {
                         max_steps=40, batch_size=8,
                         overrides=("model.dim=64", "model.ffn=128")),
     # the default demo (< 15 min on 2 cores)
-    "default": DemoBudget("default", networks=10, scenes=40, seconds=40.0, vocab_size=256,
+    # 40 networks of one scene each: the same samples (targets and training cost the same) on 4x
+    # the maps (the learned planners generalise across networks, not scenes)
+    "default": DemoBudget("default", networks=40, scenes=40, seconds=40.0, vocab_size=256,
                           max_steps=500, batch_size=16),
     # a longer run for the README's second table
     "full": DemoBudget("full", networks=12, scenes=96, seconds=60.0, vocab_size=1024,
@@ -97,7 +103,7 @@ class _Log:
 def _world(out: Path, budget: DemoBudget, seed: int, workers: int, log: _Log) -> Path:
     data = out / "data"
     cfg = GenerateConfig(out=data, scenes=budget.scenes, seconds=budget.seconds, seed=seed,
-                         workers=workers, networks=budget.networks)
+                         workers=workers, networks=budget.networks, density=budget.density)
     with log.stage("world", "scenes") as update:
         count, done = [0], [0]
 
@@ -154,6 +160,7 @@ def run_demo(out: Path, budget: str = "default", workers: int = 2, seed: int = 0
     stages (targets, training, evaluation); see `_Log`."""
     from momworld.training.demo_drive import closed_loop_section
     from momworld.training.demo_report import write_report
+    from momworld.training.demo_robustness import robustness_section
 
     if budget not in BUDGETS:
         raise ValueError(f"unknown budget {budget!r}; choose one of {', '.join(BUDGETS)}")
@@ -178,6 +185,8 @@ def run_demo(out: Path, budget: str = "default", workers: int = 2, seed: int = 0
         report = write_report(out, data, runs, results, vocab_path, b, log)
     with log.stage("closed loop", ""):
         closed_loop_section(out, runs, b.name, workers, seed, log)
+    with log.stage("robustness", ""):
+        robustness_section(out, data, runs, b.name, log)
     meta = {"budget": asdict(b), "seed": seed, "preset": PRESET, "overrides": list(common),
             "seconds": time.perf_counter() - log.start}
     atomic_write_bytes(out / "demo.json", (json.dumps(meta, indent=1) + "\n").encode())
