@@ -88,9 +88,15 @@ class ExecutorSpec:
             return "local"
         if ray.is_initialized():
             return "ray"
-        if not (self.address or os.environ.get("RAY_ADDRESS") or _running_cluster()):
+        if self.address:  # asked for: a cluster that cannot be reached is an error
+            _ray_session(self.address)
+            return "ray"
+        if not (os.environ.get("RAY_ADDRESS") or _running_cluster()):
             return "local"
-        _ray_session(self.address or "auto")
+        try:
+            _ray_session(os.environ.get("RAY_ADDRESS") or "auto")
+        except ExecutorError:  # a stale address file of a cluster that is gone
+            return "local"
         return "ray"
 
     def in_process(self, workers: int) -> bool:
