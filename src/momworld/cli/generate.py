@@ -77,6 +77,12 @@ def generate_command(
                                        help="Extra SUMO option, e.g. --sumo-arg=--scale=2."),
     executor: str = executor_option(),
     ray_address: str = ray_address_option(),
+    cameras: bool = typer.Option(False, "--cameras",
+                                 help="Also render and store the six surround camera views."),
+    camera_size: str = typer.Option("128x352", "--camera-size",
+                                     help="Camera image size HxW (with --cameras)."),
+    camera_interval: float = typer.Option(0.5, "--camera-interval",
+                                          help="Seconds between stored views (with --cameras)."),
 ) -> None:
     """Simulate driving scenes with SUMO (the ego is SUMO's expert driver), logged at 10 Hz."""
     from momworld.data.sumo.generate import GenerateConfig, GenerateError, generate
@@ -96,6 +102,7 @@ def generate_command(
     except GenerateError as exc:
         raise UsageError(str(exc)) from None
     _check_same_arguments(config, hashes)
+    rig = _camera_rig(out, camera_size, camera_interval) if cameras else None
     console = cli_console(stderr=True)
     with removed_if_refused(out) as state, \
             StageProgress(console).stage("generating", "scenes") as update:
@@ -117,6 +124,58 @@ def generate_command(
         except GenerateError as exc:
             raise UsageError(str(exc)) from None
     typer.echo(summary.line())
+    if rig is not None:
+        _store_views(config, rig, camera_interval, console)
+
+
+def _camera_rig(out: Path, size: str, interval: float):
+    """The nuScenes-like rig of --camera-size, checked against a rig the folder holds."""
+    from momworld.data.cameras import nuscenes_like_rig
+    from momworld.data.cameras.folder_views import ViewsError, check_folder_rig
+
+    check_finite(interval, "--camera-interval")
+    if interval <= 0:
+        raise UsageError(f"--camera-interval {interval}: must be positive")
+    try:
+        h, w = (int(x) for x in size.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--camera-size: expected HxW such as 128x352, got {size!r}") from None
+    if not (8 <= h <= 2048 and 8 <= w <= 4096):
+        raise UsageError(f"--camera-size {size}: height 8..2048 and width 8..4096 pixels")
+    rig = nuscenes_like_rig(h, w)
+    try:
+        check_folder_rig(out, rig)
+    except ViewsError as exc:
+        raise UsageError(str(exc)) from None
+    return rig
+
+
+def _store_views(config, rig, interval: float, console) -> None:
+    """Render the views of this run's scenes into DIR/cameras (resumable)."""
+    from momworld.data.cameras.folder_views import ViewsError, store_folder_views
+    from momworld.data.sumo.generate import _own_manifest_folder, merge_shards
+
+    with StageProgress(console).stage("rendering", "scenes") as update:
+        done, total = [0], [0]
+
+        def on_plan(count: int) -> None:
+            total[0] = count
+            update(0, count)
+
+        def on_scene(_scene_id: str) -> None:
+            done[0] += 1
+            update(done[0], total[0])
+
+        try:
+            made, kept = store_folder_views(config.out, rig, interval, config.workers,
+                                            _own_manifest_folder(config), on_plan, on_scene)
+        except ViewsError as exc:
+            raise UsageError(str(exc)) from None
+    if config.shard[1] > 1:
+        merge_shards(config.out)
+    h, w = rig.image_size
+    typer.echo(f"views of {made} scenes rendered ({kept} already there): "
+               f"{len(rig.cameras)} cameras {h}x{w} every {interval:g} s in {config.out}/cameras")
 
 
 def register(app: typer.Typer) -> None:

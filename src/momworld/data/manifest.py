@@ -21,7 +21,9 @@ class ManifestError(DataError):
 
 @dataclass
 class SceneEntry:
-    """file: path relative to the data folder; frames: logged steps; sha256 of the file."""
+    """file: path relative to the data folder; frames: logged steps; sha256 of the file;
+    views / views_sha256: the scene's stored surround views (`momworld generate --cameras`,
+    `data.cameras.store`), "" where none are stored."""
 
     scene_id: str
     file: str
@@ -31,6 +33,8 @@ class SceneEntry:
     seed: int = 0
     agents_per_frame: float = 0.0
     split: str = ""  # "train" / "val" where the source fixes it (nuScenes); "" splits by network
+    views: str = ""
+    views_sha256: str = ""
 
 
 @dataclass

@@ -46,17 +46,22 @@ class CameraObservation(Observation):
                                     for f in fields(self)})
 
 
-def with_images(obs: Observation, views: np.ndarray, rig: CameraRig) -> CameraObservation:
+def with_images(obs: Observation, views: np.ndarray, rig: CameraRig,
+                intrinsics: np.ndarray | None = None,
+                cam_to_ego: np.ndarray | None = None) -> CameraObservation:
     """obs with leading dims (B,) and rendered or loaded views (B, V, h, w, 3) uint8 ->
-    a `CameraObservation` with the rig's calibration repeated over the batch."""
+    a `CameraObservation` with each sample's calibration: intrinsics (B, V, 3, 3) and
+    cam_to_ego (B, V, 4, 4) where given (real images), else the rig's repeated."""
     batch = obs.lead_shape[0]
     if views.shape[:2] != (batch, len(rig.cameras)) or views.shape[2:] != (*rig.image_size, 3):
         raise BatchError(f"views: expected ({batch}, {len(rig.cameras)}, {rig.image_size[0]}, "
                          f"{rig.image_size[1]}, 3), got {views.shape}")
     images = torch.from_numpy(np.ascontiguousarray(views)).permute(0, 1, 4, 2, 3)
     images = images.to(torch.float32) / 255.0  # (B, V, 3, h, w)
-    k = torch.as_tensor(rig.intrinsics, dtype=torch.float32).expand(batch, -1, -1, -1)
-    pose = torch.as_tensor(rig.cam_to_ego, dtype=torch.float32).expand(batch, -1, -1, -1)
+    k = torch.as_tensor(rig.intrinsics if intrinsics is None else intrinsics,
+                        dtype=torch.float32).expand(batch, -1, -1, -1)
+    pose = torch.as_tensor(rig.cam_to_ego if cam_to_ego is None else cam_to_ego,
+                           dtype=torch.float32).expand(batch, -1, -1, -1)
     base = {f.name: getattr(obs, f.name) for f in fields(Observation)}
     return CameraObservation(**base, images=images, intrinsics=k.contiguous(),
                              cam_to_ego=pose.contiguous())
