@@ -98,7 +98,7 @@ CASES = [
                                           "--out", "{tmp}/e", "--no-pdm"),
          "{badckpt}: weights do not match its config"),
     Case("eval-split", ("eval", "{data}", "--checkpoint", "{ckpt}", "--split", "test",
-                        "--out", "{tmp}/e"), "--split 'test': choose val, train or all"),
+                        "--out", "{tmp}/e"), "--split 'test': choose val, train, all or heldout"),
     Case("eval-pdm-convention", ("eval", "{data}", "--checkpoint", "{ckpt}", "--pdm-convention",
                                  "nuplan", "--out", "{tmp}/e"),
          "--pdm-convention 'nuplan': choose navsim or momworld"),

@@ -21,7 +21,8 @@ def eval_command(
     out: Path = typer.Option(Path("runs/eval"), "--out", "-o", help="where to write "
                              "results.json and results.md"),
     split: str = typer.Option("val", "--split", help="val (networks unseen in training), "
-                              "train or all"),
+                              "train, all, or heldout (the network kinds of the checkpoint's "
+                              "data.heldout_kinds, never trained on)"),
     batch_size: int = typer.Option(16, "--batch-size", min=1),
     pdm: bool = typer.Option(True, "--pdm/--no-pdm", help="also score PDMS/EPDMS (slower)"),
     pdm_convention: str = typer.Option("navsim", "--pdm-convention", help="navsim (navsim's "
@@ -38,6 +39,16 @@ def eval_command(
     max_steps: int = typer.Option(300, "--max-steps", min=1, help="with --ablations: training "
                                   "steps per row"),
     overrides: list[str] = typer.Option([], "--set", help="with --ablations: config overrides"),
+    seeds: int = typer.Option(3, "--seeds", min=1, help="with --ablations: seeds per row "
+                              "(train.seed 0..N-1; mean and 95 % t interval over them)"),
+    rows: str = typer.Option("", "--rows", help="with --ablations: only these rows, "
+                             "comma-separated names (e.g. base,+FWM)"),
+    counterfactual: bool = typer.Option(False, "--counterfactual", help="plan each sample "
+                                        "also with speed limits cut to 40 %, a leader "
+                                        "inserted / removed, the lights ahead red; table of "
+                                        "the plans' response"),
+    by_family: bool = typer.Option(False, "--by-family", help="also the tables per network "
+                                   "family (grid, spider, random, ...)"),
     corrupt: list[str] = typer.Option([], "--corrupt", help="KIND:LEVEL[+KIND:LEVEL], "
                                       "repeatable: evaluate clean and under each corruption of "
                                       "the planners' inputs (momworld.data.corruptions)"),
@@ -56,14 +67,17 @@ def eval_command(
     from momworld.cli.paths import check_output_dir
     from momworld.cli.progress import StageProgress, cli_console
 
-    if split not in ("val", "train", "all"):
-        raise UsageError(f"--split {split!r}: choose val, train or all")
+    if split not in ("val", "train", "all", "heldout"):
+        raise UsageError(f"--split {split!r}: choose val, train, all or heldout")
     if pdm_convention not in ("navsim", "momworld"):
         raise UsageError(f"--pdm-convention {pdm_convention!r}: choose navsim or momworld")
     settings = _corruption_settings(corrupt)  # a bad --corrupt is named before anything runs
     if corrupt and (subsets or ablations):
         raise UsageError(f"--corrupt with {'--subsets' if subsets else '--ablations'}: run "
                          "them as separate evaluations")
+    if counterfactual and (corrupt or ablations or subsets):
+        raise UsageError("--counterfactual: run it as an evaluation of its own (without "
+                         "--corrupt, --ablations, --subsets)")
     check_output_dir(out)  # before the evaluation, not after it
     console = cli_console()
     try:
@@ -72,10 +86,19 @@ def eval_command(
 
             md = run_ablations(data, out, preset=preset, vocab=vocab, max_steps=max_steps,
                                tables=tuple(t for t in tables.split(",") if t),
-                               overrides=tuple(overrides), console=console)
+                               overrides=tuple(overrides), console=console, seeds=seeds,
+                               names=tuple(r for r in rows.split(",") if r) or None,
+                               split=split)
         else:
             if checkpoint is None:
                 raise UsageError("give --checkpoint RUN (or --ablations)")
+            if counterfactual:
+                from momworld.training.counterfactual import counterfactual_checkpoint
+
+                md = counterfactual_checkpoint(data, checkpoint, base, out, split, batch_size,
+                                               console)
+                console.print(md)
+                return
             if corrupt:
                 from momworld.training.robustness import robustness_checkpoint
 
@@ -91,7 +114,8 @@ def eval_command(
                 md = evaluate_checkpoint(data, checkpoint, base, out, split, batch_size, pdm,
                                          console, lambda label, i, n: update(i, n, label),
                                          subsets=subsets, pdm_convention=pdm_convention,
-                                         executor=executor_spec(executor, ray_address))
+                                         executor=executor_spec(executor, ray_address),
+                                         by_family=by_family)
     except (ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from None
     console.print(md)

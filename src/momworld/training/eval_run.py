@@ -20,7 +20,8 @@ __all__ = ["evaluate_checkpoint", "load_weights"]
 def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Path,
                         split: str = "val", batch_size: int = 16, pdm: bool = True,
                         console=None, progress=None, subsets: bool = False,
-                        pdm_convention: str = "navsim", executor=None) -> str:
+                        pdm_convention: str = "navsim", executor=None,
+                        by_family: bool = False) -> str:
     """Evaluate; writes OUT/results.json and OUT/results.md; returns the Markdown.
     `progress(label, done, total)` as in `evaluate_planners`; PDMS / EPDMS under
     `pdm_convention` ('navsim', the default, or 'momworld'); PDM scoring and PDM-Closed run on
@@ -52,6 +53,11 @@ def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Pa
 
         sub_md, summary["subsets"] = subsets_report(planners, dataset, result)
         md += "\n" + sub_md
+    if by_family:  # per network family (`momworld.training.families`)
+        from momworld.training.families import family_report
+
+        fam_md, summary["families"] = family_report(result, dataset)
+        md += "\n" + fam_md
     if views is not None:  # a camera model: its detection and map heads' APs
         from momworld.training.perception_eval import evaluate_perception, perception_markdown
 
