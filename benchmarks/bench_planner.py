@@ -63,7 +63,7 @@ def _scorer_variants(model: MomWorld, inputs):
     def chunked(precision):
         def call():
             with_precision(model, precision)
-            return sc._decode_inference(model.vocab, index, context, status)
+            return sc._decode_inference(model.vocab, index, context, status)[0]
         return call
 
     return context.shape[1], {"plain_fp32": plain, "chunked_fp32": chunked("fp32"),

@@ -48,7 +48,7 @@ def _plain_logits(model, context, status):
 def _fast_logits(model, context, status):
     with torch.no_grad():
         index = torch.arange(model.vocab.shape[0])
-        return model.scorer._decode_inference(model.vocab, index, context, status)
+        return model.scorer._decode_inference(model.vocab, index, context, status)[0]
 
 
 @pytest.mark.parametrize("batch_size", [1, 3])
@@ -107,3 +107,17 @@ def test_gradients_use_the_plain_path(cfg, batch):
     out = model(batch)  # grad enabled: differentiable
     out.scores.sum().backward()
     assert model.scorer.decoder[0].ffn[0].weight.grad is not None
+
+
+def test_score_offset_is_added_to_every_scene_and_ranks(cfg):
+    """The imitation prior's correction enters as an offset (N,) of S: bitwise S + offset on
+    the scored rows, and the plan is the argmax of the corrected S."""
+    model = make_model(cfg, seed=6, perturb=0.05).eval()
+    context, status = _scene(model, 2)
+    index = torch.arange(model.vocab.shape[0])
+    offset = torch.linspace(-3.0, 3.0, model.vocab.shape[0])
+    with torch.no_grad():
+        plain = model.scorer(model.vocab, context, status, index)
+        shifted = model.scorer(model.vocab, context, status, index, offset)
+    assert torch.equal(shifted.scores, plain.scores + offset)
+    assert torch.equal(shifted.best, (plain.scores + offset).argmax(-1))

@@ -203,6 +203,9 @@ class ScorerConfig:
     subscore_weights: tuple[float, ...] = (3.0, 3.0, 4.0, 2.0, 1.0, 2.0, 3.0)
     # inference only: the decoder's matrix-product precision, and candidates per chunk on CPU
     precision: Precision = Precision.FP32
+    # with bf16 / fp16: each scene's top candidates by that score rescored in fp32, the plan
+    # chosen among them (on CPU rounded up to a multiple of 256, >= 768); 0: no rescoring
+    rescore_top: int = 768
     inference_chunk: int = 4096  # a multiple of 256, >= 768
 
     def __post_init__(self) -> None:
@@ -213,6 +216,8 @@ class ScorerConfig:
         if self.num_candidates < 1 or self.decoder_layers < 1 or self.inducing_points < 1:
             raise ValueError("model.scorer.num_candidates, decoder_layers and inducing_points "
                              "must be >= 1")
+        if self.rescore_top < 0:
+            raise ValueError(f"model.scorer.rescore_top must be >= 0, got {self.rescore_top}")
         if not 0.0 < self.vocab_keep <= 1.0:
             raise ValueError(f"model.scorer.vocab_keep must be in (0, 1], got {self.vocab_keep}")
         if len(self.subscore_weights) != 7:

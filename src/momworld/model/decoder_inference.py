@@ -15,7 +15,13 @@ candidate embeddings does not depend on the scene and is cached with them.
 
 A reduced-precision path (bf16 / fp16) casts the decoder layers' matrix products to the lower
 precision and keeps the residual stream, the norms, the softmax statistics, the output heads
-and the scores in fp32.
+and the scores in fp32. Its scores rank the candidates only approximately, so by default it
+only makes a shortlist (`decode_shortlisted`): each scene's top-K candidates by the
+reduced-precision score are decoded again by the exact fp32 path, and the plan is the best of
+them by their fp32 scores. On the CPU kernels above the exact rows come out bitwise the
+logits of the all-fp32 call (K is rounded up to a chunk the fp32 path may take: a multiple of
+`ALIGN`, at least `MIN_CHUNK`), so the chosen candidate is fp32's whenever fp32's winner is in
+the shortlist.
 """
 
 from __future__ import annotations
@@ -26,7 +32,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["ALIGN", "MIN_CHUNK", "DecoderWeights", "decode_candidates", "first_layer_queries"]
+__all__ = ["ALIGN", "MIN_CHUNK", "DecoderWeights", "decode_candidates", "decode_shortlisted",
+           "first_layer_queries", "shortlist_rows"]
 
 ALIGN = 256  # candidates: chunk sizes and starts are multiples of it
 MIN_CHUNK = 768  # candidates
@@ -147,3 +154,33 @@ def _decode(scorer, embeddings, context, status, first_queries, chunk) -> torch.
             out = logits.new_empty(b, n, logits.shape[-1])
         out[:, start:end] = logits
     return out
+
+
+def shortlist_rows(top: int, n: int, device: torch.device) -> int:
+    """Rows rescored in fp32 for a shortlist of `top` of n candidates: on CPU `top` rounded up
+    to a chunk whose fp32 rows are bitwise the full call's (a multiple of `ALIGN`, at least
+    `MIN_CHUNK`); n when that is not fewer than n."""
+    if device.type == "cpu":
+        top = max(MIN_CHUNK, -(-top // ALIGN) * ALIGN)
+    return min(top, n)
+
+
+def decode_shortlisted(scorer: nn.Module, embeddings: torch.Tensor, context: torch.Tensor,
+                       status: torch.Tensor, first_queries: torch.Tensor | None, chunk: int,
+                       dtype: torch.dtype, top: int, score_fn
+                       ) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Head logits (B, N, 8) from a reduced-precision pass over all N candidates with each
+    scene's `shortlist_rows(top)` best rows by `score_fn` (logits (B, N, 8) -> S (B, N))
+    replaced by their exact fp32 logits; and those rows, (B, K) ascending, or None when K
+    covers N (then every row is exact fp32)."""
+    n = embeddings.shape[0]
+    k = shortlist_rows(top, n, embeddings.device)
+    if k >= n:
+        return _decode(scorer, embeddings, context, status, first_queries, chunk), None
+    logits = decode_candidates(scorer, embeddings, context, status, None, chunk, dtype)
+    shortlist = score_fn(logits).topk(k, dim=-1).indices.sort(dim=-1).values  # (B, K)
+    for b, rows in enumerate(shortlist):  # the rows differ per scene
+        queries = None if first_queries is None else first_queries[rows]
+        logits[b, rows] = _decode(scorer, embeddings[rows], context[b:b + 1],
+                                  status[b:b + 1], queries, min(chunk, k))[0]
+    return logits, shortlist

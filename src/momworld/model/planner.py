@@ -115,14 +115,13 @@ class MomWorld(nn.Module):
     def score(self, queries: torch.Tensor, memory: torch.Tensor | None,
               obs: Observation) -> ScoreOutput:
         context = queries if memory is None else torch.cat([queries, memory], dim=1)  # C_t
-        out = self.scorer(self.vocab, context, ego_status_features(obs), self.candidate_index())
         sc = self.config.model.scorer
         excess = self.imitation_prior_excess() if sc.prior_correction > 0 else None
-        if excess is not None:  # S_i - w tau max(0, log(N prior_i)) (clipped logit adjustment)
-            out.scores = out.scores - (sc.imitation_weight * sc.prior_correction
-                                       * excess[out.candidate_index].to(out.scores.dtype))
-            out.best = out.candidate_index[out.scores.argmax(dim=-1)]
-        return out
+        offset = None  # S_i - w tau max(0, log(N prior_i)) (clipped logit adjustment), added
+        if excess is not None:  # in the scorer, so that a bf16 shortlist ranks by it too
+            offset = -(sc.imitation_weight * sc.prior_correction * excess)
+        return self.scorer(self.vocab, context, ego_status_features(obs), self.candidate_index(),
+                           offset)
 
     def imitation_prior_excess(self) -> torch.Tensor | None:
         """max(0, log(N prior_i)) (N,): how far each vocabulary entry's share of the training

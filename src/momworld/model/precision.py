@@ -9,7 +9,7 @@ import torch
 
 from momworld.model.config import Precision
 
-__all__ = ["cpu_has_fast_bf16", "precision_supported", "with_precision"]
+__all__ = ["cpu_capability", "cpu_has_fast_bf16", "precision_supported", "with_precision"]
 
 
 def cpu_has_fast_bf16() -> bool:
@@ -19,6 +19,16 @@ def cpu_has_fast_bf16() -> bool:
     amx = getattr(cpu, "_is_amx_tile_supported", lambda: False)()
     avx = getattr(cpu, "_is_avx512_bf16_supported", lambda: False)()
     return bool(amx or avx)
+
+
+def cpu_capability() -> dict:
+    """What this CPU offers torch's kernels: the vector ISA torch dispatches to (e.g. AVX2,
+    AVX512), AMX tiles, AVX-512-BF16, and whether bf16 is fast here."""
+    cpu = torch.cpu
+    return {"isa": torch.backends.cpu.get_cpu_capability(),
+            "amx": bool(getattr(cpu, "_is_amx_tile_supported", lambda: False)()),
+            "avx512_bf16": bool(getattr(cpu, "_is_avx512_bf16_supported", lambda: False)()),
+            "fast_bf16": cpu_has_fast_bf16()}
 
 
 def precision_supported(precision: Precision | str, device: str | torch.device) -> str | None:

@@ -6,7 +6,9 @@ query projection of E_tau) is computed once at inference and cached; the cache i
 `train()` and whenever a parameter or the vocabulary changes in place (optimizer steps,
 `load_state_dict`). Inference without gradients decodes the candidates in chunks
 (`momworld.model.decoder_inference`): bitwise the plain forward's scores in fp32, or with
-bf16 / fp16 matrix products when `model.scorer.precision` asks for them.
+bf16 / fp16 matrix products when `model.scorer.precision` asks for them; then the top
+`model.scorer.rescore_top` candidates of each scene are rescored in fp32 and the plan is the
+best of those (0: the reduced-precision ranking alone).
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ from torch import nn
 
 from momworld.data.batch import SubScore
 from momworld.model.config import CandidateInteraction, ModelConfig, Precision
-from momworld.model.decoder_inference import decode_candidates, first_layer_queries
+from momworld.model.decoder_inference import (decode_candidates, decode_shortlisted,
+                                               first_layer_queries)
 from momworld.model.encoder import EGO_FEATURES, mlp
 from momworld.model.moflow import phi
 
@@ -184,8 +187,12 @@ class CandidateScorer(nn.Module):
         return self.heads(h)  # (B, N', 8)
 
     def _decode_inference(self, vocab: torch.Tensor, candidate_index: torch.Tensor,
-                          context: torch.Tensor, status: torch.Tensor) -> torch.Tensor:
-        """Head logits (B, N', 8) of the rows `candidate_index`, chunked, at `cfg.precision`."""
+                          context: torch.Tensor, status: torch.Tensor,
+                          offset: torch.Tensor | None = None
+                          ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Head logits (B, N', 8) of the rows `candidate_index`, chunked, at `cfg.precision`;
+        and the rows (B, K) into them the plan is chosen from (None: all), the shortlist
+        ranked by S + offset (N',)."""
         e, first_queries = self._cached(vocab)
         if not _is_identity(candidate_index, e.shape[0]):
             e, first_queries = e[candidate_index], first_queries[candidate_index]
@@ -193,19 +200,38 @@ class CandidateScorer(nn.Module):
         chunk = min(n, self.cfg.inference_chunk) if e.device.type == "cpu" else n
         dtype = {Precision.FP32: None, Precision.BF16: torch.bfloat16,
                  Precision.FP16: torch.float16}[self.cfg.precision]
-        return decode_candidates(self, e, context, status, first_queries, chunk, dtype)
+        if dtype is None or self.cfg.rescore_top == 0:
+            return decode_candidates(self, e, context, status, first_queries, chunk, dtype), None
+
+        def score(logits: torch.Tensor) -> torch.Tensor:
+            s = aggregate_score(logits[..., 0], logits[..., 1:], self.cfg.imitation_weight)
+            return s if offset is None else s + offset.to(s.dtype)
+
+        return decode_shortlisted(self, e, context, status, first_queries, chunk, dtype,
+                                  self.cfg.rescore_top, score)
 
     def forward(self, vocab: torch.Tensor, context: torch.Tensor, status: torch.Tensor,
-                candidate_index: torch.Tensor) -> ScoreOutput:
-        """vocab (N, T, 3); context C_t (B, C, D); status s_t (B, 9); candidate_index (N',)."""
+                candidate_index: torch.Tensor,
+                score_offset: torch.Tensor | None = None) -> ScoreOutput:
+        """vocab (N, T, 3); context C_t (B, C, D); status s_t (B, 9); candidate_index (N',);
+        score_offset (N,) added to every scene's S of those rows (the imitation prior's
+        correction) or None."""
+        offset = None if score_offset is None else score_offset[candidate_index]  # (N',)
+        shortlist = None
         if self.training:
             logits = self._decode(self._embed(vocab[candidate_index]), context, status)
         elif not torch.is_grad_enabled():
-            logits = self._decode_inference(vocab, candidate_index, context, status)
+            logits, shortlist = self._decode_inference(vocab, candidate_index, context, status,
+                                                       offset)
         else:
             logits = self._decode(self.candidate_features(vocab)[candidate_index], context,
                                   status)
         imitation, sub = logits[..., 0], logits[..., 1:]
         scores = aggregate_score(imitation, sub, self.cfg.imitation_weight)
-        best = candidate_index[scores.argmax(dim=-1)]  # (B,)
-        return ScoreOutput(candidate_index, imitation, sub, scores, best)
+        if offset is not None:
+            scores = scores + offset.to(scores.dtype)
+        if shortlist is None:
+            best = scores.argmax(dim=-1)  # (B,)
+        else:  # the best of the fp32-rescored rows
+            best = shortlist.gather(1, scores.gather(1, shortlist).argmax(-1, keepdim=True))[:, 0]
+        return ScoreOutput(candidate_index, imitation, sub, scores, candidate_index[best])
