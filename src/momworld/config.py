@@ -82,7 +82,7 @@ PRESETS: dict[str, tuple[str, ...]] = {
     # candidate score leans on imitation (weight 4.0 on log pi_imi instead of NAVSIM's 0.03:
     # the PDM sub-score terms pull the plan towards standing still on unseen networks; on a
     # selection split of training networks, weight 4 vs 1 was -0.08 m L2 Avg [-0.13, -0.04]
-    # over 3 base-planner seeds on 6 networks and -0.25 m on 27 networks).
+    # over 3 base-planner seeds on 6 networks and -0.22 m [-0.36, -0.09] on 27 networks).
     # MoFlow recipe for runs of a few hundred steps: Adam moves the HARF gate logit b by ~lr
     # per step, so at the paper's b = -4 and lr 2e-4 sigma(b) cannot leave 0.018; here b
     # starts at 0 (sigma 0.5) and learns 50x faster, the vector field 5x (the gate still
