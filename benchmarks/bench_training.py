@@ -8,8 +8,13 @@ JSON line.
 
     python benchmarks/bench_training.py --data DATA --preset sumo-6s --threads 2 --steps 6
 
-With `--curve S`: instead, S fixed-seed steps of the new fp32 step and of the bf16-mixed step
-(same initial weights, batches and noise), and the mean loss over each tenth of the run.
+With `--curve S`: instead, S fixed-seed steps of the new fp32 step, of the same step from a
+second seed (other initial weights and noise: the run-to-run noise a difference must beat) and
+of the bf16-mixed step (the first seed's weights, batches and noise), and the mean loss over
+each tenth of the run with the largest gap between tenths' means of each run and the first.
+The bf16 variants run only on CPUs with fast bf16 (AMX / AVX-512-BF16): elsewhere torch
+emulates bf16 matrix products, far slower than fp32, and `train.precision=bf16-mixed` does not
+pay.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import torch
 from momworld.config import preset_config
 from momworld.model import planner as planner_module
 from momworld.model.example_inputs import arc_vocabulary, example_batch
+from momworld.model.precision import cpu_capability, cpu_has_fast_bf16
 
 
 def _old_targets(encoder, obs, chunk=64):
@@ -83,8 +89,9 @@ def main() -> None:
     if args.curve:
         return _curve(args, cfg, _batches(args, cfg, 10 ** 6))
     batches = _batches(args, cfg, args.steps)
-    variants = {"today_fp32": (_old_targets, False), "targets_fp32": (encode_targets, False),
-                "targets_bf16_mixed": (encode_targets, True)}
+    variants = {"today_fp32": (_old_targets, False), "targets_fp32": (encode_targets, False)}
+    if cpu_has_fast_bf16():
+        variants["targets_bf16_mixed"] = (encode_targets, True)
     models = {}
     for name in variants:  # same initial weights for every variant
         torch.manual_seed(0)
@@ -103,7 +110,7 @@ def main() -> None:
     b = batches[0].batch_size
     print(json.dumps({
         "preset": args.preset, "batch_size": b, "threads": torch.get_num_threads(),
-        "clock": "process CPU time",
+        "cpu": cpu_capability(), "clock": "process CPU time",
         "data": "world" if args.data else "random example batches",
         "step_ms": {k: round(v, 1) for k, v in med.items()},
         "samples_per_s": {k: round(b / v * 1e3, 2) for k, v in med.items()},
@@ -117,23 +124,28 @@ def _curve(args, cfg, batches) -> None:
     from momworld.model.target_encoding import encode_targets
 
     n, d = cfg.model.scorer.num_candidates, cfg.data
-    losses = {"fp32": [], "bf16_mixed": []}
+    runs = {"fp32": (0, False), "fp32_seed1": (1, False)}  # name: (seed, bf16 autocast)
+    if cpu_has_fast_bf16():
+        runs["bf16_mixed"] = (0, True)
+    losses = {k: [] for k in runs}
     models = {}
-    for name in losses:
-        torch.manual_seed(0)
+    for name, (seed, _) in runs.items():
+        torch.manual_seed(seed)
         model = MomWorld(cfg, arc_vocabulary(n, d.num_waypoints, d.waypoint_interval)).train()
         models[name] = (model, torch.optim.Adam(model.parameters(), lr=cfg.train.lr))
     for step in range(args.curve):
         batch = batches[step % len(batches)]
-        for name in losses:
-            torch.manual_seed(1000 + step)
-            losses[name].append(_step(*models[name], batch, encode_targets,
-                                      name == "bf16_mixed")[1])
+        for name, (seed, autocast) in runs.items():
+            torch.manual_seed(1000 * (seed + 1) + step)
+            losses[name].append(_step(*models[name], batch, encode_targets, autocast)[1])
     tenth = max(1, args.curve // 10)
     means = {k: [round(sum(v[i:i + tenth]) / len(v[i:i + tenth]), 3)
                  for i in range(0, len(v), tenth)] for k, v in losses.items()}
+    gap = {k: round(max(abs(a - b) for a, b in zip(v, means["fp32"])), 3)
+           for k, v in means.items() if k != "fp32"}
     print(json.dumps({"preset": args.preset, "steps": args.curve, "batch_size": args.batch_size,
-                      "mean_loss_per_tenth": means}))
+                      "cpu": cpu_capability(), "mean_loss_per_tenth": means,
+                      "max_tenth_gap_vs_fp32": gap}))
 
 
 if __name__ == "__main__":
