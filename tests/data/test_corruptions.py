@@ -193,3 +193,16 @@ def test_live_corruptor_for_a_streaming_planner():
     b = LiveCorruptor(parse_corruptions("dropped_frame:0.5"), seed=2)
     flags = [a.current(_obs(k))[1] for k in range(20)]
     assert flags == [b.current(_obs(k))[1] for k in range(20)] and 0 < sum(flags) < 20
+
+
+def test_a_thinned_dataset_keeps_evenly_spaced_samples(data_dir):
+    dataset = MomWorldDataset(data_dir, DataConfig(), "val")
+    thin = dataset.thinned(3)
+    assert len(thin) == 3 and len(dataset) > 3
+    keys = [thin.sample_key(i) for i in range(3)]
+    assert keys[0] == dataset.sample_key(0) and keys[-1] == dataset.sample_key(len(dataset) - 1)
+    middle = [dataset.sample_key(i) for i in range(len(dataset))].index(keys[1])
+    assert 0 < middle < len(dataset) - 1
+    np.testing.assert_array_equal(thin[1].inputs.current.agents, dataset[middle].inputs.current.agents)
+    assert [thin.sample_key(i) for i in range(3)] == keys  # the same samples every time
+    assert len(dataset.thinned(10 ** 6)) == len(dataset)

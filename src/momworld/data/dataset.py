@@ -114,12 +114,19 @@ class MomWorldDataset(Dataset):
         self.manifest = manifest
         self.completeness = warn_if_partial(self.folder, manifest)  # one line if partial
         self._repair = repair_hint(self.folder, manifest)  # named by a damaged file's error
+        # held-out kinds leave both splits; the others keep the split they have without them
+        # (so the training split's target cache serves it, `NetworkSubset`)
         kinds = set(config.heldout_kinds)
         self.heldout_networks = [n for n in sorted(set(manifest.networks))
                                  if n.split("-")[0] in kinds]
-        self.train_networks, self.val_networks = split_networks(
-            [n for n in manifest.networks if n not in self.heldout_networks],
-            config.val_fraction)
+        train_nets, val_nets = split_networks(manifest.networks, config.val_fraction)
+        self.train_networks = [n for n in train_nets if n not in self.heldout_networks]
+        self.val_networks = [n for n in val_nets if n not in self.heldout_networks]
+        if kinds and split in ("train", "val") and not getattr(self, f"{split}_networks"):
+            raise DatasetError(f"{self.folder}: data.heldout_kinds={','.join(sorted(kinds))} "
+                               f"leaves no {split} network (the {split} split by network is "
+                               f"{', '.join(train_nets if split == 'train' else val_nets)}); "
+                               "generate more networks of the other kinds")
         own_split = bool(manifest.scenes) and all(e.split for e in manifest.scenes)
         if split == "val" and not self.val_networks and not own_split:
             raise DatasetError(
@@ -165,6 +172,18 @@ class MomWorldDataset(Dataset):
     # -- indexing ---------------------------------------------------------------------------
     def __len__(self) -> int:
         return len(self._samples)
+
+    def thinned(self, count: int) -> MomWorldDataset:
+        """This dataset with at most `count` of its samples, evenly spaced in its order (the
+        same samples every time): a cheaper evaluation of the same split."""
+        import copy
+
+        out = copy.copy(self)
+        if count < len(self):
+            keep = np.linspace(0, len(self) - 1, max(count, 1)).round().astype(np.int64)
+            out._samples = self._samples[np.unique(keep)]
+            out._cache, out._memo = OrderedDict(), {}
+        return out
 
     def sample_key(self, index: int) -> tuple[int, int]:
         """(scene_index, log step t) of sample `index`."""
