@@ -10,6 +10,7 @@ shards across DDP replicas itself, so the Trainer runs with `use_distributed_sam
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -190,11 +191,11 @@ class MomWorldDataModule(L.LightningDataModule):
         self.has_targets = False
         self.select_networks: list[str] = []  # `train.select_networks` picks, when set
 
-    def _dataset(self, split: str, candidate_scores: Any = None) -> Dataset:
+    def _dataset(self, split: str, candidate_scores: Any = None, config: Any = None) -> Dataset:
         from momworld.data.dataset import MomWorldDataset
 
-        return MomWorldDataset(self.folder, self.config.data, split=split, vocab=self.vocab,
-                               candidate_scores=candidate_scores,
+        return MomWorldDataset(self.folder, config or self.config.data, split=split,
+                               vocab=self.vocab, candidate_scores=candidate_scores,
                                memoize=self.config.train.sample_cache)
 
     def setup(self, stage: str | None = None) -> None:
@@ -203,16 +204,21 @@ class MomWorldDataModule(L.LightningDataModule):
             return
         from momworld.data.target_cache import SPEC_NAME, TargetCache, cache_folder
 
-        train = self._dataset("train")
+        # the split the target cache is built for (`momworld targets`): without held-out
+        # kinds; held-out and selection networks are taken out of it by `NetworkSubset`
+        full = replace(self.config.data, heldout_kinds=())
+        train = self._dataset("train", config=full)
         if (cache_folder(self.folder, self.vocab) / SPEC_NAME).is_file():
             cache = TargetCache(self.folder, self.vocab, dataset=train)  # checks the samples
-            train, self.has_targets = self._dataset("train", cache), True
+            train, self.has_targets = self._dataset("train", cache, full), True
+        nets = self._dataset("train").train_networks  # without the held-out kinds
         count = self.config.train.select_networks
-        if count:  # checkpoint selection on training networks held out of training
-            chosen = select_networks(train.train_networks, count)
+        chosen = select_networks(nets, count) if count else []
+        if chosen:  # checkpoint selection on training networks held out of training
             self.select_networks = chosen
-            self.val_set = NetworkSubset(self._dataset("train"), chosen)
-            train = NetworkSubset(train, sorted(set(train.train_networks) - set(chosen)))
+            self.val_set = NetworkSubset(self._dataset("train", config=full), chosen)
+        if chosen or len(nets) < len(train.train_networks):
+            train = NetworkSubset(train, sorted(set(nets) - set(chosen)))
         mirror = self.config.data.augment.mirror
         if mirror > 0:
             train = AugmentedDataset(train, mirror, self.config.train.seed,
