@@ -82,10 +82,13 @@ def test_ray_writes_the_same_bytes_as_the_local_pool(ray_local, tmp_path):
 
 
 def test_a_killed_ray_worker_is_retried_and_the_output_is_identical(ray_local, tmp_path):
+    from executor_tasks import prepare
+
     local, remote, marker = tmp_path / "local", tmp_path / "ray", tmp_path / "died"
     local.mkdir(), remote.mkdir()
-    _run(write_square, [(str(local), k) for k in range(4)], "local")
-    done = _run(die_once, [(str(remote), str(marker), k) for k in range(4)], "ray")
+    setup = Setup(context="spawn", initializer=prepare, initargs=("s3",))  # also on the retry
+    _run(write_square, [(str(local), k) for k in range(4)], "local", setup=setup)
+    done = _run(die_once, [(str(remote), str(marker), k) for k in range(4)], "ray", setup=setup)
     assert marker.exists()  # the first attempt at chunk 1 killed its worker
     assert [i for i, _ in done] == [0, 1, 2, 3]
     assert _files(local) == _files(remote)
