@@ -1,4 +1,8 @@
-"""PDM scorer throughput (same as `momworld bench scorer`): python benchmarks/bench_scorer.py N"""
+"""PDM scorer throughput (same as `momworld bench scorer`): python benchmarks/bench_scorer.py N
+
+One JSON line: the candidates alone (wall and process CPU seconds per scene), the whole scene
+(PDM scene, PDM-Closed, candidates) now and by the previous path in the same run with their CPU
+ratio `scene_speedup_cpu` and whether their results are identical, and the shapely reference."""
 
 import json
 import sys

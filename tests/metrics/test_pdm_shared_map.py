@@ -78,3 +78,13 @@ def test_score_each_with_previous_plans_batched(scene):
         for f in FIELDS:
             assert np.array_equal(getattr(a, f), getattr(b, f)), f
         assert a.valid["ec"].all() and b.valid["ec"].all()
+
+
+def test_scorer_benchmark_compares_with_previous_path():
+    from momworld.metrics.pdm.benchmark import run_scorer_benchmark
+
+    out = run_scorer_benchmark(64, agents=6, reference_subset=4, repeats=1)
+    assert out["scene_results_identical"] is True
+    assert out["scene_speedup_cpu"] > 0 and set(out["scene_cpu_seconds"]) == {"current",
+                                                                                "previous"}
+    assert out["reference_max_subscore_diff"] == 0.0

@@ -8,12 +8,18 @@ The yaw-rate filter window is 5.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.signal import savgol_filter
 
 __all__ = ["ComfortBounds", "ComfortProfiles", "comfort_ok", "comfort_profiles",
-           "consistency_ok"]
+           "consistency_ok", "savgol_matrix"]
+
+# True: each Savitzky-Golay filter is one product with its precomputed linear map
+# (`savgol_matrix`); False: scipy's `savgol_filter` per call (the earlier path, kept to measure
+# against; the two differ by float rounding, ~1e-16)
+LINEAR_FILTERS = True
 
 
 @dataclass(frozen=True)
@@ -45,9 +51,21 @@ class ComfortProfiles:
     yaw_accel: np.ndarray
 
 
+@lru_cache(maxsize=64)
+def savgol_matrix(n: int, window: int, order: int, deriv: int, delta: float) -> np.ndarray:
+    """(n, n) W with savgol_filter(x, ..., mode='interp') = x @ W.T along the last axis: the
+    filter is linear, so W's columns are the filtered unit vectors. One matrix product replaces
+    scipy's per-call edge fits (the scorer filters 10^4-10^5 series at once); the result equals
+    scipy's up to float rounding (~1e-16)."""
+    return savgol_filter(np.eye(n), window_length=window, polyorder=order, deriv=deriv,
+                         delta=delta, axis=0, mode="interp")
+
+
 def _sg(x: np.ndarray, window: int, order: int, deriv: int, dt: float) -> np.ndarray:
     window = min(window, x.shape[-1])
     order = min(order, window - 1)
+    if LINEAR_FILTERS:
+        return x @ savgol_matrix(x.shape[-1], window, order, deriv, float(dt)).T
     return savgol_filter(x, window, order, deriv=deriv, delta=dt, axis=-1, mode="interp")
 
 

@@ -20,13 +20,11 @@ filtered on its own; |a| = SG(|a|, 2, 8) magnitudes are compared; yaw accelerati
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from momworld.metrics.pdm.boxes import PACIFICA
-from momworld.metrics.pdm.comfort import ComfortBounds
+from momworld.metrics.pdm.comfort import ComfortBounds, savgol_matrix
 
 __all__ = ["NavsimStates", "concat_states", "ec_features", "navsim_history", "navsim_comfort_ok", "navsim_comfort_signals",
            "navsim_extended_comfort_ok", "phase_unwrap"]
@@ -85,14 +83,7 @@ def phase_unwrap(heading: np.ndarray) -> np.ndarray:
     return heading - 2.0 * np.pi * adjust
 
 
-@lru_cache(maxsize=64)
-def _savgol_matrix(n: int, window: int, order: int, deriv: int, delta: float) -> np.ndarray:
-    """(n, n) W with savgol_filter(x, ..., mode='interp') = x @ W.T along the last axis: the
-    filter is linear, so W's columns are the filtered unit vectors. One matrix product replaces
-    scipy's per-call edge fits (the scorer filters 10^4-10^5 series at once); the result equals
-    scipy's up to float rounding (~1e-16)."""
-    return savgol_filter(np.eye(n), window_length=window, polyorder=order, deriv=deriv,
-                         delta=delta, axis=0, mode="interp")
+_savgol_matrix = savgol_matrix  # the linear map of each filter (`comfort.savgol_matrix`)
 
 
 def _filter_rounded(x: np.ndarray, window: int, order: int, deriv: int = 0,
