@@ -181,3 +181,18 @@ def test_camera_views_of_a_converted_folder_use_the_real_files(tmp_path, monkeyp
     shown = t - t % 2  # odd steps have no images: the earlier even one
     assert cur.cam_to_ego[1, 1, 0, 3].item() == pytest.approx(1.0 + 0.01 * shown, abs=1e-6)
     assert batch.targets.future_observations.images.shape == (2, 2, 2, 3, 18, 32)
+
+
+def test_viz_scene_cameras_shows_the_stored_views(tmp_path):
+    import matplotlib.image
+    from typer.testing import CliRunner
+
+    from momworld.cli.main import app
+
+    folder = _folder(tmp_path)
+    store_folder_views(folder, nuscenes_like_rig(*SMALL), 0.5)
+    out = tmp_path / "cams.png"
+    result = CliRunner().invoke(app, ["viz", "scene", str(folder), "--time", "0.5", "--out",
+                                      str(out), "--cameras"])
+    assert result.exit_code == 0, result.output
+    assert matplotlib.image.imread(out).shape[1] > 1000  # six views beside the BEV

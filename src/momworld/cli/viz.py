@@ -50,11 +50,36 @@ def scene_command(
                          "such as scene-000000 or a position)")
     try:
         loaded = load_scene(folder / entry.file)
-        path = render_scene(loaded, time, out, radius, cameras)
+        path = render_scene(loaded, time, out, radius, cameras,
+                            _folder_views(folder, entry) if cameras else None)
     except (SceneFileError, ValueError) as exc:
         raise UsageError(f"--time/--scene: {exc}" if not isinstance(exc, SceneFileError)
                          else str(exc)) from None
     typer.echo(f"wrote {path} ({entry.scene_id}, {loaded.metadata.network}, t = {time:.1f} s)")
+
+
+def _folder_views(folder: Path, entry):
+    """step -> (views, rig): the frame stored with the folder (`generate --cameras`) where it
+    is, else rendered with the folder's rig."""
+    from momworld.data.cameras import SurroundRenderer, folder_rig
+    from momworld.data.cameras.store import StoredViews
+    from momworld.data.integrity import verify_scene_file
+    from momworld.data.scene_io import load_scene
+
+    rig = folder_rig(folder)
+
+    def views(step: int):
+        if entry.views:
+            verify_scene_file(folder / entry.views, entry.views_sha256)
+            stored = StoredViews(folder / entry.views)
+            try:
+                if stored.matches(rig) and stored.has(step):
+                    return stored.frame(step), rig
+            finally:
+                stored.close()
+        return SurroundRenderer(rig).render(load_scene(folder / entry.file), step), rig
+
+    return views
 
 
 def register(app: typer.Typer) -> None:

@@ -88,8 +88,8 @@ class CameraSceneEncoder(SceneEncoder):
         self.map_head = MapHead(d, cam.map_points)
         self.detection_weight, self.map_weight = cam.detection_weight, cam.map_weight
 
-    def image_tokens(self, obs: Observation) -> torch.Tensor:
-        """Image tokens with their ray encodings, (B, V h' w', D)."""
+    def image_features(self, obs: Observation) -> torch.Tensor:
+        """The backbone's features of every view projected to D, (B, V, h', w', D)."""
         images = getattr(obs, "images", None)
         if images is None:
             raise TypeError("model.encoder.kind=camera needs observations with images "
@@ -98,21 +98,31 @@ class CameraSceneEncoder(SceneEncoder):
         b, v = images.shape[:2]
         feats = self.feature_proj(self.backbone(images.flatten(0, 1)))  # (B V, D, h', w')
         fh, fw = feats.shape[-2:]
-        feats = feats.view(b, v, -1, fh, fw).permute(0, 1, 3, 4, 2)  # (B, V, h', w', D)
+        return feats.view(b, v, -1, fh, fw).permute(0, 1, 3, 4, 2)  # (B, V, h', w', D)
+
+    def image_tokens(self, obs: Observation, feats: torch.Tensor | None = None) -> torch.Tensor:
+        """Image tokens with their ray encodings, (B, V h' w', D); feats: `image_features`."""
+        feats = self.image_features(obs) if feats is None else feats
+        fh, fw = feats.shape[2:4]
         points = ray_points(obs.intrinsics.to(feats.dtype), obs.cam_to_ego.to(feats.dtype),
-                            (fh, fw), tuple(images.shape[-2:]), self.ray_depths)
+                            (fh, fw), tuple(obs.images.shape[-2:]), self.ray_depths)
         pos = self.ray_embed(points.flatten(-2) / POS_SCALE)  # (B, V, h', w', D)
         return (feats + pos).flatten(1, 3)  # (B, V h' w', D)
 
-    def forward(self, obs: Observation) -> torch.Tensor:
-        """obs: a CameraObservation with leading dims (B,) -> Q_t (B, Q, D)."""
+    def lift(self, obs: Observation, feats: torch.Tensor) -> torch.Tensor:
+        """Image features (B, V, h', w', D) -> Q_t (B, Q, D): ray encodings, the ego token and
+        the query decoder (the lifting)."""
         ego = self.ego_embed(ego_status_features(obs)).unsqueeze(1)  # (B, 1, D)
-        memory = torch.cat([ego, self.image_tokens(obs)], dim=1)  # (B, 1 + V h' w', D)
+        memory = torch.cat([ego, self.image_tokens(obs, feats)], dim=1)  # (B, 1 + V h' w', D)
         anchor_pos = self.anchor_embed(self.anchors / POS_SCALE)  # (Q, D)
         queries = (self.queries + anchor_pos).unsqueeze(0).expand(memory.shape[0], -1, -1)
         for layer in self.layers:
             queries = layer(queries, memory)  # (B, Q, D)
         return self.norm(queries)
+
+    def forward(self, obs: Observation) -> torch.Tensor:
+        """obs: a CameraObservation with leading dims (B,) -> Q_t (B, Q, D)."""
+        return self.lift(obs, self.image_features(obs))
 
     def detect(self, queries: torch.Tensor) -> DetectionOutput:
         """Q_t (B, Q, D) -> one box and class per query, around its anchor."""

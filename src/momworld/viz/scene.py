@@ -115,15 +115,18 @@ def draw_scene(ax, scene: Scene, step: int, radius: float = 60.0,
     ax.legend(loc="upper right", fontsize=7)
 
 
-def _draw_cameras(fig, scene: Scene, step: int) -> None:
-    """The six surround views (nuScenes-like rig) in a 2 x 3 grid right of the BEV axis."""
+def _draw_cameras(fig, scene: Scene, step: int, views=None, rig=None) -> None:
+    """The surround views (given, e.g. stored with the data folder, else rendered with `rig`,
+    default the nuScenes-like one) in a 2 x 3 grid right of the BEV axis."""
     from momworld.data.cameras import SurroundRenderer, nuscenes_like_rig
 
-    rig = nuscenes_like_rig()
-    views = SurroundRenderer(rig).render(scene, step)  # (6, h, w, 3)
+    rig = rig or nuscenes_like_rig()
+    if views is None:
+        views = SurroundRenderer(rig).render(scene, step)  # (V, h, w, 3)
     grid = fig.add_gridspec(2, 3, left=0.42, right=0.99, bottom=0.3, top=0.7, wspace=0.03)
-    order = ["CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK",
-             "CAM_BACK_RIGHT"]
+    layout = ["CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK",
+              "CAM_BACK_RIGHT"]
+    order = layout if set(layout) <= set(rig.names) else rig.names[:6]
     for slot, name in enumerate(order):
         ax = fig.add_subplot(grid[slot // 3, slot % 3])
         ax.imshow(views[rig.names.index(name)])
@@ -132,9 +135,10 @@ def _draw_cameras(fig, scene: Scene, step: int) -> None:
 
 
 def render_scene(scene: Scene, time: float, out: str | Path, radius: float = 60.0,
-                 cameras: bool = False) -> Path:
+                 cameras: bool = False, camera_views=None) -> Path:
     """Draw the scene at `time` seconds from its start into a PNG at `out`; returns the path.
-    cameras=True adds the six rendered surround views right of the bird's-eye view."""
+    cameras=True adds the six surround views right of the bird's-eye view: camera_views(step)
+    -> (views (V, h, w, 3), rig) where given (the data folder's stored views), else rendered."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -147,7 +151,8 @@ def render_scene(scene: Scene, time: float, out: str | Path, radius: float = 60.
     if cameras:
         fig = plt.figure(figsize=(18, 7))
         ax = fig.add_axes([0.03, 0.08, 0.36, 0.84])
-        _draw_cameras(fig, scene, step)
+        views, rig = camera_views(step) if camera_views is not None else (None, None)
+        _draw_cameras(fig, scene, step, views, rig)
     else:
         fig, ax = plt.subplots(figsize=(7, 7))
     draw_scene(ax, scene, step, radius)
