@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import torch
 import typer
@@ -38,8 +39,11 @@ def planner(
     precision: str = typer.Option("", help="decoder precision fp32, bf16 or fp16 (default: "
                                   "the preset's model.scorer.precision)"),
     set_: list[str] = typer.Option([], "--set", help="dotted config override, repeatable"),
+    image_size: str = typer.Option("128x352", help="camera presets: image size HxW of the six "
+                                   "rendered views"),
 ) -> None:
-    """Per-component planner latency (encoder, MoLWM, scoring, MoFlow) on random inputs."""
+    """Per-component planner latency (encoder, MoLWM, scoring, MoFlow; with a camera preset the
+    encoder as image backbone and lifting) on random inputs (camera presets: rendered views)."""
     from momworld.cli.main import UsageError
     from momworld.config import ConfigError, preset_config
     from momworld.model.example_inputs import arc_vocabulary, example_batch
@@ -65,18 +69,50 @@ def planner(
     n, d = cfg.model.scorer.num_candidates, cfg.data
     torch.manual_seed(0)
     model = MomWorld(cfg, arc_vocabulary(n, d.num_waypoints, d.waypoint_interval)).to(device)
-    inputs = example_batch(d, batch_size).inputs.to(device)
-    t = time_planner(model, inputs, repeats=repeats)
+    inputs = example_batch(d, batch_size).inputs
+    camera = cfg.model.encoder.kind.value == "camera"
+    if camera:
+        inputs = _with_rendered_views(inputs, image_size)
+    t = time_planner(model, inputs.to(device), repeats=repeats)
+    latency = {"encoder": round(t.encoder_ms, 2)}
+    if camera:
+        latency |= {"backbone": round(t.backbone_ms, 2), "lifting": round(t.lifting_ms, 2)}
+    latency |= {"molwm": round(t.molwm_ms, 2), "scoring": round(t.scoring_ms, 2),
+                "moflow": round(t.moflow_ms, 2)}
     print(json.dumps({
         "preset": preset, "candidates": n, "batch_size": batch_size,
-        "latency_ms": {"encoder": round(t.encoder_ms, 2), "molwm": round(t.molwm_ms, 2),
-                       "scoring": round(t.scoring_ms, 2), "moflow": round(t.moflow_ms, 2)},
+        **({"image_size": image_size} if camera else {}),
+        "latency_ms": latency,
+        "cpu_ms": {k: round(v, 2) for k, v in (t.cpu_ms or {}).items()},
+        "cpu_share": {k: round(v, 4) for k, v in t.cpu_shares().items()},
         "total_ms_per_scene": round(t.total_ms / batch_size, 2),
         "moflow_share": round(t.moflow_ms / t.total_ms, 4),
         "precision": cfg.model.scorer.precision.value,
         "device": torch.cuda.get_device_name(0) if device.startswith("cuda") else "cpu",
         "threads": torch.get_num_threads(),
     }))
+
+
+def _with_rendered_views(inputs, image_size: str):
+    """Planner inputs with the six nuScenes-like views of a synthetic scene (current and
+    history frames), repeated over the batch."""
+    import numpy as np
+
+    from momworld.cli.main import UsageError
+    from momworld.data.cameras import SurroundRenderer, nuscenes_like_rig, with_images
+    from momworld.data.synthetic import straight_road_scene
+
+    try:
+        h, w = (int(x) for x in image_size.lower().split("x"))
+        rig = nuscenes_like_rig(h, w)
+    except ValueError:
+        raise UsageError(f"--image-size: expected HxW such as 128x352, got {image_size!r}") \
+            from None
+    scene = straight_road_scene(num_steps=10, seed=0)
+    renderer, b = SurroundRenderer(rig), inputs.history_valid.shape[0]
+    now, before = (np.repeat(renderer.render(scene, s)[None], b, 0) for s in (5, 0))
+    return replace(inputs, current=with_images(inputs.current, now, rig),
+                   history=with_images(inputs.history, before, rig))
 
 
 @bench_app.command("scorer")
