@@ -1,7 +1,8 @@
 """Planner latency with ratios measured in the same run (so a loaded machine still gives
 comparable figures): the candidate scoring of today's plain forward, the exact chunked fp32
-path and the reduced-precision path, each against a plain GEMM of the same FLOPs at the same
-precision. Calls of the variants are interleaved; medians are reported. Times are the
+path and, on CPUs with fast bf16 (AMX / AVX-512-BF16), the pure bf16 path and the bf16
+shortlist rescored in fp32, each against a plain GEMM of the same FLOPs at the same
+precision, with the expected quiet-machine wall time (CPU time / threads). Calls of the variants are interleaved; medians are reported. Times are the
 process's CPU time (on a shared machine wall time mostly measures the other processes; with
 several threads it also counts their waiting). One JSON line.
 
@@ -11,6 +12,7 @@ several threads it also counts their waiting). One JSON line.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -20,7 +22,7 @@ from momworld.config import preset_config
 from momworld.model.encoder import ego_status_features
 from momworld.model.example_inputs import arc_vocabulary, example_batch
 from momworld.model.planner import MomWorld
-from momworld.model.precision import with_precision
+from momworld.model.precision import cpu_capability, cpu_has_fast_bf16, with_precision
 from momworld.model.timing import time_planner
 
 
@@ -60,14 +62,18 @@ def _scorer_variants(model: MomWorld, inputs):
     def plain():  # today's forward: every layer on all N rows at once
         return sc._decode(sc.candidate_features(model.vocab), context, status)
 
-    def chunked(precision):
+    def chunked(precision, rescore_top=sc.cfg.rescore_top):
         def call():
             with_precision(model, precision)
+            sc.cfg = dataclasses.replace(sc.cfg, rescore_top=rescore_top)
             return sc._decode_inference(model.vocab, index, context, status)[0]
         return call
 
-    return context.shape[1], {"plain_fp32": plain, "chunked_fp32": chunked("fp32"),
-                              "chunked_bf16": chunked("bf16")}
+    variants = {"plain_fp32": plain, "chunked_fp32": chunked("fp32")}
+    if cpu_has_fast_bf16():  # emulated bf16 runs ~100x slower than fp32: not timed
+        variants |= {"chunked_bf16_pure": chunked("bf16", 0),
+                     "chunked_bf16_shortlist": chunked("bf16")}
+    return context.shape[1], variants
 
 
 def main() -> None:
@@ -94,27 +100,38 @@ def main() -> None:
                 times[name].append((time.process_time() - start) * 1e3)
     med = {k: float(torch.tensor(v).median()) for k, v in times.items()}
     flops = scoring_flops(model, 1, context)
-    gemm = {"fp32": gemm_ms(flops, torch.float32, args.repeats),
-            "bf16": gemm_ms(flops, torch.bfloat16, args.repeats)}
+    fast_bf16 = cpu_has_fast_bf16()
+    gemm = {"fp32": gemm_ms(flops, torch.float32, args.repeats)}
+    if fast_bf16:
+        gemm["bf16"] = gemm_ms(flops, torch.bfloat16, args.repeats)
+    over_gemm = {k: round(v / gemm["bf16" if "bf16" in k else "fp32"], 2) for k, v in med.items()}
     parts = {}
-    for precision in ("fp32", "bf16"):
+    for precision in ("fp32", "bf16") if fast_bf16 else ("fp32",):
         with_precision(model, precision)
+        start = time.process_time()
         t = time_planner(model, inputs, repeats=args.repeats)
+        cpu = (time.process_time() - start) * 1e3 / (args.repeats + 1)  # + 1 warm-up call
         parts[precision] = {"encoder": t.encoder_ms, "molwm": t.molwm_ms,
                             "scoring": t.scoring_ms, "moflow": t.moflow_ms,
-                            "total": t.total_ms, "moflow_share": t.moflow_ms / t.total_ms}
+                            "total": t.total_ms, "moflow_share": t.moflow_ms / t.total_ms,
+                            "cpu_ms_per_plan": cpu,
+                            "quiet_wall_ms_expected": cpu / torch.get_num_threads()}
+        cpu_parts = getattr(t, "cpu_ms", None)  # per-part CPU time, where timing has it
+        if cpu_parts:
+            parts[precision]["moflow_cpu_share"] = cpu_parts["moflow"] / sum(cpu_parts.values())
     print(json.dumps({
         "preset": args.preset, "candidates": n, "threads": torch.get_num_threads(),
-        "clock": "process CPU time",
+        "cpu": cpu_capability(), "clock": "process CPU time",
         "scoring_gflop": round(flops / 1e9, 2),
         "scoring_ms": {k: round(v, 1) for k, v in med.items()},
+        # with T threads busy all along, a quiet machine's wall time is the CPU time / T
+        "scoring_quiet_wall_ms_expected": {k: round(v / torch.get_num_threads(), 1)
+                                           for k, v in med.items()},
         "gemm_same_flops_ms": {k: round(v, 1) for k, v in gemm.items()},
-        "scoring_over_gemm": {"plain_fp32": round(med["plain_fp32"] / gemm["fp32"], 2),
-                              "chunked_fp32": round(med["chunked_fp32"] / gemm["fp32"], 2),
-                              "chunked_bf16": round(med["chunked_bf16"] / gemm["bf16"], 2)},
+        "scoring_over_gemm": over_gemm,
         "speedup_vs_plain_fp32": {k: round(med["plain_fp32"] / v, 2) for k, v in med.items()},
         "chunked_fp32_bitwise_equal": exact,
-        "planner_wall_ms": {p: {k: round(v, 4 if k == "moflow_share" else 1) for k, v in t.items()}
+        "planner_ms": {p: {k: round(v, 4 if "share" in k else 1) for k, v in t.items()}
                        for p, t in parts.items()},
     }))
 

@@ -13,6 +13,9 @@ def test_bench_planner_prints_one_json_line():
     assert line["candidates"] == 64 and line["batch_size"] == 1 and line["device"] == "cpu"
     assert set(line["latency_ms"]) == {"encoder", "molwm", "scoring", "moflow"}
     assert line["total_ms_per_scene"] > 0 and line["threads"] == 1
+    from momworld.model.precision import cpu_has_fast_bf16
+
+    assert line["cpu"]["isa"] and line["cpu"]["fast_bf16"] == cpu_has_fast_bf16()
 
 
 def test_bench_planner_bad_preset_is_a_usage_error():

@@ -59,7 +59,7 @@ def planner(
         cfg = preset_config(preset, overrides)
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
-    from momworld.model.precision import precision_supported
+    from momworld.model.precision import cpu_capability, precision_supported
 
     unsupported = precision_supported(cfg.model.scorer.precision, device)
     if unsupported:
@@ -89,6 +89,7 @@ def planner(
         "moflow_share": round(t.moflow_ms / t.total_ms, 4),
         "precision": cfg.model.scorer.precision.value,
         "device": torch.cuda.get_device_name(0) if device.startswith("cuda") else "cpu",
+        "cpu": cpu_capability(),
         "threads": torch.get_num_threads(),
     }))
 
