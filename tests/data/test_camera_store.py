@@ -196,3 +196,23 @@ def test_viz_scene_cameras_shows_the_stored_views(tmp_path):
                                       str(out), "--cameras"])
     assert result.exit_code == 0, result.output
     assert matplotlib.image.imread(out).shape[1] > 1000  # six views beside the BEV
+
+
+@pytest.mark.slow  # a SUMO run: ~20 s on a loaded 2-core machine
+def test_generate_cameras_on_a_sumo_world_resumes(tmp_path):
+    from typer.testing import CliRunner
+
+    from momworld.cli.main import app
+
+    args = ["generate", "--out", str(tmp_path / "w"), "--scenes", "1", "--seconds", "3",
+            "--warmup", "2", "--workers", "1", "--networks", "1", "--cameras",
+            "--camera-size", "24x64"]
+    first = CliRunner().invoke(app, args)
+    assert first.exit_code == 0, first.output
+    entry = read_manifest(tmp_path / "w").scenes[0]
+    data = (tmp_path / "w" / entry.views).read_bytes()
+    assert hashlib.sha256(data).hexdigest() == entry.views_sha256
+    assert StoredViews(tmp_path / "w" / entry.views).steps.tolist() == [0, 5, 10, 15, 20, 25]
+    again = CliRunner().invoke(app, args)
+    assert "views of 0 scenes rendered (1 already there)" in again.output
+    assert (tmp_path / "w" / entry.views).read_bytes() == data
