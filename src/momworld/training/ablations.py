@@ -180,9 +180,10 @@ def _run_one(data: Path, folder: Path, spec: dict, vocab: Path | None, split: st
            "samples": evaluated.num_samples, "device": evaluated.methods[0].device}
     atomic_write_bytes(folder / "metrics.json", (json.dumps(out, indent=1) + "\n").encode())
     if console is not None:
+        l2 = "n/a" if metrics["l2_3"] is None else f"{metrics['l2_3']:.3f} m"
         console.print(f"{spec['row']} / seed {spec['seed']}: step {result.global_step}, "
-                      f"L2@3 {metrics['l2_3'] if metrics['l2_3'] is None else round(metrics['l2_3'], 3)} m, "
-                      f"{trained:.0f} s training + {out['eval_seconds']:.0f} s evaluation")
+                      f"L2@3 {l2}, {trained:.0f} s training + {out['eval_seconds']:.0f} s "
+                      "evaluation")
     return out
 
 
