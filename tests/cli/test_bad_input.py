@@ -96,7 +96,7 @@ CASES = [
          "--device 'tpu': choose cpu, cuda or cuda:K"),
     Case("eval-config-weights-disagree", ("eval", "{data}", "--checkpoint", "{badckpt}",
                                           "--out", "{tmp}/e", "--no-pdm"),
-         "{badckpt}: weights do not match its config"),
+         "bad.json: not the config bad.safetensors was saved with"),
     Case("eval-split", ("eval", "{data}", "--checkpoint", "{ckpt}", "--split", "test",
                         "--out", "{tmp}/e"), "--split 'test': choose val, train, all or heldout"),
     Case("eval-pdm-convention", ("eval", "{data}", "--checkpoint", "{ckpt}", "--pdm-convention",
