@@ -293,6 +293,17 @@ def _moved(geoms, origin: np.ndarray):
     return shapely.transform(geoms, lambda xy: to_local(xy, origin))
 
 
+def _moved_area(geom, origin: np.ndarray):
+    """An area (drivable / route / junction union) moved like `_moved`; the rounding of a
+    rigid move can leave a world-frame union's near-coincident edges crossing (seen on
+    SUMO's ramp network), so an invalid result is repaired (GEOS's structure method keeps
+    it polygonal). Valid results are returned as moved, bitwise."""
+    moved = _moved(geom, origin)
+    if moved.is_valid:
+        return moved
+    return shapely.make_valid(moved, method="structure", keep_collapsed=False)
+
+
 def _prepared(geom) -> object:
     shapely.prepare(geom)
     return geom
@@ -362,9 +373,9 @@ def _moved_map(world: WorldMap, origin: np.ndarray) -> tuple:
     centre = np.split(to_local(world.centerlines, origin), world.centerline_splits)
     idx = [int(i) for i in world.route_connector_index]
     return (lane_polys, centre if lane_polys else [],
-            _prepared(_moved(world.drivable, origin)), _prepared(_moved(world.route_area,
-                                                                         origin)),
-            _prepared(_moved(world.junction_area, origin)), [conn_polys[i] for i in idx], idx,
+            _prepared(_moved_area(world.drivable, origin)),
+            _prepared(_moved_area(world.route_area, origin)),
+            _prepared(_moved_area(world.junction_area, origin)), [conn_polys[i] for i in idx], idx,
             shapely.LineString(to_local(world.route_line, origin)))
 
 
