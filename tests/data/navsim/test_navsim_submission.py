@@ -90,7 +90,9 @@ def test_submission_command(navsim_root, tmp_path, fake_devkit, capsys):
     from momworld.model.planner import MomWorld
 
     split = tmp_path / "navtest.yaml"
-    split.write_text("log_names: ['net-d-030']\n")
+    # navtest's own filter starts a scene at every frame (frame_interval 1); without the key
+    # navsim makes non-overlapping windows
+    split.write_text("log_names: ['net-d-030']\nframe_interval: 1\n")
     data = tmp_path / "navtest"
     assert run_cli(["convert", "navsim", "--logs", logs_of(navsim_root), "--maps",
                     navsim_root / "maps", "--out", data, "--split", split]) == 0
