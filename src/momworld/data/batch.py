@@ -261,7 +261,7 @@ class SampleMeta:
 @dataclass
 class Batch:
     inputs: PlannerInputs
-    targets: PlanningTargets
+    targets: PlanningTargets | None  # None: planner inputs only (`collate_inputs`)
     meta: SampleMeta
 
     @property
@@ -270,7 +270,17 @@ class Batch:
 
     def validate(self) -> None:
         self.inputs.validate()
-        self.targets.validate()
+        if self.targets is not None:
+            self.targets.validate()
+
+    def require_targets(self, what: str) -> PlanningTargets:
+        """The targets, or a `BatchError` saying that `what` cannot run on a batch without
+        them (target-free samples: planner inputs only)."""
+        if self.targets is None:
+            raise BatchError(f"{what} needs targets, and this batch has none (target-free "
+                             "samples, no logged future: they can only be planned)")
+        return self.targets
 
     def to(self, device) -> Batch:
-        return Batch(self.inputs.to(device), self.targets.to(device), self.meta)
+        return Batch(self.inputs.to(device),
+                     None if self.targets is None else self.targets.to(device), self.meta)

@@ -2,6 +2,11 @@
 
 Glossary: B batch, H rollout steps, T waypoints, A agent slots, E evaluation boxes,
 N vocabulary candidates.
+
+A target-free sample (`targets` None: a frame whose future is not logged, see
+`MomWorldDataset(targets="optional")`) can only be planned: `collate` refuses it, so no
+training step or open-loop score ever sees one; `collate_inputs` batches the planner inputs of
+any samples (`Batch.targets` None).
 """
 
 from __future__ import annotations
@@ -12,9 +17,15 @@ import numpy as np
 import torch
 
 from momworld.data.batch import Batch, Observation, PlannerInputs, PlanningTargets, SampleMeta
+from momworld.data.errors import DatasetError
 from momworld.data.features import ObservationArrays
 
-__all__ = ["Sample", "SampleInputs", "SampleMetaArrays", "SampleTargets", "collate"]
+__all__ = ["Sample", "SampleInputs", "SampleMetaArrays", "SampleTargets", "TargetFreeError",
+           "collate", "collate_inputs"]
+
+
+class TargetFreeError(DatasetError):
+    """Target-free samples (no logged future) reached training or scoring."""
 
 
 @dataclass
@@ -58,7 +69,7 @@ class SampleMetaArrays:
 @dataclass
 class Sample:
     inputs: SampleInputs
-    targets: SampleTargets
+    targets: SampleTargets | None  # None: target-free (planner inputs only)
     meta: SampleMetaArrays
 
 
@@ -87,18 +98,46 @@ def _candidate_scores(targets: list[SampleTargets]) -> torch.Tensor | None:
     return _tensor([t.candidate_scores for t in targets])
 
 
-def collate(samples: list[Sample]) -> Batch:
-    """Stack samples into a typed `Batch` (float32 features, float64 `meta.ego_pose`)."""
-    if not samples:
-        raise ValueError("collate: empty list of samples")
+def _inputs_and_meta(samples: list[Sample]) -> tuple[PlannerInputs, SampleMeta]:
     inputs = [s.inputs for s in samples]
-    targets = [s.targets for s in samples]
     meta = [s.meta for s in samples]
     planner_inputs = PlannerInputs(
         current=_observation([x.current for x in inputs]),
         history=_observation([x.history for x in inputs]),
         history_valid=torch.tensor([float(x.history_valid) for x in inputs],
                                    dtype=torch.float32))
+    sample_meta = SampleMeta(
+        scene_index=torch.tensor([m.scene_index for m in meta], dtype=torch.int64),
+        time_index=torch.tensor([m.time_index for m in meta], dtype=torch.int64),
+        ego_pose=torch.from_numpy(np.stack([m.ego_pose for m in meta]).astype(np.float64)),
+        scene_ids=[m.scene_id for m in meta])
+    return planner_inputs, sample_meta
+
+
+def collate_inputs(samples: list[Sample]) -> Batch:
+    """The planner inputs and meta of `samples` (with or without targets) as a `Batch` whose
+    `targets` is None: for planning only."""
+    if not samples:
+        raise ValueError("collate_inputs: empty list of samples")
+    planner_inputs, sample_meta = _inputs_and_meta(samples)
+    return Batch(planner_inputs, None, sample_meta)
+
+
+def collate(samples: list[Sample]) -> Batch:
+    """Stack samples into a typed `Batch` (float32 features, float64 `meta.ego_pose`); a
+    target-free sample is refused (`TargetFreeError`, naming its scene)."""
+    if not samples:
+        raise ValueError("collate: empty list of samples")
+    free = [s.meta.scene_id for s in samples if s.targets is None]
+    if free:
+        raise TargetFreeError(
+            f"{len(free)} of {len(samples)} samples are target-free (no logged future; scene "
+            f"{', '.join(free[:3])}{', ...' if len(free) > 3 else ''}): training and open-loop "
+            "scoring need targets; plan them only (collate_inputs, `momworld export "
+            "navsim-submission`), or build the dataset with targets='required', which leaves "
+            "them out")
+    targets = [s.targets for s in samples]
+    planner_inputs, sample_meta = _inputs_and_meta(samples)
     planning_targets = PlanningTargets(
         trajectory=_tensor([t.trajectory for t in targets]),
         future_observations=_observation([t.future_observations for t in targets]),
@@ -108,9 +147,4 @@ def collate(samples: list[Sample]) -> Batch:
         eval_boxes=_tensor([t.eval_boxes for t in targets]),
         eval_boxes_mask=_tensor([t.eval_boxes_mask for t in targets]),
         candidate_scores=_candidate_scores(targets))
-    sample_meta = SampleMeta(
-        scene_index=torch.tensor([m.scene_index for m in meta], dtype=torch.int64),
-        time_index=torch.tensor([m.time_index for m in meta], dtype=torch.int64),
-        ego_pose=torch.from_numpy(np.stack([m.ego_pose for m in meta]).astype(np.float64)),
-        scene_ids=[m.scene_id for m in meta])
     return Batch(planner_inputs, planning_targets, sample_meta)

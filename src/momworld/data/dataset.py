@@ -10,6 +10,14 @@ sha256 (`momworld.data.integrity`) when the dataset is made, before any work, an
 is loaded if it changed on disk since. A scene whose metadata names its planning step
 (`metadata.extra["sample_step"]`, a NAVSIM token's frame) yields that one sample, or none when
 the config's future does not fit after it (said once, on one warning line).
+
+Target-free samples (`targets="optional"`): a scene pinned to a planning step whose future is
+not logged (navhard's stage-two scenes: history and current frame only) then yields a sample
+that carries the planner's inputs (current and history observations with the map and the ego
+status, and its meta) and `targets=None`, so a planner can plan it (`momworld export
+navsim-submission`). Training and open-loop scoring never use them: `collate` refuses them
+(`collate_inputs` batches inputs only), and `evaluate_planners` skips and counts them. The
+default (`targets="required"`) leaves such scenes out, as before.
 """
 
 from __future__ import annotations
@@ -46,9 +54,10 @@ from momworld.data.scene_io import scene_from_bytes
 from momworld.data.schema import EgoIndex, Scene
 from momworld.data.targets import eval_boxes, future_agents, future_ego, heading_change, trajectory
 
-__all__ = ["MomWorldDataset", "Split"]
+__all__ = ["MomWorldDataset", "Split", "TargetMode"]
 
 Split = Literal["train", "val", "all", "heldout"]
+TargetMode = Literal["required", "optional"]
 log = logging.getLogger("momworld.data")
 _WARNED: set[tuple[str, int]] = set()  # (folder, dropped scenes) already said
 
@@ -92,12 +101,19 @@ class MomWorldDataset(Dataset):
     cache_size: scenes kept loaded (per DataLoader worker).
     memoize: built samples kept in memory (per worker), for training over several epochs;
     0 builds every sample each time it is asked for.
+    targets: "required" (training, evaluation: every sample has its future targets; scenes
+    whose future is not logged yield none) or "optional" (planning only: such a scene pinned
+    to a planning step yields a target-free sample, `targets=None`; see the module docstring).
     """
 
     def __init__(self, folder: str | Path, config: DataConfig, split: Split = "all",
                  vocab: np.ndarray | None = None,
                  candidate_scores: Callable[[int], np.ndarray] | None = None,
-                 cache_size: int = 16, memoize: int = 0) -> None:
+                 cache_size: int = 16, memoize: int = 0,
+                 targets: TargetMode = "required") -> None:
+        if targets not in ("required", "optional"):
+            raise DatasetError(f"targets must be 'required' or 'optional', got {targets!r}")
+        self.targets = targets
         if split not in ("train", "val", "all", "heldout"):
             raise DatasetError(f"split must be 'train', 'val', 'heldout' or 'all', got "
                                f"{split!r}")
@@ -146,9 +162,11 @@ class MomWorldDataset(Dataset):
         self._samples = self._enumerate()  # (n, 2) scene index, step t
 
     def _enumerate(self) -> np.ndarray:
-        """(n, 2) int64 (scene index, step t) of every sample; fills `self._steps`."""
+        """(n, 2) int64 (scene index, step t) of every sample; fills `self._steps` and
+        `self._target_free` ((n,) bool: samples without future targets)."""
         self._steps: list[_Steps] = []
-        samples, dropped = [np.zeros((0, 2), np.int64)], 0
+        samples, dropped, no_future = [np.zeros((0, 2), np.int64)], 0, 0
+        free: list[np.ndarray] = [np.zeros(0, bool)]
         for scene_index, entry in enumerate(self.entries):
             verify_scene_file(self.folder / entry.file, entry.sha256, self._repair)
             dt, times, pinned = read_scene_header(self.folder / entry.file)
@@ -158,15 +176,27 @@ class MomWorldDataset(Dataset):
                 t = planning_times(entry.frames, steps.sample, steps.future, dt, times)
             else:  # the scene is for one planning step (a NAVSIM token's frame)
                 t = pinned_time(pinned, entry.frames, steps.future, dt, times)
+                if not len(t) and 0 <= pinned < entry.frames:
+                    no_future += pinned == entry.frames - 1  # nothing logged after it
+                    if self.targets == "optional":  # planned, never scored
+                        t = np.array([pinned], np.int64)
+                        free.append(np.ones(1, bool))
+                        samples.append(np.array([[scene_index, pinned]], np.int64))
+                        continue
                 dropped += not len(t)
             samples.append(np.stack([np.full_like(t, scene_index), t], axis=1))
+            free.append(np.zeros(len(t), bool))
+        self._target_free = np.concatenate(free)
         key = (str(self.folder.resolve()), dropped)
         if dropped and key not in _WARNED:
             _WARNED.add(key)
+            stage_two = (f" ({no_future} of them log no future at all, e.g. navhard's stage-two "
+                         "scenes: `momworld export navsim-submission` plans them)"
+                         if no_future else "")
             log.warning("warning: %s: %d of %d scenes name a planning step whose %.1f s future "
-                        "leaves the log; they yield no sample (shorten data.num_waypoints / "
+                        "leaves the log%s; they yield no sample (shorten data.num_waypoints / "
                         "data.rollout_steps to score them)", self.folder, dropped,
-                        len(self.entries), self.config.future_seconds)
+                        len(self.entries), self.config.future_seconds, stage_two)
         return np.concatenate(samples)
 
     # -- indexing ---------------------------------------------------------------------------
@@ -182,8 +212,35 @@ class MomWorldDataset(Dataset):
         if count < len(self):
             keep = np.linspace(0, len(self) - 1, max(count, 1)).round().astype(np.int64)
             out._samples = self._samples[np.unique(keep)]
+            out._target_free = self._target_free[np.unique(keep)]
             out._cache, out._memo = OrderedDict(), {}
         return out
+
+    # -- target-free samples ----------------------------------------------------------------
+    @property
+    def num_target_free(self) -> int:
+        """Samples without future targets (only with `targets="optional"`)."""
+        return int(self._target_free.sum())
+
+    def target_free(self, index: int) -> bool:
+        """True when sample `index` carries planner inputs only (`targets` is None)."""
+        return bool(self._target_free[index])
+
+    def with_targets(self) -> MomWorldDataset:
+        """This dataset without its target-free samples (the ones that can be scored)."""
+        import copy
+
+        out = copy.copy(self)
+        keep = ~self._target_free
+        out._samples, out._target_free = self._samples[keep], self._target_free[keep]
+        out._cache, out._memo = OrderedDict(), {}
+        return out
+
+    def _need_future(self, index: int, what: str) -> None:
+        if self._target_free[index]:
+            si, t = self.sample_key(index)
+            raise DatasetError(f"sample {index} (scene {self.entries[si].scene_id}, step {t}) is "
+                               f"target-free (no logged future): it has no {what}")
 
     def sample_key(self, index: int) -> tuple[int, int]:
         """(scene_index, log step t) of sample `index`."""
@@ -216,6 +273,7 @@ class MomWorldDataset(Dataset):
 
     def heading_change(self, index: int) -> float:
         """Largest absolute ego heading change (rad) over the sample's waypoints."""
+        self._need_future(index, "future heading")
         scene_index, t = self.sample_key(index)
         return heading_change(self.scene(scene_index), t, self.waypoint_steps(index))
 
@@ -271,6 +329,12 @@ class MomWorldDataset(Dataset):
         loaded = self._load(scene_index)
         scene, steps, cfg = loaded.scene, self._steps[scene_index], self.config
         valid = history_valid(t, steps.history, steps.dt, loaded.step_times)
+        meta = SampleMetaArrays(scene_index, t, scene.ego.states[t, : EgoIndex.HEADING + 1].copy(),
+                                scene.metadata.scene_id)
+        if self._target_free[index]:  # planner inputs only: the frame at t and its history
+            obs, _ = encode_observations(scene, loaded.map_arrays,
+                                         np.array([t, t - steps.history if valid else t]), cfg)
+            return Sample(SampleInputs(obs[0], obs[1], float(valid)), None, meta)
         rollout = t + steps.rollout * np.arange(1, cfg.rollout_steps + 1)  # (H,)
         waypoints = t + steps.waypoint * np.arange(1, cfg.num_waypoints + 1)  # (T,)
         # one vectorised pass over [t, history, rollout steps]; where v_t = 0 the history
@@ -288,8 +352,6 @@ class MomWorldDataset(Dataset):
             eval_boxes=boxes,
             eval_boxes_mask=box_mask,
             candidate_scores=self._scores(index))
-        meta = SampleMetaArrays(scene_index, t, scene.ego.states[t, : EgoIndex.HEADING + 1].copy(),
-                                scene.metadata.scene_id)
         return Sample(SampleInputs(obs[0], obs[1], float(valid)), targets, meta)
 
     def _scores(self, index: int) -> np.ndarray | None:

@@ -322,7 +322,7 @@ class OpenLoopAccumulator:
         self._parts: dict[str, list[np.ndarray]] = {}
 
     def add(self, plans, batch) -> None:
-        t, m = batch.targets, batch.meta
+        t, m = batch.require_targets("open-loop scoring"), batch.meta
         for name, value, dtype in (
                 ("plans", plans, np.float64), ("gt", t.trajectory, np.float64),
                 ("eval_boxes", t.eval_boxes, np.float64),

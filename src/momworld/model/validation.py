@@ -57,7 +57,10 @@ def check_inputs(inputs: PlannerInputs, config) -> None:
         raise ModelInputError("inputs.history_valid: values must be 0 or 1")
 
 
-def check_targets(targets: PlanningTargets, config) -> None:
+def check_targets(targets: PlanningTargets | None, config) -> None:
+    if targets is None:
+        raise BatchError("the training loss needs targets, and this batch has none "
+                         "(target-free samples, no logged future: they can only be planned)")
     targets.validate()
     d, m = config.data, config.model
     _dim("targets.trajectory (waypoints)", targets.trajectory.shape[1], "data.num_waypoints",

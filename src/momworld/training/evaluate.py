@@ -6,7 +6,9 @@ samples with a complete future in dataset order), `momworld.metrics.open_loop`. 
 NAVSIM-style PDMS (v1, no human filter) and EPDMS (v2, human filter), `momworld.metrics.pdm`,
 each plan scored on its own (so the EP normaliser is the best of that plan and PDM-Closed, as
 in NAVSIM). FPS: planning frames per second of the planner alone (batched as evaluated), with
-the device named.
+the device named. Target-free samples (a dataset built with `targets="optional"`: frames
+without a logged future) are never scored: they are left out, and `EvalResult.target_free`
+and a note count them.
 """
 
 from __future__ import annotations
@@ -66,6 +68,7 @@ class EvalResult:
     split: str
     notes: list[str] = field(default_factory=list)
     pdm_convention: str = DEFAULT_CONVENTION.value  # `momworld.metrics.pdm.conventions`
+    target_free: int = 0  # samples left out: no logged future, nothing to score them against
 
     def method(self, name: str) -> MethodResult:
         for m in self.methods:
@@ -197,13 +200,21 @@ def evaluate_planners(planners: Sequence[Planner], dataset, *, batch_size: int =
     'momworld', `momworld.metrics.pdm.conventions`). PDM scoring and raw-scene planners
     (PDM-Closed) run on `executor` ('local', 'ray', 'auto', `momworld.executor`)."""
     pdm_convention = Convention.parse(pdm_convention).value
+    notes = []
+    target_free = getattr(dataset, "num_target_free", 0)
+    if target_free:
+        dataset = dataset.with_targets()
+        notes.append(f"{target_free} target-free samples (no logged future, e.g. navhard's "
+                     "stage-two scenes) skipped: they are planned by `momworld export "
+                     "navsim-submission`, never scored here")
     if len(dataset) == 0:
-        raise ValueError(f"{dataset.folder}: the {dataset.split} split has no samples")
+        raise ValueError(f"{dataset.folder}: the {dataset.split} split has no samples"
+                         + (f" with targets ({target_free} target-free)" if target_free else ""))
     cfg = dataset.config
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate)
     batches = list(loader)  # built once, planned by every planner
     targets = _targets(batches)
-    notes, plans, fps = [], {}, {}
+    plans, fps = {}, {}
     for planner in planners:
         cb = (lambda i, name=planner.name: progress(f"planning: {name}", i, len(dataset))) \
             if progress else None
@@ -228,7 +239,8 @@ def evaluate_planners(planners: Sequence[Planner], dataset, *, batch_size: int =
         methods.append(MethodResult(planner.name, plans[planner.name], ol, fps[planner.name],
                                     _device_name(getattr(planner, "device", "cpu")), v1, v2))
     turning = np.array([dataset.turning(i) for i in range(len(dataset))], bool)
-    return EvalResult(methods, turning, len(dataset), dataset.split, notes, pdm_convention)
+    return EvalResult(methods, turning, len(dataset), dataset.split, notes, pdm_convention,
+                      target_free)
 
 
 def _device_name(device: str) -> str:
