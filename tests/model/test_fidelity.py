@@ -73,3 +73,36 @@ def test_momentum_loss_is_an_l1_norm_over_d(cfg, batch):
         expect = sum((pred[:, k] - target[:, k]).abs().sum(-1).mean() for k in range(h)) / h
     torch.testing.assert_close(terms["momentum"].detach(), expect)
     assert float(terms["momentum"]) > 2 * float((pred - target).abs().mean())
+
+
+def _encoder_grad(model, loss) -> float:
+    model.zero_grad()
+    loss.backward(retain_graph=True)
+    return sum(float(p.grad.abs().sum()) for p in model.encoder.parameters() if p.grad is not None)
+
+
+def test_world_loss_reaches_the_encoder_only_with_encoder_gradient(batch):
+    """model.world.encoder_gradient=false: L_world trains MoLWM but not the scene encoder; the
+    planning losses still reach the encoder (through M_t), and the world terms are the same
+    numbers as with the joint objective (one MoLWM, run from detached queries)."""
+    values = {}
+    for flag in ("true", "false"):
+        model = make_model(tiny_config(f"model.world.encoder_gradient={flag}",
+                                       "model.flow.enabled=false",
+                                       "model.refine.enabled=false"), perturb=0.05).train()
+        torch.manual_seed(3)
+        out = model(batch)
+        _, terms = model.loss(batch, out)
+        assert (out.loss_rollout is None) == (flag == "true")
+        values[flag] = {k: float(terms[k]) for k in ("future", "momentum", "aux")}
+        world_to_encoder = _encoder_grad(model, terms["world"])
+        world_to_molwm = sum(float(p.grad.abs().sum()) for p in model.world.parameters()
+                             if p.grad is not None)
+        plan_to_encoder = _encoder_grad(model, terms["imitation"])
+        assert world_to_molwm > 0 and plan_to_encoder > 0
+        if flag == "true":
+            assert world_to_encoder > 0
+        else:
+            assert world_to_encoder == 0.0
+    for k in values["true"]:
+        assert abs(values["true"][k] - values["false"][k]) < 1e-5 * max(1.0, values["true"][k])

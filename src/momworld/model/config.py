@@ -154,6 +154,18 @@ class WorldConfig:
     proposal: bool = True  # False: u_k = 0
     reset_gate: bool = True  # False: g_k = 0
     persistence_init: float = 0.9  # rho at initialisation (and the fixed value)
+    # whether L_world's gradient reaches the scene encoder. True (the paper's joint objective):
+    # the rollout the world terms score starts from Q_t itself. False: the world terms score a
+    # second rollout from sg(Q_t), sg(Q_{t-1}^in), so they train MoLWM and its heads only; the
+    # planning losses still reach the encoder through M_t. Without L_percep (the vector encoder)
+    # nothing else anchors Q_t, and a joint L_world can shrink the scene queries towards
+    # scene-independent, trivially predictable targets (they come from the same encoder)
+    encoder_gradient: bool = True
+    # True: pi_p's output layer starts at zero, so z_k = z_0 until the rollout learns to move
+    # the state. With the default initialisation the LN-scaled momentum (|p_k| = sqrt(D))
+    # moves z by a scene-independent drift far larger than z_0 over H steps, and the memory
+    # tokens m_k = LN(z_k + ...) start out nearly the same for every scene
+    latent_step_zero_init: bool = False
     query_loss: QueryLoss = QueryLoss.SMOOTH_L1
     future_weight: float = 1.0  # Eq. world_loss
     momentum_weight: float = 0.5

@@ -93,6 +93,9 @@ class MoLWM(nn.Module):
         self.momentum_norm = nn.LayerNorm(d)
         self.momentum_to_latent = mlp(d, cfg.ffn, d)  # pi_p
         self.horizon_embedding = HorizonEmbedding(d)
+        if self.cfg.latent_step_zero_init:
+            nn.init.zeros_(self.momentum_to_latent[-1].weight)
+            nn.init.zeros_(self.momentum_to_latent[-1].bias)
         # persistence initialisation: rho = persistence_init exactly at the start
         nn.init.zeros_(self.retention_head.weight)
         p = self.cfg.persistence_init

@@ -50,6 +50,9 @@ class MomWorldOutput:
     base_plan: torch.Tensor
     flow_plan: torch.Tensor | None
     refined_plan: torch.Tensor
+    # the rollout L_world is computed on when it differs from `rollout` (training with
+    # model.world.encoder_gradient=false: the same MoLWM run from detached scene queries)
+    loss_rollout: WorldRollout | None = None
 
     @property
     def scores(self) -> torch.Tensor:
@@ -96,13 +99,19 @@ class MomWorld(nn.Module):
         """Eqs. app_temporal_fallback, world_init, LWR, FWM -> (rollout, M_t) or (None, None)."""
         if not self.config.model.world.fwm:
             return None, None
+        rollout = self._rollout(queries, prev_queries, history_valid)
+        dt, h = self.config.data.rollout_interval, self.config.data.rollout_steps
+        memory = self.memory(rollout, self.world.horizon_embedding(h, dt))
+        return rollout, memory
+
+    def _rollout(self, queries: torch.Tensor, prev_queries: torch.Tensor,
+                 history_valid: torch.Tensor) -> WorldRollout:
+        """Eqs. app_temporal_fallback, world_init and LWR: the rollout from (Q_t, Q_{t-1})."""
         v = history_valid.to(queries.dtype)[:, None, None]
         prev_in = v * prev_queries + (1.0 - v) * queries  # Q_{t-1}^in
         state = self.world.initial(queries.mean(1), prev_in.mean(1))
         dt, h = self.config.data.rollout_interval, self.config.data.rollout_steps
-        rollout = self.world.imagine(state, h, dt)
-        memory = self.memory(rollout, self.world.horizon_embedding(h, dt))
-        return rollout, memory
+        return self.world.imagine(state, h, dt)
 
     def candidate_index(self) -> torch.Tensor:
         """All rows at inference; a random half (vocabulary dropout) in training."""
@@ -168,7 +177,11 @@ class MomWorld(nn.Module):
         score = self.score(queries, memory, current)
         base = self.vocab[score.best]  # (B, T, 3)
         flow_plan, refined = self.refine(base, self.flow_context(rollout, memory))
-        return MomWorldOutput(queries, rollout, memory, score, base, flow_plan, refined)
+        loss_rollout = None
+        if rollout is not None and self.training and not self.config.model.world.encoder_gradient:
+            loss_rollout = self._rollout(queries.detach(), prev_queries.detach(), history_valid)
+        return MomWorldOutput(queries, rollout, memory, score, base, flow_plan, refined,
+                              loss_rollout)
 
     def forward(self, batch: Batch | PlannerInputs) -> MomWorldOutput:
         inputs = batch.inputs if isinstance(batch, Batch) else batch
@@ -236,7 +249,8 @@ class MomWorld(nn.Module):
         # Eq. future_targets: Q*_{t+k} = sg(Encoder(O_{t+k})), no graph, padding cut off
         future_q = encode_targets(self.encoder, tg.future_observations.flatten())
         future_q = future_q.view(b, h, *future_q.shape[1:])  # (B, H, Q, D)
-        t = self.world.loss(output.rollout, output.scene_queries, future_q, tg.future_ego,
+        rollout = output.rollout if output.loss_rollout is None else output.loss_rollout
+        t = self.world.loss(rollout, output.scene_queries, future_q, tg.future_ego,
                             tg.future_agents, tg.future_presence)
         t["world"] = (w.future_weight * t["future"] + w.momentum_weight * t["momentum"]
                       + w.aux_weight * t["aux"])
