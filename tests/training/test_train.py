@@ -120,3 +120,35 @@ def test_cli_reports_bad_input_on_one_line(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert err.strip().endswith("missing: no such data folder") and len(err.splitlines()) == 1
     assert not (tmp_path / "run").exists()
+
+
+def test_lr_factor_warms_up_then_decays_by_cosine():
+    from momworld.training.module import lr_factor
+
+    f = lr_factor("cosine", 4, 20)
+    assert [f(s) for s in range(4)] == [0.25, 0.5, 0.75, 1.0]
+    assert f(12) == pytest.approx(0.5) and f(20) == pytest.approx(0.0) and f(30) == 0.0
+    assert all(f(s) >= f(s + 1) for s in range(4, 25))
+    g = lr_factor("constant", 2, 20)
+    assert [g(s) for s in (0, 1, 2, 19)] == [0.5, 1.0, 1.0, 1.0]
+
+
+def test_cosine_schedule_reaches_zero_at_the_last_step_with_per_part_rates(data, tmp_path):
+    out = tmp_path / "run"
+    _train(data, out, max_steps=10, overrides=("train.checkpoint_every_steps=4",
+                                               "train.lr_schedule=cosine",
+                                               "train.warmup_steps=2", "train.lr=1e-3",
+                                               "model.flow.lr_scale=5"))
+    state = torch.load(out / "checkpoints" / "last.ckpt", weights_only=False)
+    (sched,) = state["lr_schedulers"]
+    assert sched["last_epoch"] == 10
+    lrs = [g["lr"] for g in state["optimizer_states"][0]["param_groups"]]
+    assert len(lrs) >= 2 and max(lrs) == pytest.approx(0.0, abs=1e-12)
+    assert sched["base_lrs"][0] == pytest.approx(1e-3) and max(sched["base_lrs"]) == pytest.approx(5e-3)
+
+
+def test_unknown_lr_schedule_is_refused():
+    from momworld.config import ConfigError
+
+    with pytest.raises(ConfigError, match="train.lr_schedule"):
+        preset_config("tiny", ["train.lr_schedule=linear"])

@@ -13,6 +13,11 @@ class TrainConfig:
     lr: float = 2e-4
     weight_decay: float = 0.0
     grad_clip: float = 5.0
+    # "constant" (the paper's Adam at a fixed lr) or "cosine": linear warm-up over
+    # `warmup_steps`, then cosine decay to 0 at the run's last step (max_steps, or epochs x
+    # batches); for short CPU runs, where a fixed 2e-4 leaves the model undertrained
+    lr_schedule: str = "constant"
+    warmup_steps: int = 0
     epochs: int = 20
     batch_size: int = 2
     precision: str = "auto"  # "auto": 16-mixed on CUDA, 32 on CPU (or "bf16-mixed")
@@ -29,6 +34,11 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.optimizer not in ("adam", "adamw"):
             raise ValueError(f"train.optimizer must be 'adam' or 'adamw', got {self.optimizer!r}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError("train.lr_schedule must be 'constant' or 'cosine', got "
+                             f"{self.lr_schedule!r}")
+        if self.warmup_steps < 0:
+            raise ValueError(f"train.warmup_steps must be >= 0, got {self.warmup_steps}")
         if self.lr <= 0:
             raise ValueError(f"train.lr must be positive, got {self.lr}")
         if self.epochs < 1 or self.batch_size < 1:

@@ -7,6 +7,7 @@ app_config: Adam, lr 2e-4); gradient clipping (5.0) and precision are the Traine
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import lightning as L
@@ -14,7 +15,7 @@ import torch
 
 from momworld.training.config import TrainConfig
 
-__all__ = ["MomWorldModule"]
+__all__ = ["MomWorldModule", "lr_factor"]
 
 
 class MomWorldModule(L.LightningModule):
@@ -48,9 +49,33 @@ class MomWorldModule(L.LightningModule):
     def validation_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
         return self._step(batch, "val")
 
-    def configure_optimizers(self) -> torch.optim.Optimizer:
+    def configure_optimizers(self) -> Any:
         cfg = self.train_config
         optim = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
         groups = getattr(self.model, "optimizer_groups", None)  # per-part learning rates
         params = groups(cfg.lr) if groups is not None else self.model.parameters()
-        return optim(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        optimizer = optim(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        if cfg.lr_schedule == "constant" and cfg.warmup_steps == 0:
+            return optimizer
+        total = int(self.trainer.estimated_stepping_batches)
+        factor = lr_factor(cfg.lr_schedule, cfg.warmup_steps, total)
+        # LambdaLR scales every parameter group's own lr (the per-part multipliers stay)
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+        return {"optimizer": optimizer,
+                "lr_scheduler": {"scheduler": scheduler, "interval": "step", "frequency": 1}}
+
+
+def lr_factor(schedule: str, warmup_steps: int, total_steps: int):
+    """The multiplier of the base lr at optimiser step s (0-based): linear warm-up to 1 over
+    `warmup_steps`, then 1 ("constant") or a cosine to 0 at `total_steps` ("cosine")."""
+
+    def factor(step: int) -> float:
+        if step < warmup_steps:
+            return (step + 1) / warmup_steps
+        if schedule == "constant":
+            return 1.0
+        span = max(1, total_steps - warmup_steps)
+        progress = min(1.0, (step - warmup_steps) / span)
+        return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+    return factor
