@@ -7,7 +7,8 @@ and with `two_stage` (the navhard layout):
     OUT/navhard_two_stage/synthetic_scene_pickles/<scene token>.pkl   stage-two scenes
     OUT/navhard_two_stage/sensor_blobs/<scene token>/<CAM>_<k>.jpg    their camera images
     OUT/navsim/planning/script/config/common/train_test_split/navhard_two_stage.yaml
-        (reactive_all_mapping) and .../scene_filter/navhard_two_stage.yaml (4 + 8 frames)
+        (reactive_all_mapping) and .../scene_filter/navhard_two_stage.yaml (4 + 8 frames,
+        every stage-two scene in reactive_synthetic_initial_tokens, as navsim's navhard)
 so that `--filters OUT --split navhard_two_stage --synthetic-scenes
 OUT/navhard_two_stage/synthetic_scene_pickles` converts it back.
 
@@ -374,12 +375,14 @@ def _write_two_stage_filters(root: Path, mapping: list, logs: list[str]) -> None
     split = root / "navsim/planning/script/config/common/train_test_split"
     (split / "scene_filter").mkdir(parents=True)
     tokens = sorted({t for now, previous, _ in mapping for t in (now, previous)})
+    # navsim's navhard_two_stage.yaml lists every stage-two scene of its mapping as reactive
+    reactive = sorted({t for _, _, pairs in mapping for pair in pairs for t in pair})
     (split / "scene_filter" / "navhard_two_stage.yaml").write_text(yaml.safe_dump({
         "_target_": "navsim.common.dataclasses.SceneFilter", "_convert_": "all",
         "num_history_frames": TWO_STAGE_HISTORY, "num_future_frames": TWO_STAGE_FUTURE,
         "frame_interval": 1, "has_route": True, "max_scenes": None,
-        "include_synthetic_scenes": True, "log_names": logs, "tokens": tokens},
-        sort_keys=False))
+        "include_synthetic_scenes": True, "log_names": logs, "tokens": tokens,
+        "reactive_synthetic_initial_tokens": reactive}, sort_keys=False))
     (split / "navhard_two_stage.yaml").write_text(yaml.safe_dump({
         "defaults": [{"scene_filter": "navhard_two_stage"}], "data_split": "test",
         "reactive_all_mapping": mapping}, sort_keys=False))
