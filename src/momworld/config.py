@@ -86,12 +86,17 @@ PRESETS: dict[str, tuple[str, ...]] = {
     # MoFlow recipe for runs of a few hundred steps: Adam moves the HARF gate logit b by ~lr
     # per step, so at the paper's b = -4 and lr 2e-4 sigma(b) cannot leave 0.018; here b
     # starts at 0 (sigma 0.5) and learns 50x faster, the vector field 5x (the gate still
-    # closes where the flow does not help)
+    # closes where the flow does not help).
+    # L_world kept off the scene encoder: the vector encoder has no L_percep to anchor Q_t, and
+    # with the joint objective the +SMD row's scene queries collapsed (across-scene std of Q_t
+    # 0.10 vs the base planner's 0.36, L_future 0.002; L2 Avg 8.78 / 11.86 m over seeds 0 / 1 at
+    # 250 steps on a selection split of the training networks); kept off: std 0.54, 5.97 / 5.92
     "sumo-6s": ("data.num_waypoints=12", "data.rollout_steps=12", "data.max_polylines=48",
                 "data.points_per_polyline=10", "model.scorer.imitation_weight=4.0",
                 "model.dim=128", "model.ffn=512", "model.heads=4",
                 "model.scorer.num_candidates=1024", "model.refine.gate_init=0",
-                "model.refine.gate_lr_scale=50", "model.flow.lr_scale=5"),
+                "model.refine.gate_lr_scale=50", "model.flow.lr_scale=5",
+                "model.world.encoder_gradient=false"),
     # unit tests
     "tiny": (
         "data.num_waypoints=6", "data.rollout_steps=6", "data.max_agents=4",
