@@ -173,11 +173,19 @@ def export_navsim_command(
     typer.echo(summary.line())
 
 
+SUBMISSION_PLANNERS = ("momworld", "base", "constant-velocity")
+
+
 @export_app.command("navsim-submission")
 def export_navsim_submission_command(
-    data: Path = typer.Argument(..., help="A data folder from `convert navsim` (e.g. navtest)."),
-    checkpoint: Path = typer.Option(..., "--checkpoint", help="A trained run (its model)."),
+    data: Path = typer.Argument(..., help="A data folder from `convert navsim` (e.g. navtest, "
+                                          "or navhard_two_stage with its stage-two scenes)."),
     out: Path = typer.Option(..., "--out", help="submission.pkl to write."),
+    checkpoint: Path = typer.Option(None, "--checkpoint",
+                                    help="A trained run (its model); not for constant-velocity."),
+    planner_name: str = typer.Option("momworld", "--planner",
+                                     help="momworld (the refined plan), base (the checkpoint's "
+                                          "base plan) or constant-velocity."),
     team_name: str = typer.Option("", "--team-name"),
     authors: str = typer.Option("", "--authors"),
     email: str = typer.Option("", "--email"),
@@ -186,38 +194,64 @@ def export_navsim_submission_command(
     batch_size: int = typer.Option(16, "--batch-size", min=1),
 ) -> None:
     """Plan every navsim token of DATA and write navsim's submission.pkl (4 s plans of the
-    rear axle: 8 poses at 0.5 s or 40 at 0.1 s, by the checkpoint's horizon)."""
+    rear axle: 8 poses at 0.5 s or 40 at 0.1 s, by the checkpoint's horizon): the stage-one
+    tokens, and for a two-stage split the stage-two (synthetic) ones too, planned from their
+    history and current frame (they log no future)."""
+    import numpy as np
     from torch.utils.data import DataLoader, Subset
 
     from momworld.cli.paths import check_output_file
-    from momworld.data.collate import collate
+    from momworld.data.collate import collate_inputs
     from momworld.data.dataset import MomWorldDataset
     from momworld.data.errors import DataError
-    from momworld.data.navsim.submission import SubmissionInfo, token_samples, write_submission
-    from momworld.model.io import load_weights
-    from momworld.training.baselines import ModelPlanner
+    from momworld.data.navsim.submission import (SubmissionInfo, submitted, token_samples,
+                                                 write_submission)
 
+    if planner_name not in SUBMISSION_PLANNERS:
+        raise UsageError(f"--planner {planner_name!r}: choose one of "
+                         f"{', '.join(SUBMISSION_PLANNERS)}")
+    if (checkpoint is None) != (planner_name == "constant-velocity"):
+        raise UsageError(f"--planner {planner_name}: " + (
+            "needs --checkpoint (a trained model)" if checkpoint is None else
+            "plans without a model: leave out --checkpoint"))
     check_output_file(out)
     try:
-        model = load_weights(checkpoint)
-        dataset = MomWorldDataset(data, model.config.data, "all")
-        picked = token_samples(dataset)
+        planner, config = _submission_planner(planner_name, checkpoint)
+        dataset = MomWorldDataset(data, config, "all", targets="optional")
+        picked, left_out = submitted(token_samples(dataset))
         if not picked:
             raise UsageError(f"{data}: no navsim token samples (convert it with `momworld "
                              "convert navsim`)")
-        loader = DataLoader(Subset(dataset, [i for i, _, _ in picked]), batch_size=batch_size,
-                            collate_fn=collate)
-        planner = ModelPlanner("MomWorld", model)
-        import numpy as np
-
+        loader = DataLoader(Subset(dataset, [p.index for p in picked]), batch_size=batch_size,
+                            collate_fn=collate_inputs)
         plans = np.concatenate([planner.plan(batch) for batch in loader])
-        write_submission(out, [t for _, t, _ in picked], plans,
-                         model.config.data.waypoint_interval,
+        write_submission(out, [p.token for p in picked], plans, config.waypoint_interval,
                          SubmissionInfo(team_name, authors, email, institution, country),
-                         frozenset(t for _, t, stage in picked if stage == 2))
+                         frozenset(p.token for p in picked if p.stage == 2))
     except DataError as exc:
         raise UsageError(str(exc)) from None
-    typer.echo(f"{len(picked)} plans written to {out}")
+    two = sum(p.stage == 2 for p in picked)
+    stages = f" ({len(picked) - two} first stage, {two} second stage)" if two else ""
+    skipped = (f"; {left_out} stage-two scenes not in reactive_synthetic_initial_tokens left "
+               "out, as navsim does" if left_out else "")
+    typer.echo(f"{len(picked)} plans written to {out}{stages}{skipped}")
+
+
+def _submission_planner(name: str, checkpoint: Path | None):
+    """(planner, its DataConfig): a checkpoint's model, or constant velocity over navsim's 4 s
+    at 0.5 s."""
+    if name == "constant-velocity":
+        from momworld.data.config import DataConfig
+        from momworld.training.baselines import ConstantVelocityPlanner
+
+        config = DataConfig(num_waypoints=8, rollout_steps=8)
+        return ConstantVelocityPlanner(config), config
+    from momworld.model.io import load_weights
+    from momworld.training.baselines import ModelPlanner
+
+    model = load_weights(checkpoint)
+    which = "base" if name == "base" else "refined"
+    return ModelPlanner("MomWorld", model, which), model.config.data
 
 
 def register(app: typer.Typer) -> None:

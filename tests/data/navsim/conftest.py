@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("pyogrio", reason="pyogrio is not installed (pip install momworld[navsim])")
 
-from navsim_checks import moved  # noqa: E402
+from navsim_checks import install_fake_devkit, moved  # noqa: E402
 from scene_factories import synthetic_scenes, write_data_folder  # noqa: E402
 
 from momworld.data.navsim import export_navsim  # noqa: E402
@@ -34,3 +34,9 @@ def navsim_root(navsim_source, tmp_path_factory) -> Path:
 @pytest.fixture
 def navsim_copy(navsim_root, tmp_path) -> Path:
     return Path(shutil.copytree(navsim_root, tmp_path / "openscene"))
+
+
+@pytest.fixture
+def fake_devkit(monkeypatch):
+    """navsim's Trajectory and nuPlan's TrajectorySampling importable (as stand-ins)."""
+    install_fake_devkit(monkeypatch)

@@ -1,7 +1,11 @@
-"""Helpers of the NAVSIM tests: the rigid move of a scene, the CLI runner, paths."""
+"""Helpers of the NAVSIM tests: the rigid move of a scene, the CLI runner, paths, stand-ins
+for the devkit classes a submission pickle names."""
 
 from __future__ import annotations
 
+import sys
+import types
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -50,3 +54,31 @@ def moved(scene: Scene) -> Scene:
 
 def logs_of(root: Path) -> Path:
     return root / "navsim_logs" / "trainval"
+
+
+@dataclass
+class Trajectory:  # stands in for navsim.common.dataclasses.Trajectory
+    poses: np.ndarray
+    trajectory_sampling: object = None
+
+
+@dataclass
+class TrajectorySampling:  # stands in for nuPlan's
+    num_poses: int | None = None
+    time_horizon: float | None = None
+    interval_length: float | None = None
+
+
+def install_fake_devkit(monkeypatch) -> None:
+    """Modules named as navsim's and nuPlan's, holding the stand-in classes."""
+    names = {"navsim.common.dataclasses": Trajectory,
+             "nuplan.planning.simulation.trajectory.trajectory_sampling": TrajectorySampling}
+    for module, cls in names.items():
+        parts = module.split(".")
+        for k in range(1, len(parts)):  # the parent packages, imported first
+            if ".".join(parts[:k]) not in sys.modules:
+                monkeypatch.setitem(sys.modules, ".".join(parts[:k]),
+                                    types.ModuleType(".".join(parts[:k])))
+        fake = types.ModuleType(module)
+        setattr(fake, cls.__name__, cls)
+        monkeypatch.setitem(sys.modules, module, fake)

@@ -3,44 +3,14 @@
 from __future__ import annotations
 
 import pickle
-import sys
-import types
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from navsim_checks import Trajectory, TrajectorySampling
 
 from momworld.data.navsim.logs import NavsimError
-from momworld.data.navsim.submission import (SubmissionInfo, rear_axle_poses,
-                                             submission_bytes)
-
-
-@dataclass
-class Trajectory:  # stands in for navsim.common.dataclasses.Trajectory
-    poses: np.ndarray
-    trajectory_sampling: object = None
-
-
-@dataclass
-class TrajectorySampling:  # stands in for nuPlan's
-    num_poses: int | None = None
-    time_horizon: float | None = None
-    interval_length: float | None = None
-
-
-@pytest.fixture
-def fake_devkit(monkeypatch):
-    names = {"navsim.common.dataclasses": Trajectory,
-             "nuplan.planning.simulation.trajectory.trajectory_sampling": TrajectorySampling}
-    for module, cls in names.items():
-        parts = module.split(".")
-        for k in range(1, len(parts)):  # the parent packages, imported first
-            if ".".join(parts[:k]) not in sys.modules:
-                monkeypatch.setitem(sys.modules, ".".join(parts[:k]),
-                                    types.ModuleType(".".join(parts[:k])))
-        fake = types.ModuleType(module)
-        setattr(fake, cls.__name__, cls)
-        monkeypatch.setitem(sys.modules, module, fake)
+from momworld.data.navsim.submission import (SubmissionInfo, TokenSample, rear_axle_poses,
+                                             submission_bytes, submitted)
 
 
 def test_submission_unpickles_as_the_devkit_classes(fake_devkit):
@@ -63,6 +33,32 @@ def test_stage_two_tokens_go_to_the_second_stage(fake_devkit):
                                            stage_two=frozenset({"c"})))
     assert set(loaded["first_stage_predictions"][0]) == {"a", "b"}
     assert set(loaded["second_stage_predictions"][0]) == {"c"}
+
+
+def test_submitted_tokens_follow_navsims_reactive_list():
+    """Stage one always; stage two: the reactive scenes (navsim's reactive_tokens_stage_two),
+    or all of them when the filter marks none reactive."""
+    one = [TokenSample(0, "a", 1), TokenSample(1, "b", 1)]
+    marked = [TokenSample(2, "c", 2, True), TokenSample(3, "d", 2, False)]
+    keep, left = submitted(one + marked)
+    assert [p.token for p in keep] == ["a", "b", "c"] and left == 1
+    unmarked = [TokenSample(2, "c", 2), TokenSample(3, "d", 2)]
+    keep, left = submitted(one + unmarked)
+    assert [p.token for p in keep] == ["a", "b", "c", "d"] and left == 0
+
+
+@pytest.mark.parametrize("args, phrase", [
+    (["--planner", "momworld"], "--planner momworld: needs --checkpoint"),
+    (["--planner", "constant-velocity", "--checkpoint", "run"], "leave out --checkpoint"),
+    (["--planner", "pdm-closed"], "choose one of momworld, base, constant-velocity"),
+])
+def test_submission_planner_refused(args, phrase, tmp_path, capsys):
+    from cli_helpers import expect_refusal
+
+    out = tmp_path / "submission.pkl"
+    expect_refusal(["export", "navsim-submission", tmp_path, "--out", out, *args], capsys,
+                   phrase)
+    assert not out.exists()
 
 
 def test_horizon_checked():

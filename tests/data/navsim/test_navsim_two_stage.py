@@ -169,6 +169,60 @@ def test_navhard_score_is_navsims_aggregation(navhard_root, navhard):
     assert navhard_score(extras, scores, endpoints) == pytest.approx(np.mean(expected), 1e-12)
 
 
+def test_submission_plans_every_stage_one_and_stage_two_token(navhard_root, navhard, tmp_path,
+                                                              fake_devkit, capsys):
+    """Stage-two scenes log no future: planned from their history and current frame, they are
+    the second-stage predictions (keyed by initial_token), the stage-one scenes the first."""
+    from momworld.data.navsim.submission import rear_axle_poses
+
+    data, scenes = navhard
+    one = {k for k, s in scenes.items() if s.metadata.extra["two_stage"]["stage"] == 1}
+    two = {k for k, s in scenes.items() if s.metadata.extra["two_stage"]["stage"] == 2}
+    assert all(s.metadata.extra["two_stage"]["reactive"] for k, s in scenes.items() if k in two)
+    out = tmp_path / "submission.pkl"
+    capsys.readouterr()
+    assert run_cli(["export", "navsim-submission", data, "--planner", "constant-velocity",
+                    "--out", out]) == 0
+    said = capsys.readouterr().out
+    assert f"{len(one) + len(two)} plans written" in said
+    assert f"({len(one)} first stage, {len(two)} second stage)" in said
+    loaded = pickle.loads(out.read_bytes())
+    (first,), (second,) = loaded["first_stage_predictions"], loaded["second_stage_predictions"]
+    assert set(first) == one and set(second) == two and loaded["predictions"] == [first]
+    for token in sorted(two)[:4]:  # constant velocity from the current (last) frame
+        ego = scenes[token].ego.states[-1]
+        cos, sin = np.cos(ego[2]), np.sin(ego[2])
+        v = np.array([cos * ego[3] + sin * ego[4], -sin * ego[3] + cos * ego[4]])
+        times = 0.5 * np.arange(1, 9)
+        plan = np.concatenate([v * times[:, None], np.full((8, 1), np.arctan2(v[1], v[0])
+                                                           if np.hypot(*v) >= 0.1 else 0.0)], 1)
+        trajectory = second[token]
+        assert trajectory.trajectory_sampling.num_poses == 8
+        np.testing.assert_allclose(trajectory.poses, rear_axle_poses(plan[None])[0], atol=1e-3)
+
+
+@pytest.mark.slow  # a model and its planning: ~10 s; constant velocity above is the fast check
+@pytest.mark.parametrize("planner", ["momworld", "base"])
+def test_model_submission_on_navhard(planner, navhard, tmp_path, fake_devkit, capsys):
+    from momworld.config import preset_config
+    from momworld.model.example_inputs import arc_vocabulary
+    from momworld.model.io import save_model
+    from momworld.model.planner import MomWorld
+
+    data, scenes = navhard
+    cfg = preset_config("tiny", ["data.num_waypoints=8", "data.rollout_steps=8"])
+    model = MomWorld(cfg, arc_vocabulary(cfg.model.scorer.num_candidates, 8, 0.5))
+    save_model(model, tmp_path / "model.safetensors")
+    out = tmp_path / "submission.pkl"
+    assert run_cli(["export", "navsim-submission", data, "--checkpoint",
+                    tmp_path / "model.safetensors", "--planner", planner, "--out", out]) == 0
+    loaded = pickle.loads(out.read_bytes())
+    (first,), (second,) = loaded["first_stage_predictions"], loaded["second_stage_predictions"]
+    two = {k for k, s in scenes.items() if s.metadata.extra["two_stage"]["stage"] == 2}
+    assert set(second) == two and set(first) | set(second) == set(scenes)
+    assert all(np.isfinite(t.poses).all() and t.poses.shape == (8, 3) for t in second.values())
+
+
 def test_two_stage_split_needs_its_synthetic_scenes(navhard_root, tmp_path, capsys):
     out = tmp_path / "o"
     capsys.readouterr()

@@ -12,6 +12,15 @@ x, y, heading of the future rear axle in the current rear-axle frame, and a nuPl
 that file without navsim installed: the two classes are pickled by their navsim / nuPlan
 names with their fields as state, so the devkit unpickles its own classes.
 
+Which tokens (navsim v2 `run_create_submission_pickle.py`, `SceneLoader`): the first stage is
+every stage-one scene of the split (`tokens_stage_one`), the second stage the converted
+synthetic scenes named in the filter's `reactive_synthetic_initial_tokens`
+(`reactive_tokens_stage_two`, keyed by the synthetic scene's `initial_token`); navhard_two_stage
+lists every stage-two scene of its mapping there. A filter without that list (navsim then has
+no second stage to run) puts every converted stage-two scene in the second stage. Stage-two
+scenes log no future: they are planned as target-free samples
+(`MomWorldDataset(targets="optional")`), from the history and current frame alone.
+
 momworld plans describe the box centre in the current box-centre frame; each pose is moved
 back 1.461 m along its heading to the rear axle, and the frame's origin to the current rear
 axle (1.461 m behind the current centre).
@@ -29,7 +38,8 @@ from momworld.data.navsim.logs import NavsimError
 from momworld.data.navsim.scene import CENTRE_OFFSET
 from momworld.data.scene_io import atomic_write_bytes
 
-__all__ = ["HORIZON", "SubmissionInfo", "rear_axle_poses", "submission_bytes", "token_samples"]
+__all__ = ["HORIZON", "SubmissionInfo", "TokenSample", "rear_axle_poses", "submission_bytes",
+           "submitted", "token_samples", "write_submission"]
 
 HORIZON = 4.0  # seconds, navsim's scored plan
 _TRAJECTORY = ("navsim.common.dataclasses", "Trajectory")
@@ -81,17 +91,35 @@ def submission_bytes(tokens: list[str], poses: np.ndarray, interval: float,
     return dump_foreign(submission, protocol=2)
 
 
-def token_samples(dataset) -> list[tuple[int, str, int]]:
-    """(sample index, navsim token, stage: 1, or 2 for navhard's synthetic scenes) of the
-    samples planned at a scene's current frame."""
+@dataclass(frozen=True)
+class TokenSample:
+    index: int  # sample index in the dataset
+    token: str  # navsim token (a synthetic scene's initial_token for stage two)
+    stage: int  # 1, or 2 for navhard's synthetic scenes
+    reactive: bool = False  # stage two: in the filter's reactive_synthetic_initial_tokens
+
+
+def token_samples(dataset) -> list[TokenSample]:
+    """The samples planned at a scene's current frame (a navsim token), in dataset order."""
     picked = []
     for index in range(len(dataset)):
         scene_index, t = dataset.sample_key(index)
         extra = dataset.scene(scene_index).metadata.extra
         if extra.get("sample_step") == t and "token" in extra:
-            stage = int((extra.get("two_stage") or {}).get("stage", 1))
-            picked.append((index, str(extra["token"]), stage))
+            two = extra.get("two_stage") or {}
+            picked.append(TokenSample(index, str(extra["token"]), int(two.get("stage", 1)),
+                                      bool(two.get("reactive", False))))
     return picked
+
+
+def submitted(picked: list[TokenSample]) -> tuple[list[TokenSample], int]:
+    """(the token samples navsim's submission holds, stage-two samples left out): every
+    stage-one token and the reactive stage-two ones, or every stage-two one when none is
+    marked reactive (see the module docstring)."""
+    two = [p for p in picked if p.stage == 2]
+    reactive = {p.token for p in two if p.reactive}
+    keep = [p for p in picked if p.stage != 2 or not reactive or p.token in reactive]
+    return keep, len(picked) - len(keep)
 
 
 def write_submission(path: Path, tokens: list[str], plans: np.ndarray, interval: float,
