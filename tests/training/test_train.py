@@ -152,3 +152,19 @@ def test_unknown_lr_schedule_is_refused():
 
     with pytest.raises(ConfigError, match="train.lr_schedule"):
         preset_config("tiny", ["train.lr_schedule=linear"])
+
+
+def test_bf16_mixed_on_a_cpu_without_native_bf16_warns_on_one_line(data, tmp_path, monkeypatch,
+                                                                    capsys):
+    from momworld.model import precision
+    from momworld.training.run import precision_warning
+
+    monkeypatch.setattr(precision, "cpu_has_fast_bf16", lambda: True)
+    assert precision_warning("bf16-mixed", "cpu") is None
+    monkeypatch.setattr(precision, "cpu_has_fast_bf16", lambda: False)
+    for setting, accelerator in (("auto", "cpu"), ("32", "cpu"), ("bf16-mixed", "gpu")):
+        assert precision_warning(setting, accelerator) is None
+    _train(data, tmp_path / "run", max_steps=1, overrides=("train.precision=bf16-mixed",))
+    lines = [line for line in capsys.readouterr().err.splitlines() if "bf16" in line]
+    assert len(lines) == 1 and lines[0].startswith("warning: train.precision=bf16-mixed")
+    assert "emulated" in lines[0] and "train.precision=32" in lines[0]

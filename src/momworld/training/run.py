@@ -6,8 +6,8 @@ CPU, NCCL on GPU). A plain `momworld train --devices N` launches the N processes
 `--devices` / `--num-nodes` as the launcher's layout).
 
 Precision "auto": 16-mixed on CUDA; 32-true on CPU (bf16-mixed is accepted on CPU through
-`--set train.precision=bf16-mixed`, but is slower than fp32 on most CPUs without AMX and
-changes the numbers, so it is not the default).
+`--set train.precision=bf16-mixed`, but changes the numbers, so it is not the default; on a CPU
+without AMX or AVX-512-BF16, where torch emulates bf16, training says so on one warning line).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from momworld.training.run_folder import RunFolderError, RunRecord, VocabRef, \
     data_fingerprint, prepare_run_folder
 
 __all__ = ["TrainError", "TrainRequest", "TrainResult", "resolve_accelerator",
-           "resolve_precision", "train"]
+           "precision_warning", "resolve_precision", "train"]
 
 VOCAB_NAME = "vocab.npy"
 
@@ -106,6 +106,19 @@ def resolve_precision(setting: str, accelerator: str) -> str:
     if setting == "16-mixed" and accelerator == "cpu":
         raise TrainError("train.precision=16-mixed needs a GPU; on CPU use 32 or bf16-mixed")
     return "32-true" if setting == "32" else setting
+
+
+def precision_warning(setting: str, accelerator: str) -> str | None:
+    """One line when train.precision asks for bf16 on a CPU that only emulates it (neither AMX
+    nor AVX-512-BF16: torch's bf16 matrix products run ~90x slower than fp32 there), else None."""
+    from momworld.model.precision import cpu_capability, cpu_has_fast_bf16
+
+    if setting != "bf16-mixed" or accelerator != "cpu" or cpu_has_fast_bf16():
+        return None
+    isa = cpu_capability()["isa"]
+    return (f"train.precision=bf16-mixed on a CPU without native bf16 (torch dispatches {isa}; "
+            "no AMX or AVX-512-BF16): bf16 is emulated and far slower than fp32; use "
+            "train.precision=32")
 
 
 def _load_config(request: TrainRequest):
@@ -247,6 +260,11 @@ def train(request: TrainRequest) -> TrainResult:
 
     accelerator = resolve_accelerator(request.accelerator)  # before the run folder is made
     prep = _prepare(request)
+    slow = precision_warning(prep.config.train.precision, accelerator)
+    if slow and _is_global_zero_from_env():
+        from rich.console import Console
+
+        Console(stderr=True, soft_wrap=True).print(f"[yellow]warning:[/] {slow}")
     config, out = prep.config, Path(request.out)
     L.seed_everything(config.train.seed, workers=True, verbose=False)
     model = MomWorld(config, torch.from_numpy(prep.vocab))
