@@ -109,6 +109,32 @@ def _corruption(value: str, planner: str) -> str:
         raise UsageError(str(exc)) from None
 
 
+def _sweep_axes(values: list[str], planner: str, corrupt: str, base: Path | None,
+                scenarios: str):
+    """The checked `--corrupt-sweep` axes ([] for none), `--base` only with a sweep."""
+    if base is not None and not values:
+        raise UsageError("--base is for a --corrupt-sweep (the base planner drives every "
+                         "setting beside --planner momworld)")
+    if not values:
+        return []
+    from momworld.data.corruptions import CorruptionError
+    from momworld.sim.sweep import parse_sweep
+
+    try:
+        axes = [parse_sweep(v) for v in values]
+    except CorruptionError as exc:
+        raise UsageError(str(exc)) from None
+    if planner not in ("momworld", "base"):
+        raise UsageError(f"--corrupt-sweep is for the momworld and base planners, not {planner}")
+    if corrupt:
+        raise UsageError("--corrupt with --corrupt-sweep: the sweep drives each level itself")
+    if scenarios:
+        raise UsageError("--scenarios with --corrupt-sweep: run them as separate drives")
+    if base is not None and planner != "momworld":
+        raise UsageError("--base goes with --planner momworld (the base planner beside it)")
+    return axes
+
+
 def drive_command(
     sources: list[str] = typer.Argument(None, metavar="ROUTES_OR_NETS",
                                         help="Route-set names or JSON files, or SUMO .net.xml "
@@ -133,6 +159,12 @@ def drive_command(
                                                       "KIND:LEVEL[+KIND:LEVEL] (momworld, "
                                                       "base)."),
     corrupt_seed: int = typer.Option(0, "--corrupt-seed", help="Seed of the corruption draws."),
+    corrupt_sweep: list[str] = typer.Option([], "--corrupt-sweep", help="KIND:L1,L2,... "
+                                            "(repeatable): drive clean and at every level; "
+                                            "table and degradation curves (momworld, base)."),
+    base: Path = typer.Option(None, "--base", help="With --corrupt-sweep and --planner "
+                                                   "momworld: the base planner's run, swept "
+                                                   "beside it."),
     executor: str = executor_option(),
     ray_address: str = ray_address_option(),
 ) -> None:
@@ -145,13 +177,19 @@ def drive_command(
         raise UsageError(f"--traffic {traffic}: choose reactive or replay")
     if routes < 1 or workers < 0 or clips < 0:
         raise UsageError("--routes must be at least 1, --workers and --clips at least 0")
+    axes = _sweep_axes(list(corrupt_sweep or []), planner, corrupt, base, scenarios)
     corruption = _corruption(corrupt, planner)
     spec, hz = _planner_spec(planner, checkpoint, rate)
+    specs = [spec] + ([_planner_spec("base", base, rate)[0]] if base is not None else [])
     check_output_dir(out)
     where = executor_spec(executor, ray_address)
     name, pairs = _route_source(list(sources or []), routes, seed)
     scenario_set = _scenarios(scenarios, [r.route_id for r, _ in pairs])
     console = cli_console()
+    if axes:
+        _sweep(name, pairs, specs, axes, traffic, seed, corrupt_seed, workers, out, hz, where,
+               console)
+        return
     console.print(f"driving {len(pairs)} routes of {name} with {planner} ({traffic} traffic, "
                   f"planning {hz:g} Hz, {workers} workers"
                   + (f", scenarios {scenario_set}" if scenario_set else "")
@@ -165,6 +203,24 @@ def drive_command(
         console.print(f"{result.skipped} route(s) were already driven (resumed)")
     console.print(f"wrote {out / 'results.json'}, {out / 'report.md'}"
                   + (f" and {len(result.clips)} clip(s)" if result.clips else ""))
+
+
+def _sweep(name, pairs, specs, axes, traffic, seed, corrupt_seed, workers, out, hz, where,
+           console) -> None:
+    from momworld.sim.sweep import SweepRequest, run_sweep, sweep_rich_table, sweep_settings
+
+    settings = sweep_settings(axes)
+    console.print(f"sweeping {len(settings)} settings x {len(specs)} planner(s) x {len(pairs)} "
+                  f"routes of {name} ({traffic} traffic, planning {hz:g} Hz, {workers} workers, "
+                  f"seed {seed}, corruption seed {corrupt_seed}) -> {out}")
+    request = SweepRequest(name, tuple(pairs), tuple(specs), tuple(axes), out, traffic, seed,
+                           corrupt_seed, workers, hz, where)
+    result = run_sweep(request, console)
+    console.print(sweep_rich_table(result))
+    if result.skipped:
+        console.print(f"{result.skipped} drive(s) were already done (resumed)")
+    console.print(f"wrote {out / 'sweep.json'}, {out / 'sweep.md'}"
+                  + (f" and {result.figure}" if result.figure else ""))
 
 
 def viz_drive_command(

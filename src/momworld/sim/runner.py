@@ -27,7 +27,7 @@ from momworld.sim.event_outcomes import event_markdown, per_event_type
 from momworld.sim.planners import PlannerSpec
 
 __all__ = ["DriveRequest", "DriveTask", "RunResult", "checkpoint_hash", "per_event_type",
-           "run_drives", "run_task", "task_key"]
+           "run_drives", "run_many", "run_task", "task_key"]
 
 RESULTS_NAME = "results.json"
 REPORT_NAME = "report.md"
@@ -247,13 +247,13 @@ def _run_pool(tasks: list[DriveTask], workers: int, progress, executor) -> list[
 
     setup = Setup(context="forkserver", preload=("momworld.sim.runner",),
                   initializer=_init_worker)
-    out = []
+    out: list = [None] * len(tasks)  # in the tasks' order, whatever order they finish in
     try:
         with run_tasks(run_task, [(t,) for t in tasks], max(1, workers), executor,
                        setup) as results:
-            for _, result in results:
-                out.append(result)
-                progress(out[-1])
+            for i, result in results:
+                out[i] = result
+                progress(result)
     except WorkerLost as exc:
         raise RuntimeError(f"{exc} while driving route {tasks[exc.index].route['route_id']}; "
                            "finished routes are kept: rerun the same command") from None
@@ -262,25 +262,39 @@ def _run_pool(tasks: list[DriveTask], workers: int, progress, executor) -> list[
 
 def run_drives(request: DriveRequest, console=None) -> RunResult:
     """Drive every route of `request` (skipping finished ones) and write the run's files."""
-    out = Path(request.out)
-    tasks = _tasks(request, out)
-    done = {t.key: r for t in tasks if (r := _finished(t)) is not None}
-    todo = [t for t in tasks if t.key not in done]
+    return run_many([request], console)[0]
+
+
+def run_many(requests: list[DriveRequest], console=None) -> list[RunResult]:
+    """Drive the routes of several runs (e.g. one planner at several corruption levels) in one
+    pool of workers, each run into its own folder as `run_drives` would write it; the first
+    request's workers and executor serve all of them."""
+    if not requests:
+        return []
+    first = requests[0]
+    per_run = [_tasks(r, Path(r.out)) for r in requests]
+    tasks = [t for run in per_run for t in run]
+    done = {t.result_file: r for t in tasks if (r := _finished(t)) is not None}
+    todo = [t for t in tasks if t.result_file not in done]
     from momworld.executor import ExecutorSpec
 
-    executor = ExecutorSpec.of(request.executor)
+    executor = ExecutorSpec.of(first.executor)
     with _progress(console, len(tasks), len(done)) as advance:
-        if todo and request.workers == 0 and executor.resolve() == "local":
+        if todo and first.workers == 0 and executor.resolve() == "local":
             # in this process, one route after the other
             fresh = []
             for t in todo:
                 fresh.append(run_task(t))
                 advance(fresh[-1])
         else:
-            fresh = _run_pool(todo, request.workers, advance, executor) if todo else []
-    by_key = done | {r["key"]: r for r in fresh}
-    results = [by_key[t.key] for t in tasks]
-    return _write_run(request, out, results, skipped=len(done))
+            fresh = _run_pool(todo, first.workers, advance, executor) if todo else []
+    by_file = done | {t.result_file: r for t, r in zip(todo, fresh)}
+    out = []
+    for request, run in zip(requests, per_run):
+        results = [by_file[t.result_file] for t in run]
+        skipped = sum(t.result_file in done for t in run)
+        out.append(_write_run(request, Path(request.out), results, skipped=skipped))
+    return out
 
 
 class _progress:

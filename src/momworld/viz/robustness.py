@@ -1,5 +1,6 @@
 """Degradation under corrupted observations: a table (setting x planner) and curves (one panel
-per corruption kind and metric, level on x, the clean run at level 0, 95% intervals shaded)."""
+per corruption kind and metric, level on x, the clean run at level 0, 95% intervals shaded),
+open loop (`training.robustness`) and closed loop (`sim.sweep`, its own metric names)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,11 @@ from momworld.viz.figures import _plt, _save
 __all__ = ["degradation_curves", "degradation_markdown", "plot_degradation"]
 
 METRIC_TEXT = {"l2": "L2 (m)", "collision": "collision (%)", "epdms": "EPDMS"}
+# what a level means per kind (the x axis)
+LEVEL_TEXT = {"agent_dropout": "p (agent hidden)", "position_noise": "sigma (m)",
+              "heading_noise": "sigma (deg)", "false_positives": "ghosts per frame",
+              "map_dropout": "p (polyline dropped)", "lights_unknown": "p (light unknown)",
+              "dropped_frame": "p (frame dropped)", "frozen_frame": "p (frame repeated)"}
 
 
 def _cell(e) -> str:
@@ -20,10 +26,10 @@ def _cell(e) -> str:
     return f"{e.mean:.2f} [{e.lo:.2f}, {e.hi:.2f}]"
 
 
-def _metrics(result: RobustnessResult) -> list[str]:
+def _metrics(result, metric_text: dict[str, str] = METRIC_TEXT) -> list[str]:
     first = result.metrics[result.settings[0]]
     keys = {k for per in first.values() for k in per}
-    return [k for k in METRIC_TEXT if k in keys]
+    return [k for k in metric_text if k in keys]
 
 
 def degradation_markdown(result: RobustnessResult) -> str:
@@ -42,7 +48,7 @@ def degradation_markdown(result: RobustnessResult) -> str:
             "x 100.\n\n" + "\n".join(lines) + "\n")
 
 
-def degradation_curves(result: RobustnessResult) -> dict[str, list[tuple[float, str]]]:
+def degradation_curves(result) -> dict[str, list[tuple[float, str]]]:
     """kind -> [(level, setting label)], level 0 the clean run; settings of one corruption
     only (composed settings appear in the table alone)."""
     curves: dict[str, list[tuple[float, str]]] = {}
@@ -55,10 +61,13 @@ def degradation_curves(result: RobustnessResult) -> dict[str, list[tuple[float, 
     return {k: [(0.0, CLEAN)] + sorted(v) for k, v in curves.items()}
 
 
-def plot_degradation(result: RobustnessResult, out: str | Path) -> Path | None:
-    """PNG of the curves (rows: metrics, columns: corruption kinds); None when no setting is a
-    single corruption."""
-    curves, keys = degradation_curves(result), _metrics(result)
+def plot_degradation(result, out: str | Path, metric_text: dict[str, str] = METRIC_TEXT,
+                     title: str | None = None) -> Path | None:
+    """PNG of the curves (rows: metrics, columns: corruption kinds; one legend for the
+    figure); None when no setting is a single corruption. `result`: a `RobustnessResult` or
+    anything with its settings, planners, metrics (estimates named as in `metric_text`), seed
+    and num_samples."""
+    curves, keys = degradation_curves(result), _metrics(result, metric_text)
     if not curves:
         return None
     plt = _plt()
@@ -74,13 +83,14 @@ def plot_degradation(result: RobustnessResult, out: str | Path) -> Path | None:
                 ax.fill_between(levels, [e.lo for e in est], [e.hi for e in est], alpha=0.2)
             if row == 0:
                 ax.set_title(kind, fontsize=9)
-            if row == len(keys) - 1:
-                ax.set_xlabel("level")
+            ax.set_xlabel(f"{kind} level: {LEVEL_TEXT.get(kind, 'level')}", fontsize=8)
             if col == 0:
-                ax.set_ylabel(METRIC_TEXT[key])
+                ax.set_ylabel(metric_text[key])
             ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7)
-    fig.suptitle(f"Degradation under corrupted observations (seed {result.seed}, "
-                 f"{result.num_samples} samples)", fontsize=9)
-    fig.tight_layout()
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=max(len(labels), 1), fontsize=8,
+               frameon=False)
+    fig.suptitle(title or (f"Degradation under corrupted observations (seed {result.seed}, "
+                           f"{result.num_samples} samples)"), fontsize=9)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
     return _save(fig, out)
