@@ -54,3 +54,38 @@ def test_se2_round_trip():
 def test_wrap_angle_range():
     a = wrap_angle(np.array([np.pi, -np.pi, 3 * np.pi, 0.1 - 2 * np.pi]))
     np.testing.assert_allclose(a, [np.pi, np.pi, np.pi, 0.1], atol=1e-12)
+
+
+def test_orphaned_temporaries_are_only_the_writers_own_of_that_file(tmp_path, monkeypatch):
+    import os
+
+    from momworld.data import scene_io
+    from momworld.data.scene_io import (atomic_write_bytes, orphaned_temporaries,
+                                        remove_orphaned_temporaries)
+
+    target = tmp_path / "scene-000001.npz"
+
+    def killed(_fd):  # the writer dies after writing its temporary, before the rename
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(scene_io.os, "fsync", killed)
+    with pytest.raises(KeyboardInterrupt):  # the writer's own cleanup removes it here ...
+        atomic_write_bytes(target, b"half")
+    monkeypatch.undo()
+    assert not list(tmp_path.iterdir())
+    # ... a killed process (SIGKILL, a lost node) leaves it: same name as the writer makes
+    fd, made = scene_io.tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=tmp_path)
+    os.close(fd)
+    others = [".scene-000002.npz.abcd1234.tmp",  # another file's
+              ".scene-000001.npz.tmp",  # not this writer's pattern
+              ".scene-000001.npz.abc.tmp",
+              "scene-000001.npz.abcd1234.tmp",
+              ".scene-000001.npz.ABCD1234.tmp",
+              ".scene-000001.npz.abcd1234.tmp.keep"]
+    for name in others:
+        (tmp_path / name).write_bytes(b"x")
+    assert orphaned_temporaries(target) == [tmp_path / os.path.basename(made)]
+    assert remove_orphaned_temporaries(target, tmp_path / "missing" / "x.npz") == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(others)
+    atomic_write_bytes(target, b"whole")
+    assert target.read_bytes() == b"whole" and orphaned_temporaries(target) == []

@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import tempfile
 import zipfile
 import zlib
@@ -30,7 +31,8 @@ from momworld.data.schema import (
     TurnDirection,
 )
 
-__all__ = ["FORMAT_VERSION", "SceneFileError", "atomic_write_bytes", "load_scene", "save_scene",
+__all__ = ["FORMAT_VERSION", "SceneFileError", "atomic_write_bytes", "load_scene",
+           "orphaned_temporaries", "remove_orphaned_temporaries", "save_scene",
            "scene_from_bytes", "scene_to_bytes"]
 
 FORMAT_VERSION = 1
@@ -110,6 +112,40 @@ def scene_to_bytes(scene: Scene) -> bytes:
                                       allow_pickle=False)
             zf.writestr(info, arr_buf.getvalue())
     return buf.getvalue()
+
+
+# the temporary name `atomic_write_bytes` gives `NAME`: `.NAME.` + tempfile's 8 random
+# characters + `.tmp`, in NAME's folder
+_TEMP_RANDOM = re.compile(r"[a-z0-9_]{8}")
+
+
+def orphaned_temporaries(path: str | Path) -> list[Path]:
+    """The temporary files of `atomic_write_bytes(path, ...)` in `path`'s folder: what a
+    writer of `path` killed before its rename leaves behind (nothing of another file)."""
+    path = Path(path)
+    prefix = f".{path.name}."
+    try:
+        names = os.listdir(path.parent)
+    except FileNotFoundError:
+        return []
+    return sorted(path.parent / n for n in names
+                  if n.startswith(prefix) and n.endswith(".tmp")
+                  and _TEMP_RANDOM.fullmatch(n[len(prefix):-4]))
+
+
+def remove_orphaned_temporaries(*paths: str | Path) -> int:
+    """Remove the temporaries killed writers of `paths` left; returns how many. Call it only
+    where this process is the one writer of those paths (a stage's chunk, before writing its
+    own files; a shard's own manifest): a live writer of the same path would lose its file."""
+    removed = 0
+    for path in paths:
+        for tmp in orphaned_temporaries(path):
+            try:
+                tmp.unlink()
+                removed += 1
+            except FileNotFoundError:  # removed meanwhile (a retry of the same chunk)
+                pass
+    return removed
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
