@@ -254,6 +254,22 @@ def _lightning_info(shown: bool):
             logger.setLevel(level)
 
 
+@contextmanager
+def _no_uninitialized_fill():
+    """The CPU Trainer runs with torch's deterministic algorithms, and with them torch fills
+    every uninitialised allocation with NaN by default (to expose reads of memory no kernel
+    wrote). No kernel here reads such memory, so the fill only costs: off, a sumo-6s training
+    step took 1.17-1.21x less CPU time with bitwise the same loss and gradients. Restored after."""
+    import torch.utils.deterministic as det
+
+    before = det.fill_uninitialized_memory
+    det.fill_uninitialized_memory = False
+    try:
+        yield
+    finally:
+        det.fill_uninitialized_memory = before
+
+
 def train(request: TrainRequest) -> TrainResult:
     """Train (or continue, with `resume`) one run; raises TrainError for a user's mistake."""
     from momworld.model.planner import MomWorld
@@ -280,7 +296,7 @@ def train(request: TrainRequest) -> TrainResult:
         callbacks.append(EarlyStopping(monitor="val/loss", mode="min",
                                        patience=config.train.early_stop_patience,
                                        check_on_train_epoch_end=False))
-    with _lightning_info(not request.quiet):
+    with _lightning_info(not request.quiet), _no_uninitialized_fill():
         trainer = _trainer(request, config, accelerator, callbacks, prep.datamodule)
         trainer.fit(module, datamodule=prep.datamodule, ckpt_path=prep.resume_from,
                     weights_only=True)
