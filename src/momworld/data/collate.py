@@ -74,13 +74,14 @@ class Sample:
 
 
 def _tensor(arrays: list[np.ndarray]) -> torch.Tensor:
-    """Stack along a new batch dim: floats -> float32, ints -> int64, bools stay bool."""
-    stacked = np.stack(arrays)
-    if stacked.dtype == bool:
-        return torch.from_numpy(stacked)
-    if np.issubdtype(stacked.dtype, np.integer):
-        return torch.from_numpy(stacked.astype(np.int64))
-    return torch.from_numpy(stacked.astype(np.float32))
+    """Stack along a new batch dim: floats -> float32, ints -> int64, bools stay bool. The
+    cast happens while stacking (one pass, no float64 batch in between; each element is
+    rounded exactly as `astype` rounds it)."""
+    kind = np.result_type(*{np.asarray(a).dtype for a in arrays})
+    if kind == bool:
+        return torch.from_numpy(np.stack(arrays))
+    dtype = np.int64 if np.issubdtype(kind, np.integer) else np.float32
+    return torch.from_numpy(np.stack(arrays, dtype=dtype, casting="unsafe"))
 
 
 def _observation(obs: list[ObservationArrays]) -> Observation:
