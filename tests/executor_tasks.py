@@ -73,3 +73,19 @@ def steady() -> object:
 
 def steady_dies_once() -> object:
     return _steady_planner(kill=True)
+
+
+def scorer_dies_mid_write(scene, t, vocab, interval, marker: str = ""):
+    """`pdm_subscores`; the first call in a process while `marker` does not exist makes that
+    process die inside its next atomic write, after the temporary file is written and before
+    its rename (the shard's scores): what a worker killed mid-write leaves."""
+    from momworld.data.target_build import pdm_subscores
+
+    if marker and not os.path.exists(marker):
+        Path(marker).write_text(str(os.getpid()))
+
+        def die(_fd):
+            os._exit(1)
+
+        os.fsync = die  # this process only; `atomic_write_bytes` syncs before it renames
+    return pdm_subscores(scene, t, vocab, interval)

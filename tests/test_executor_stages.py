@@ -1,7 +1,8 @@
 """Every parallel stage on a local Ray instance (`ray.init(num_cpus=2)`) against the local
-pool, on tiny worlds: `targets` (and its resume) in the default run; `eval` (PDM scoring,
-PDM-Closed planning), `generate` (and its resume) and `drive` (whose Ray worker is killed
-mid-run) marked slow.
+pool, on tiny worlds: `targets` (and its resume), the camera views of `generate --cameras`,
+`eval --corrupt`'s PDM scoring and `eval --ablations`' evaluation in the default run; `eval`
+(PDM scoring, PDM-Closed planning), `generate` (and its resume) and `drive` (whose Ray worker
+is killed mid-run) marked slow.
 Folders are compared byte for byte; drive files carry wall-clock measurements (planner latency,
 wall seconds, real-time factor, the date), which are the only fields left out."""
 
@@ -21,7 +22,7 @@ from momworld.data.manifest import read_manifest
 from momworld.data.target_build import build_target_cache
 from momworld.executor import ExecutorSpec
 
-sys.path[:0] = [str(Path(__file__).parent / "data"), str(Path(__file__).parent / "sim")]
+sys.path[:0] = [str(Path(__file__).parent / d) for d in ("data", "sim", "training")]
 pytestmark = pytest.mark.usefixtures("ray_local")
 RAY, LOCAL = ExecutorSpec("ray"), ExecutorSpec("local")
 
@@ -47,23 +48,51 @@ def small_data(tmp_path_factory):
     return write_folder(tmp_path_factory.mktemp("xdata"), varied_scenes(4, num_steps=70))
 
 
+def _temporaries(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.rglob("*.tmp"))
+
+
 def test_targets_on_ray_are_the_local_cache_bytes_and_resume(small_data, tmp_path):
+    """Also: a worker killed mid-write (its shard's temporary file written, not renamed) is
+    retried by Ray, and the retry removes that temporary; a local run stops there and the
+    rerun removes it."""
+    import functools
+    import os
     import shutil
 
+    from executor_tasks import scorer_dies_mid_write
     from momworld.data.presets import data_config
+    from momworld.data.target_cache import TargetCacheError
 
     cfg = data_config("6s-2hz", max_agents=4, max_polylines=4, points_per_polyline=4,
                       max_eval_boxes=4)
-    trees = {}
-    for name, executor in (("local", LOCAL), ("ray", RAY)):
-        folder = tmp_path / name
-        shutil.copytree(small_data, folder)
-        dataset = MomWorldDataset(folder, cfg, "train")
-        report = build_target_cache(dataset, _vocab(), workers=2, shard_size=2,
-                                    executor=executor)
-        assert report.shards_done >= 2
-        trees[name] = _tree(report.folder)
+    markers = Path(os.environ["RAY_TEST_DIR"])
+    dies = {name: functools.partial(scorer_dies_mid_write, marker=str(markers / f"targets-{name}"))
+            for name in ("ray", "local")}
+    for name in ("local", "ray", "killed"):
+        shutil.copytree(small_data, tmp_path / name)
+    data = {name: MomWorldDataset(tmp_path / name, cfg, "train")
+            for name in ("local", "ray", "killed")}
+    report = build_target_cache(data["local"], _vocab(), workers=2, shard_size=2,
+                                executor=LOCAL)
+    assert report.shards_done >= 2
+    trees = {"local": _tree(report.folder)}
+    report = build_target_cache(data["ray"], _vocab(), workers=2, shard_size=2,
+                                scorer=dies["ray"], executor=RAY)
+    assert (markers / "targets-ray").is_file()  # a worker died in its write, Ray retried it
+    assert report.shards_done == len(list(report.folder.glob("*.done.json")))
+    assert _temporaries(tmp_path / "ray") == []
+    trees["ray"] = _tree(report.folder)
     assert trees["local"] == trees["ray"] and len(trees["ray"]) > 4
+    with pytest.raises(TargetCacheError, match="died"):  # the local pool stops at a dead worker
+        build_target_cache(data["killed"], _vocab(), workers=2, shard_size=2,
+                           scorer=dies["local"], executor=LOCAL)
+    left = _temporaries(tmp_path / "killed")  # what the dead writer left (maybe the other's too)
+    assert any(".scores.npy." in n for n in left) and all(n.startswith(".shard-") for n in left)
+    build_target_cache(MomWorldDataset(tmp_path / "killed", cfg, "train"), _vocab(), workers=2,
+                       shard_size=2, executor=LOCAL)
+    assert _temporaries(tmp_path / "killed") == []  # the rerun removed its shard's leftover
+    assert _tree(tmp_path / "killed" / "targets" / report.folder.name) == trees["local"]
     # an interrupted Ray run resumes like a local one: a missing shard is the only work
     cache = tmp_path / "ray" / "targets"
     done = sorted(cache.rglob("*.done*"))
@@ -72,6 +101,76 @@ def test_targets_on_ray_are_the_local_cache_bytes_and_resume(small_data, tmp_pat
                                workers=2, shard_size=2, executor=RAY)
     assert again.shards_done == 1
     assert _tree(again.folder) == trees["local"]
+
+
+def test_camera_views_on_ray_are_the_local_files_and_manifest(tmp_path):
+    import shutil
+
+    from momworld.data.cameras import nuscenes_like_rig
+    from momworld.data.cameras.folder_views import store_folder_views
+    from momworld.data.synthetic import straight_road_scene
+    from scene_factories import write_data_folder
+
+    scenes = [straight_road_scene(num_steps=12, num_agents=3, seed=s) for s in (1, 2, 3)]
+    for k, scene in enumerate(scenes):
+        scene.metadata.scene_id = f"v-{k}"
+    source = write_data_folder(tmp_path / "source", scenes)
+    rig = nuscenes_like_rig(24, 64)
+    for name, executor in (("local", LOCAL), ("ray", RAY)):
+        shutil.copytree(source, tmp_path / name)
+        assert store_folder_views(tmp_path / name, rig, 0.5, workers=2,
+                                  executor=executor) == (3, 0)
+    assert _tree(tmp_path / "local") == _tree(tmp_path / "ray")
+    assert len(list((tmp_path / "ray" / "cameras").glob("*.npz"))) == 3
+    (tmp_path / "ray" / "cameras" / "v-1.npz").unlink()  # as if interrupted: only it is redone
+    assert store_folder_views(tmp_path / "ray", rig, 0.5, workers=2, executor=RAY) == (1, 2)
+    assert _tree(tmp_path / "local") == _tree(tmp_path / "ray")
+
+
+def test_eval_corrupt_on_ray_equals_local(data_dir):
+    from momworld.data.config import DataConfig
+    from momworld.data.corruptions import parse_corruptions
+    from momworld.training.baselines import ConstantVelocityPlanner
+    from momworld.training.robustness import evaluate_robustness
+
+    cfg = DataConfig()
+    val = MomWorldDataset(data_dir, cfg, "val")
+    settings = [parse_corruptions("agent_dropout:0.5")]
+    results = {name: evaluate_robustness([ConstantVelocityPlanner(cfg)], val, settings, seed=1,
+                                         workers=2, executor=executor).to_dict()
+               for name, executor in (("local", LOCAL), ("ray", RAY))}
+    assert "epdms" in results["ray"]["metrics"]["agent_dropout:0.5"]["Constant velocity"]
+    assert json.dumps(results["local"], sort_keys=True) == \
+        json.dumps(results["ray"], sort_keys=True)
+
+
+def test_eval_ablations_on_ray_evaluate_like_local(tmp_path):
+    import shutil
+
+    from momworld.config import preset_config
+    from momworld.model.example_inputs import arc_vocabulary
+    from momworld.training.ablations import run_ablations
+    from train_helpers import make_data_folder
+
+    data = make_data_folder(tmp_path / "data")
+    overrides = ("train.num_workers=0", "data.num_waypoints=8", "data.rollout_steps=8")
+    cfg = preset_config("tiny", overrides)  # a 4 s horizon: PDM scoring runs
+    np.save(data / "vocab.npy", arc_vocabulary(cfg.model.scorer.num_candidates, 8,
+                                               cfg.data.waypoint_interval, 0).numpy())
+    kwargs = dict(preset="tiny", vocab=data / "vocab.npy", max_steps=1, tables=("component",),
+                  names=("base",), seeds=1, overrides=overrides)
+    run_ablations(data, tmp_path / "local", executor=LOCAL, **kwargs)
+    # the same trained run, evaluated again on Ray (training is not the executor's work)
+    shutil.copytree(tmp_path / "local", tmp_path / "ray")
+    for done in (tmp_path / "ray" / "runs").glob("*/seed-*/metrics.json"):
+        done.unlink()
+    run_ablations(data, tmp_path / "ray", executor=RAY, **kwargs)
+    local, remote = (json.loads((tmp_path / k / "ablations.json").read_text())["rows"]["base"]
+                     for k in ("local", "ray"))
+    assert local["per_seed"][0]["epdms"] is not None
+    for row in (local, remote):  # the planner's latency is the only clock in the table
+        del row["stats"]["latency_ms"], row["per_seed"][0]["latency_ms"]
+    assert local == remote
 
 
 @pytest.mark.slow

@@ -70,11 +70,13 @@ def test_resume_skips_finished_and_remakes_missing(made, tmp_path):
     folder = tmp_path / "r"
     shutil.copytree(root / "a", folder)
     (folder / "scenes" / "scene-000001.npz").unlink()  # as if interrupted before it
-    (folder / "scenes" / ".scene-000001.npz.x.tmp").write_bytes(b"half")
+    # what its killed writer left (`atomic_write_bytes`' name), and a file that is not one
+    (folder / "scenes" / ".scene-000001.npz.k3x9_q2z.tmp").write_bytes(b"half")
+    (folder / "scenes" / ".notes.tmp").write_bytes(b"kept")
     summary = generate(GenerateConfig(out=folder, seed=3, **TINY))
     assert (summary.skipped, summary.scenes) == (1, 1)
     assert {e.scene_id: e.sha256 for e in read_manifest(folder).scenes} == hashes
-    assert not list((folder / "scenes").glob(".*.tmp"))
+    assert [p.name for p in (folder / "scenes").glob(".*.tmp")] == [".notes.tmp"]
 
 
 def test_shards_are_disjoint_and_merge(made, tmp_path):

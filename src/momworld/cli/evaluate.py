@@ -79,6 +79,7 @@ def eval_command(
         raise UsageError("--counterfactual: run it as an evaluation of its own (without "
                          "--corrupt, --ablations, --subsets)")
     check_output_dir(out)  # before the evaluation, not after it
+    spec = executor_spec(executor, ray_address)  # Ray missing or unreachable: named first
     console = cli_console()
     try:
         if ablations:
@@ -88,7 +89,7 @@ def eval_command(
                                tables=tuple(t for t in tables.split(",") if t),
                                overrides=tuple(overrides), console=console, seeds=seeds,
                                names=tuple(r for r in rows.split(",") if r) or None,
-                               split=split)
+                               split=split, executor=spec)
         else:
             if checkpoint is None:
                 raise UsageError("give --checkpoint RUN (or --ablations)")
@@ -105,7 +106,8 @@ def eval_command(
                 with StageProgress(console).stage("robustness", "") as update:
                     md = robustness_checkpoint(data, checkpoint, base, out, split, settings,
                                                corrupt_seed, batch_size, pdm, console,
-                                               lambda label, i, n: update(i, n, label))
+                                               lambda label, i, n: update(i, n, label),
+                                               executor=spec)
                 console.print(md)
                 return
             from momworld.training.eval_run import evaluate_checkpoint
@@ -114,7 +116,7 @@ def eval_command(
                 md = evaluate_checkpoint(data, checkpoint, base, out, split, batch_size, pdm,
                                          console, lambda label, i, n: update(i, n, label),
                                          subsets=subsets, pdm_convention=pdm_convention,
-                                         executor=executor_spec(executor, ray_address),
+                                         executor=spec,
                                          by_family=by_family)
     except (ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from None

@@ -168,7 +168,8 @@ def _store_views(config, rig, interval: float, console) -> None:
 
         try:
             made, kept = store_folder_views(config.out, rig, interval, config.workers,
-                                            _own_manifest_folder(config), on_plan, on_scene)
+                                            _own_manifest_folder(config), on_plan, on_scene,
+                                            config.executor)
         except ViewsError as exc:
             raise UsageError(str(exc)) from None
     if config.shard[1] > 1:

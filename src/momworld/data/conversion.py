@@ -24,7 +24,7 @@ from pathlib import Path
 from momworld.data.errors import DataError
 from momworld.data.manifest import (MANIFEST_NAME, Manifest, ManifestError, SceneEntry,
                                     read_manifest, write_manifest)
-from momworld.data.scene_io import save_scene
+from momworld.data.scene_io import remove_orphaned_temporaries, save_scene
 from momworld.data.schema import Scene
 from momworld.executor import ExecutorSpec, Setup, WorkerLost, run_tasks
 
@@ -68,6 +68,7 @@ def write_scene(scene: Scene, out: Path, split: str) -> SceneEntry:
     """Write `scene` to `out/scenes/<id>.npz` (atomically) and return its manifest entry."""
     name = scene.metadata.scene_id
     file = f"scenes/{name}.npz"
+    remove_orphaned_temporaries(Path(out) / file)  # of an earlier attempt at this scene, killed
     data = save_scene(scene, Path(out) / file)
     return SceneEntry(scene_id=name, file=file, network=scene.metadata.network,
                       frames=scene.num_steps, sha256=hashlib.sha256(data).hexdigest(),
@@ -85,6 +86,7 @@ class ConversionRun:
         self.own = shard_folder(out, shard)
         self.out.mkdir(parents=True, exist_ok=True)
         self.manifest = Manifest(arguments=arguments, scenes=list(kept))
+        remove_orphaned_temporaries(self.own / MANIFEST_NAME)  # the shard's run is its writer
         write_manifest(self.own, self.manifest)
 
     def record(self, entries: Sequence[SceneEntry]) -> None:

@@ -23,7 +23,7 @@ import numpy as np
 from momworld.data.config import DataConfig
 from momworld.data.errors import DataError
 from momworld.data.integrity import restore_verified_state, verified_state
-from momworld.data.scene_io import atomic_write_bytes
+from momworld.data.scene_io import atomic_write_bytes, remove_orphaned_temporaries
 from momworld.data.schema import Scene
 from momworld.data.target_cache import (
     SAMPLE_FIELDS,
@@ -114,7 +114,10 @@ def _worker_dataset():
 
 
 def _compute_shard(out: Path, spec: CacheSpec, shard: int) -> tuple[int, int, float]:
-    """Compute and write one shard (in a worker, or in-process); returns (shard, samples, s)."""
+    """Compute and write one shard (in a worker, or in-process); returns (shard, samples, s).
+    Temporaries of the shard's files that an earlier, killed attempt left are removed first."""
+    paths = shard_paths(out, shard)
+    remove_orphaned_temporaries(*paths.values())
     dataset, vocab, scorer = _worker_dataset(), _WORKER["vocab"], _WORKER["scorer"]
     start, stop = spec.shard_range(shard)
     tick = time.perf_counter()
@@ -132,7 +135,6 @@ def _compute_shard(out: Path, spec: CacheSpec, shard: int) -> tuple[int, int, fl
         scores[row] = np.rint(np.clip(sub, 0.0, 1.0) * SCORE_SCALE)
         gt = trajectory(scene, t, dataset.waypoint_steps(index))
         imitation[row] = np.minimum(imitation_distance(vocab, gt, interval), 65000.0)
-    paths = shard_paths(out, shard)
     write_array(paths["scores"], scores)
     write_array(paths["imitation"], imitation)
     seconds = time.perf_counter() - tick

@@ -26,7 +26,7 @@ import numpy as np
 
 from momworld.config import AblationRow, ablation_rows, preset_config
 from momworld.data.dataset import MomWorldDataset
-from momworld.data.scene_io import atomic_write_bytes
+from momworld.data.scene_io import atomic_write_bytes, remove_orphaned_temporaries
 from momworld.training.baselines import ModelPlanner
 from momworld.training.evaluate import evaluate_planners
 from momworld.training.report import markdown_table
@@ -145,7 +145,7 @@ def _read_json(path: Path) -> dict | None:
 
 
 def _run_one(data: Path, folder: Path, spec: dict, vocab: Path | None, split: str,
-             console) -> dict:
+             console, executor=None) -> dict:
     """Train (or resume) and evaluate one (row, seed); returns its `metrics.json` content."""
     from momworld.model.io import load_weights
 
@@ -158,6 +158,7 @@ def _run_one(data: Path, folder: Path, spec: dict, vocab: Path | None, split: st
     if done is not None and done.get("spec") == spec:
         return done
     folder.mkdir(parents=True, exist_ok=True)
+    remove_orphaned_temporaries(folder / "ablation.json", folder / "metrics.json")  # killed run's
     atomic_write_bytes(folder / "ablation.json", (json.dumps(spec, indent=1) + "\n").encode())
     start = time.perf_counter()
     run = folder / "run"
@@ -172,7 +173,8 @@ def _run_one(data: Path, folder: Path, spec: dict, vocab: Path | None, split: st
         ckpt = run / "checkpoints" / "last.safetensors"
     model = load_weights(ckpt)
     dataset = MomWorldDataset(data, model.config.data, split)
-    evaluated = evaluate_planners([ModelPlanner(spec["row"], model)], dataset, workers=2)
+    evaluated = evaluate_planners([ModelPlanner(spec["row"], model)], dataset, workers=2,
+                                  executor=executor)
     metrics = row_metrics(evaluated.methods[0])
     out = {"spec": spec, "metrics": metrics, "global_step": result.global_step,
            "checkpoint": ckpt.name, "train_seconds": trained,
@@ -191,10 +193,11 @@ def run_ablations(data: Path, out: Path, preset: str = "sumo-6s", vocab: Path | 
                   max_steps: int = 300, tables: tuple[str, ...] = ("component", "molwm",
                                                                    "moflow"),
                   overrides: tuple[str, ...] = (), names: tuple[str, ...] | None = None,
-                  console=None, seeds: int = 3, split: str = "val") -> str:
+                  console=None, seeds: int = 3, split: str = "val", executor=None) -> str:
     """Train each row `seeds` times (train.seed 0..seeds-1; same data, vocabulary and steps)
     into OUT/runs, evaluate every run on `split`, write OUT/ablations.md and .json; returns
-    the Markdown. `names` keeps only the rows of those names. Finished runs are reused."""
+    the Markdown. `names` keeps only the rows of those names. Finished runs are reused. Each
+    run's PDM scoring runs on `executor` ('local' default, 'ray', 'auto', `momworld.executor`)."""
     if seeds < 1:
         raise ValueError(f"--seeds {seeds}: give at least 1 (3 or more for an interval "
                          "worth reading)")
@@ -222,7 +225,8 @@ def run_ablations(data: Path, out: Path, preset: str = "sumo-6s", vocab: Path | 
                     "seed": seed, "checkpoint": checkpoint, "split": split,
                     "overrides": [*overrides, *row.overrides, f"train.seed={seed}"]}
             if folder not in folders:
-                folders[folder] = _run_one(Path(data), folder, spec, vocab, split, console)
+                folders[folder] = _run_one(Path(data), folder, spec, vocab, split, console,
+                                           executor)
             results.setdefault(row.name, []).append(folders[folder])
     stats = {name: {k: interval([r["metrics"][k] for r in runs]) for k, _ in METRICS}
              for name, runs in results.items()}
@@ -231,6 +235,7 @@ def run_ablations(data: Path, out: Path, preset: str = "sumo-6s", vocab: Path | 
     wall = sum(r["train_seconds"] + r["eval_seconds"] for r in runs)
     md += (f"\n{len(runs)} runs, {wall:.0f} s of training and evaluation in all (this "
            f"invocation: {time.perf_counter() - start:.0f} s wall).\n")
+    remove_orphaned_temporaries(Path(out) / "ablations.md", Path(out) / "ablations.json")
     atomic_write_bytes(Path(out) / "ablations.md", md.encode())
     summary = {"seeds": seeds, "max_steps": max_steps, "checkpoint": checkpoint, "split": split,
                "rows": {r.name: {"table": r.table, "stats": stats[r.name],

@@ -8,7 +8,7 @@ from pathlib import Path
 from momworld.data.cameras.views import camera_views_for
 from momworld.data.dataset import MomWorldDataset
 from momworld.data.manifest import read_manifest
-from momworld.data.scene_io import atomic_write_bytes
+from momworld.data.scene_io import atomic_write_bytes, remove_orphaned_temporaries
 from momworld.model.io import load_weights
 from momworld.training.baselines import ConstantVelocityPlanner, ModelPlanner, PDMClosedPlanner
 from momworld.training.evaluate import evaluate_planners
@@ -64,6 +64,7 @@ def evaluate_checkpoint(data: Path, checkpoint: Path, base: Path | None, out: Pa
         summary["perception"] = evaluate_perception(model, dataset, views, batch_size)
         md += "\n" + perception_markdown(summary["perception"])
     out.mkdir(parents=True, exist_ok=True)
+    remove_orphaned_temporaries(out / "results.md", out / "results.json")  # of a killed run
     atomic_write_bytes(out / "results.md", md.encode())
     atomic_write_bytes(out / "results.json", (json.dumps(summary, indent=1) + "\n").encode())
     return md

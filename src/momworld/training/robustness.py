@@ -89,10 +89,11 @@ class RobustnessResult:
 
 def evaluate_robustness(planners: Sequence, dataset, settings: Sequence[Sequence[Corruption]],
                         *, seed: int = 0, batch_size: int = 16, pdm: bool = True,
-                        workers: int = 2, progress: Callable[[str, int, int], None] | None = None
-                        ) -> RobustnessResult:
+                        workers: int = 2, progress: Callable[[str, int, int], None] | None = None,
+                        executor=None) -> RobustnessResult:
     """Evaluate `planners` (batch planners: they plan from the inputs) clean and under each
-    setting (corruptions applied together) on the same samples of `dataset`."""
+    setting (corruptions applied together) on the same samples of `dataset`; PDM scoring runs
+    on `executor` ('local' default, 'ray', 'auto', `momworld.executor`)."""
     runs = [()] + [tuple(s) for s in settings]
     metrics, notes = {}, []
     for run in runs:
@@ -101,7 +102,7 @@ def evaluate_robustness(planners: Sequence, dataset, settings: Sequence[Sequence
         cb = (lambda what, i, n, label=label: progress(f"{label}: {what}", i, n)) \
             if progress else None
         result: EvalResult = evaluate_planners(wrapped, dataset, batch_size=batch_size, pdm=pdm,
-                                               workers=workers, progress=cb)
+                                               workers=workers, progress=cb, executor=executor)
         metrics[label] = {m.name: method_metrics(m, seed=seed) for m in result.methods}
         notes += [n for n in result.notes if n not in notes]
     return RobustnessResult([setting_label(r) for r in runs], [p.name for p in planners],
@@ -111,16 +112,16 @@ def evaluate_robustness(planners: Sequence, dataset, settings: Sequence[Sequence
 def robustness_checkpoint(data, checkpoint, base, out, split: str,
                           settings: Sequence[Sequence[Corruption]], seed: int = 0,
                           batch_size: int = 16, pdm: bool = True, console=None,
-                          progress=None) -> str:
+                          progress=None, executor=None) -> str:
     """`momworld eval --corrupt`: MomWorld, the base planner (when given) and constant velocity
     clean and under each setting; writes OUT/robustness.json, robustness.md and
-    degradation.png; returns the Markdown."""
+    degradation.png; returns the Markdown. PDM scoring runs on `executor`."""
     import json
     from pathlib import Path
 
     from momworld.data.dataset import MomWorldDataset
     from momworld.data.manifest import read_manifest
-    from momworld.data.scene_io import atomic_write_bytes
+    from momworld.data.scene_io import atomic_write_bytes, remove_orphaned_temporaries
     from momworld.model.io import load_weights
     from momworld.training.baselines import ConstantVelocityPlanner, ModelPlanner
     from momworld.viz.robustness import degradation_markdown, plot_degradation
@@ -140,9 +141,10 @@ def robustness_checkpoint(data, checkpoint, base, out, split: str,
         console.print(f"robustness: {len(planners)} planners x {len(settings) + 1} settings on "
                       f"{len(dataset)} {split} samples")
     result = evaluate_robustness(planners, dataset, settings, seed=seed, batch_size=batch_size,
-                                 pdm=pdm, progress=progress)
+                                 pdm=pdm, progress=progress, executor=executor)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    remove_orphaned_temporaries(out / "robustness.md", out / "robustness.json")  # a killed run's
     md = f"## Robustness of {checkpoint}\n\n" + degradation_markdown(result)
     md += "".join(f"\n> {n}\n" for n in result.notes)
     if plot_degradation(result, out / "degradation.png") is not None:

@@ -4,13 +4,12 @@
 renders every scene of the manifest whose views file is missing, damaged, or made with another
 rig or interval, and records each file (path and sha256) in the manifest as it finishes: an
 interrupted run re-run with the same arguments renders only what is left. Scenes render in
-parallel worker processes (pure numpy / PIL, no threads inside).
+parallel on the executor (`momworld.executor`: the local pool or Ray, one scene a chunk; pure
+numpy / PIL, no threads inside); the manifest is the same whichever ran them, in any order.
 """
 
 from __future__ import annotations
 
-import multiprocessing
-from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
@@ -18,14 +17,14 @@ from typing import Callable
 import numpy as np
 
 from momworld.data.cameras.rig import RIG_FILE, CameraRig, folder_rig, write_rig
-from momworld.data.cameras.store import (VIEWS_DIR, StoredViews, ViewsFileError, rig_json,
+from momworld.data.cameras.store import (StoredViews, ViewsFileError, rig_json,
                                          stored_steps, views_file, write_scene_views)
 from momworld.data.errors import DataError
 from momworld.data.integrity import verified_bytes, verify_scene_file
 from momworld.data.manifest import SceneEntry, read_manifest, write_manifest
-from momworld.data.process_guard import worker_pool
 from momworld.data.sampling import read_scene_header
-from momworld.data.scene_io import scene_from_bytes
+from momworld.data.scene_io import remove_orphaned_temporaries, scene_from_bytes
+from momworld.executor import ExecutorSpec, Setup, WorkerLost, run_tasks
 
 __all__ = ["ViewsError", "ViewsTask", "check_folder_rig", "store_folder_views"]
 
@@ -43,12 +42,14 @@ class ViewsTask:
 
 
 def _render(task: ViewsTask) -> tuple[SceneEntry | None, str]:
-    """(updated entry, "") or (None, error line); never raises."""
+    """(updated entry, "") or (None, error line); never raises. A temporary of the views file
+    that an earlier, killed attempt left is removed first."""
     entry, folder = task.entry, Path(task.folder)
     try:
+        target = views_file(entry.scene_id)
+        remove_orphaned_temporaries(folder / target)
         path = folder / entry.file
         scene = scene_from_bytes(verified_bytes(path, entry.sha256), path)
-        target = views_file(entry.scene_id)
         sha = write_scene_views(scene, folder / target, CameraRig.from_dict(task.rig),
                                 task.interval)
     except Exception as exc:  # noqa: BLE001  (reported to the caller, never silent)
@@ -91,17 +92,16 @@ def check_folder_rig(folder: str | Path, rig: CameraRig) -> None:
 def store_folder_views(folder: str | Path, rig: CameraRig, interval: float = 0.5,
                        workers: int = 1, manifest_folder: str | Path | None = None,
                        on_plan: Callable[[int], None] | None = None,
-                       on_scene: Callable[[str], None] | None = None) -> tuple[int, int]:
+                       on_scene: Callable[[str], None] | None = None,
+                       executor: ExecutorSpec | str | None = None) -> tuple[int, int]:
     """Render the missing views of the scenes listed in `manifest_folder`'s manifest (default
-    `folder`); returns (rendered, already there). Raises `ViewsError` naming the first scene
-    that failed (the others are kept)."""
+    `folder`) on `executor` ('local' default, 'ray', 'auto'); returns (rendered, already
+    there). Raises `ViewsError` naming the first scene that failed (the others are kept)."""
     folder = Path(folder)
     own = Path(manifest_folder) if manifest_folder is not None else folder
     stored_steps(1, 1.0, interval)  # the interval is checked before anything is written
     check_folder_rig(folder, rig)
     write_rig(folder, rig)
-    for stale in (folder / VIEWS_DIR).glob(".*.tmp"):  # leftovers of a killed writer
-        stale.unlink()
     manifest = read_manifest(own)
     todo = [e for e in manifest.scenes if not _up_to_date(folder, e, rig, interval)]
     if on_plan is not None:
@@ -120,18 +120,19 @@ def store_folder_views(folder: str | Path, rig: CameraRig, interval: float = 0.5
             on_scene(scene_id)
 
     tasks = [ViewsTask(str(folder), e, rig.to_dict(), interval) for e in todo]
-    if workers <= 1 or len(tasks) <= 1:
+    executor = ExecutorSpec.of(executor)
+    if executor.in_process(workers if len(tasks) > 1 else 1):
         for task in tasks:
             finish(_render(task), task.entry.scene_id)
-    else:
-        context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload(["momworld.data.cameras.folder_views"])
-        with worker_pool(min(workers, len(tasks)), context) as pool:
-            pending = {pool.submit(_render, t): t.entry.scene_id for t in tasks}
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    finish(future.result(), pending.pop(future))
+    elif tasks:
+        setup = Setup(context="forkserver", preload=("momworld.data.cameras.folder_views",))
+        try:
+            with run_tasks(_render, [(t,) for t in tasks], workers, executor, setup) as done:
+                for i, result in done:
+                    finish(result, tasks[i].entry.scene_id)
+        except WorkerLost as exc:
+            raise ViewsError(f"{exc} while rendering {tasks[exc.index].entry.scene_id}; "
+                             "finished views are kept: re-run the same command") from None
     if errors:
         raise ViewsError(f"{len(errors)} scene view file(s) failed, first: {errors[0]} (the "
                          "others are kept; re-run to retry)")

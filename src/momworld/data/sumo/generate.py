@@ -25,6 +25,7 @@ import numpy as np
 
 from momworld.data.manifest import (MANIFEST_NAME, Manifest, ManifestError, SceneEntry,
                                     read_manifest, write_manifest)
+from momworld.data.scene_io import remove_orphaned_temporaries
 from momworld.data.sumo.logger import SceneRequest
 from momworld.data.sumo.mapping import read_map
 from momworld.data.sumo.networks import (KINDS, NetworkError, NetworkSpec, build_network,
@@ -162,10 +163,6 @@ def _previous(config: GenerateConfig, own: Path, arguments: dict) -> dict[str, S
     return entries
 
 
-def count_of(config: GenerateConfig) -> int:
-    return config.shard[1]
-
-
 def _own_manifest_folder(config: GenerateConfig) -> Path:
     index, count = config.shard
     return config.out if count == 1 else config.out / "shards" / f"shard-{index}-of-{count}"
@@ -243,9 +240,6 @@ def generate(config: GenerateConfig, on_scene: Callable[[TaskResult], None] | No
             read_manifest(config.out)
         except ManifestError as exc:
             raise GenerateError(str(exc)) from exc
-    if count_of(config) == 1:  # leftovers of a killed writer (never a finished scene)
-        for stale in (config.out / "scenes").glob(".*.tmp"):
-            stale.unlink()
     specs, files, hashes = _networks(config)
     arguments = config.arguments(hashes)
     own_folder = _own_manifest_folder(config)
@@ -255,6 +249,7 @@ def generate(config: GenerateConfig, on_scene: Callable[[TaskResult], None] | No
     tasks = _tasks(config, specs, files, done)
     summary = GenerateSummary(skipped=len(mine))
     manifest = Manifest(arguments=arguments, scenes=list(mine.values()))
+    remove_orphaned_temporaries(own_folder / MANIFEST_NAME)  # this run (shard) is its one writer
     write_manifest(own_folder, manifest)
     if on_plan is not None:
         on_plan(len(tasks))

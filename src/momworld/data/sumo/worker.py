@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from momworld.data.manifest import SceneEntry
-from momworld.data.scene_io import save_scene
+from momworld.data.scene_io import remove_orphaned_temporaries, save_scene
 from momworld.data.sumo.logger import SceneError, SceneRequest, SumoStartError, log_scene
 from momworld.data.sumo.mapping import SumoMap, read_map
 from momworld.data.sumo.networks import NetworkError
@@ -48,9 +48,11 @@ def _map(net_file: str, name: str) -> SumoMap:
 
 
 def run_task(task: SceneTask) -> TaskResult:
-    """Simulate one scene and write `folder/file` atomically (never raises)."""
+    """Simulate one scene and write `folder/file` atomically (never raises); a temporary of
+    that file an earlier, killed attempt left is removed first."""
     req = task.request
     try:
+        remove_orphaned_temporaries(Path(task.folder) / task.file)
         scene = log_scene(_map(req.net_file, req.network), req)
         data = save_scene(scene, Path(task.folder) / task.file)
     except SumoStartError as exc:
