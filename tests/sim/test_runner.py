@@ -46,9 +46,24 @@ def test_a_failing_route_is_recorded_and_the_run_goes_on_and_resumes(pairs, tmp_
 
     again = run_drives(_request(pairs, tmp_path / "a"))  # resumes: nothing is driven again
     assert again.skipped == 2 and _numbers(again) == _numbers(first)
-    # the same seed elsewhere, in this process instead of workers: the same numbers
+    # the same seed elsewhere, in this process instead of workers: the same numbers; what a
+    # killed writer of route 00's files left there is removed, nothing else
+    from pathlib import Path
+
+    from momworld.sim.runner import _tasks
+
+    task = _tasks(_request(pairs, tmp_path / "b"), tmp_path / "b")[0]
+    planted = []
+    for name in (task.log_file, task.result_file):
+        Path(name).parent.mkdir(parents=True, exist_ok=True)
+        planted.append(Path(name).with_name(f".{Path(name).name}.k3x9_q2z.tmp"))
+    planted.append(tmp_path / "b" / ".results.json.ab12cd34.tmp")
+    kept = Path(task.log_file).with_name(".unrelated.tmp")
+    for path in (*planted, kept):
+        path.write_bytes(b"half")
     other = run_drives(_request(pairs, tmp_path / "b", workers=0))
-    assert other.skipped == 0 and _numbers(other) == _numbers(first)
+    assert other.skipped == 0 and _numbers(other) == _numbers(first), other.results[0]
+    assert not any(p.exists() for p in planted) and kept.exists()
 
 
 def test_another_seed_or_planner_is_another_key(pairs, tmp_path):

@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from momworld.data.scene_io import atomic_write_bytes
+from momworld.data.scene_io import atomic_write_bytes, remove_orphaned_temporaries
 from momworld.sim.event_outcomes import event_markdown, per_event_type
 from momworld.sim.planners import PlannerSpec
 
@@ -190,9 +190,11 @@ def _result(task: DriveTask, route, log) -> dict:
 
 def run_task(task: DriveTask) -> dict:
     """Drive one route and write its result and log files; never raises (a failure that is
-    not the planner's is reported in the result's `error`, without scores)."""
+    not the planner's is reported in the result's `error`, without scores). Temporaries of
+    its two files that an earlier, killed attempt left are removed first."""
     from momworld.sim.log_io import save_drive_log
 
+    remove_orphaned_temporaries(task.log_file, task.result_file)
     try:
         route, log = _drive(task)
         save_drive_log(log, task.log_file)
@@ -341,6 +343,7 @@ def _write_run(request: DriveRequest, out: Path, results: list[dict], skipped: i
             "corrupt_seed": request.corrupt_seed, "per_event_type": per_event_type(results),
             "failed_routes": [r["route_id"] for r in results if r.get("error")],
             "summary": summary, "per_route": results, "written": time.strftime("%Y-%m-%d")}
+    remove_orphaned_temporaries(out / RESULTS_NAME, out / REPORT_NAME)  # of a killed run
     atomic_write_bytes(out / RESULTS_NAME, (json.dumps(data, indent=1) + "\n").encode())
     markdown += _robustness_markdown(request, data["per_event_type"])
     clips = _clips(request, out, results)
