@@ -1,17 +1,22 @@
 """Closed-loop speed: simulated seconds per wall second of one worker, for each planner.
 
     python benchmarks/bench_drive.py [--routes 2] [--seconds 40] [--checkpoint RUN]
-                                     [--planners momworld,pdm-closed,constant-velocity,expert]
+        [--base-checkpoint RUN] [--planners momworld,base,pdm-closed,constant-velocity,expert]
+        [--profile]
 
 Each planner drives the first `--routes` routes of sumo-routes-v1 (each cut to `--seconds`)
 in this process (one worker, one torch thread), reactive traffic, at its planning rate (2 Hz
-for the 0.5 s presets). Without `--checkpoint`, `momworld` is an untrained `sumo-6s` model
-(the same computation as a trained one) run in shadow mode: SUMO drives the ego while the
-planner plans and the controller tracks on the live observation at 2 Hz, so the drive is as
-long as a real one. Prints one JSON line per planner: realtime factor (simulated seconds per
+for the 0.5 s presets). Without `--checkpoint` (`--base-checkpoint`), `momworld` (`base`) is an
+untrained `sumo-6s` model (the same computation as a trained one) run in shadow mode: SUMO
+drives the ego while the planner plans and the controller tracks on the live observation at
+2 Hz, so the drive is as long as a real one (a trained model that stands still would end its
+route as blocked). Prints one JSON line per planner: realtime factor (simulated seconds per
 wall second; target for momworld: >= 10x real time per worker), the same per CPU second of
 this process (what one worker gets from a core of its own, on a machine busy with other
-jobs), mean planner latency (observation + plan + tracking) and the planner's share.
+jobs), mean planner latency (observation + plan + tracking) and the planner's share. Route
+set-up (trip files, SUMO start, warm-up) is inside the timed drive. `--profile` adds the CPU
+seconds per component of the loop (`drive_profile.py`: model, SUMO, pose smoothing,
+observation, controller, ...).
 """
 
 from __future__ import annotations
@@ -19,11 +24,13 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from contextlib import nullcontext
 from dataclasses import replace
 
 import numpy as np
 import torch
 
+from drive_profile import ComponentProfile
 from momworld.data.sumo.mapping import read_map
 from momworld.sim.controller import EgoController
 from momworld.sim.drive import DriveConfig, drive_route
@@ -36,16 +43,23 @@ from momworld.sim.simulation import Simulation
 TARGET = 10.0
 
 
-def untrained_momworld(vocab_size: int = 256) -> ModelDrivePlanner:
+def untrained_momworld(vocab_size: int = 256, name: str = "momworld") -> ModelDrivePlanner:
+    """An untrained `sumo-6s` MomWorld (`name="base"`: the base planner, the demo's overrides)
+    with a vocabulary of `vocab_size` arcs: the computation of a trained one."""
     from momworld.config import preset_config
     from momworld.model import StreamingPlanner
     from momworld.model.example_inputs import arc_vocabulary
     from momworld.model.planner import MomWorld
 
-    cfg = preset_config("sumo-6s", [f"model.scorer.num_candidates={vocab_size}"])
+    overrides = [f"model.scorer.num_candidates={vocab_size}"]
+    if name == "base":
+        from momworld.training.demo import base_planner_overrides
+
+        overrides += list(base_planner_overrides())
+    cfg = preset_config("sumo-6s", overrides)
     torch.manual_seed(0)
     vocab = arc_vocabulary(vocab_size, cfg.data.num_waypoints, cfg.data.waypoint_interval, 1)
-    return ModelDrivePlanner("momworld", StreamingPlanner(MomWorld(cfg, vocab).eval()))
+    return ModelDrivePlanner(name, StreamingPlanner(MomWorld(cfg, vocab).eval()))
 
 
 def shadow_drive(route, sim: Simulation, planner) -> tuple[float, list[float]]:
@@ -75,28 +89,31 @@ def shadow_drive(route, sim: Simulation, planner) -> tuple[float, list[float]]:
     return frame.step * 0.1, latency
 
 
-def bench(name: str, planner, routes, sims) -> dict:
+def bench(name: str, planner, routes, sims, profile: bool = False) -> dict:
     sim_seconds, wall, latency, mode = 0.0, 0.0, [], "closed loop"
     warm = replace(routes[0], time_limit=1.0)  # first calls import and allocate: not timed
-    if getattr(planner, "shadow", False):
+    shadow = getattr(planner, "shadow", False)
+    if shadow:
         shadow_drive(warm, sims[0], planner)
     else:
         drive_route(warm, sims[0], planner, "reactive", 0)
-    cpu = 0.0
+    cpu, components = 0.0, ComponentProfile()
     for route, sim in zip(routes, sims):
-        start, cpu_start = time.perf_counter(), time.process_time()
-        if name == "momworld" and getattr(planner, "shadow", False):
-            seconds, lat = shadow_drive(route, sim, planner)
-            mode = "shadow (untrained model)"
-        else:
-            log = drive_route(route, sim, planner, "reactive", 0, config=DriveConfig())
-            seconds, lat = log.scene.num_steps * 0.1, list(log.planner_latency)
-        wall += time.perf_counter() - start
-        cpu += time.process_time() - cpu_start
+        with components.measure() if profile else nullcontext():
+            start, cpu_start = time.perf_counter(), time.process_time()
+            if shadow:
+                seconds, lat = shadow_drive(route, sim, planner)
+                mode = "shadow (untrained model)"
+            else:
+                log = drive_route(route, sim, planner, "reactive", 0, config=DriveConfig())
+                seconds, lat = log.scene.num_steps * 0.1, list(log.planner_latency)
+            wall += time.perf_counter() - start
+            cpu += time.process_time() - cpu_start
         sim_seconds += seconds
         latency += lat
     factor = sim_seconds / max(wall, 1e-9)
     per_cpu = sim_seconds / max(cpu, 1e-9)
+    target = name in ("momworld", "base")
     return {"planner": name, "mode": mode, "routes": len(routes),
             "simulated_s": round(sim_seconds, 1), "wall_s": round(wall, 2),
             "cpu_s": round(cpu, 2), "realtime_factor_per_worker": round(factor, 2),
@@ -105,16 +122,20 @@ def bench(name: str, planner, routes, sims) -> dict:
             "planner_latency_ms": round(1e3 * float(np.mean(latency)), 1) if latency else None,
             "planner_share": round(float(np.sum(latency)) / max(wall, 1e-9), 3),
             **({"target": TARGET, "meets_target": factor >= TARGET,
-                "meets_target_per_cpu_second": per_cpu >= TARGET}
-               if name == "momworld" else {})}
+                "meets_target_per_cpu_second": per_cpu >= TARGET} if target else {}),
+            **({"cpu_by_component": components.table()} if profile else {})}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--routes", type=int, default=2)
     parser.add_argument("--seconds", type=float, default=40.0)
-    parser.add_argument("--checkpoint", default="")
-    parser.add_argument("--planners", default="momworld,pdm-closed,constant-velocity,expert")
+    parser.add_argument("--checkpoint", default="", help="MomWorld run (closed loop)")
+    parser.add_argument("--base-checkpoint", default="", help="base planner run (closed loop)")
+    parser.add_argument("--planners",
+                        default="momworld,base,pdm-closed,constant-velocity,expert")
+    parser.add_argument("--profile", action="store_true",
+                        help="CPU seconds per component of the loop (drive_profile.py)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     route_set = load_route_set("sumo-routes-v1")
@@ -126,14 +147,14 @@ def main() -> None:
         path = route_set.network_path(r)
         maps.setdefault(path, read_map(path, path.name))
         sims.append(Simulation(maps[path], path))
+    checkpoints = {"momworld": args.checkpoint, "base": args.base_checkpoint}
     for name in args.planners.split(","):
-        if name == "momworld" and not args.checkpoint:
-            planner = untrained_momworld()
+        if name in checkpoints and not checkpoints[name]:
+            planner = untrained_momworld(name=name)
             planner.shadow = True
         else:
-            planner = make_planner(PlannerSpec(name, args.checkpoint if name in (
-                "momworld", "base") else ""))
-        print(json.dumps(bench(name, planner, routes, sims)), flush=True)
+            planner = make_planner(PlannerSpec(name, checkpoints.get(name, "")))
+        print(json.dumps(bench(name, planner, routes, sims, args.profile)), flush=True)
 
 
 if __name__ == "__main__":
