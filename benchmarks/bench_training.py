@@ -8,6 +8,16 @@ JSON line.
 
     python benchmarks/bench_training.py --data DATA --preset sumo-6s --threads 2 --steps 6
 
+`--trainer` compares the step as `momworld train` runs it on CPU (Lightning's deterministic
+mode, the batch collated from memoized samples, the cheaper target encoding): before = torch's
+default NaN fill of every uninitialised allocation under deterministic algorithms and the
+two-pass collate (float64 batch, then float32); now = no fill (`momworld.training.run`) and the
+one-pass collate. Same batches, interleaved (the order alternating step by step); loss and gradients of the first batch compared
+bit for bit; the CPU time of each part of the step (collate, forward, target encoding, the
+rest of the loss, backward, optimiser) for the "now" variant.
+
+    python benchmarks/bench_training.py --data DATA --trainer --threads 1 --steps 6
+
 With `--curve S`: instead, S fixed-seed steps of the new fp32 step, of the same step from a
 second seed (other initial weights and noise: the run-to-run noise a difference must beat) and
 of the bf16-mixed step (the first seed's weights, batches and noise), and the mean loss over
@@ -82,12 +92,18 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=6)
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--curve", type=int, default=0)
+    parser.add_argument("--trainer", action="store_true")
+    parser.add_argument("--vocab", default="", help="with --trainer: the world's vocabulary "
+                        "(.npy; its size must be model.scorer.num_candidates)")
+    parser.add_argument("--set", action="append", default=[], help="config override")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    cfg = preset_config(args.preset, [f"train.batch_size={args.batch_size}"])
+    cfg = preset_config(args.preset, [f"train.batch_size={args.batch_size}", *args.set])
     n, d = cfg.model.scorer.num_candidates, cfg.data
     if args.curve:
         return _curve(args, cfg, _batches(args, cfg, 10 ** 6))
+    if args.trainer:
+        return _trainer(args, cfg)
     batches = _batches(args, cfg, args.steps)
     variants = {"today_fp32": (_old_targets, False), "targets_fp32": (encode_targets, False)}
     if cpu_has_fast_bf16():
@@ -146,6 +162,132 @@ def _curve(args, cfg, batches) -> None:
     print(json.dumps({"preset": args.preset, "steps": args.curve, "batch_size": args.batch_size,
                       "cpu": cpu_capability(), "mean_loss_per_tenth": means,
                       "max_tenth_gap_vs_fp32": gap}))
+
+
+
+def _old_tensor(arrays):
+    """collate's stacking before: a float64 batch, then a second pass to float32."""
+    import numpy as np
+
+    stacked = np.stack(arrays)
+    if stacked.dtype == bool:
+        return torch.from_numpy(stacked)
+    if np.issubdtype(stacked.dtype, np.integer):
+        return torch.from_numpy(stacked.astype(np.int64))
+    return torch.from_numpy(stacked.astype(np.float32))
+
+
+def _samples(args, cfg, count):
+    """`count` memoized training samples of the world (as a run's sample cache holds them)."""
+    import numpy as np
+
+    from momworld.training.datamodule import MomWorldDataModule
+
+    vocab = np.load(args.vocab) if args.vocab else None
+    if vocab is None:
+        d = cfg.data
+        vocab = arc_vocabulary(cfg.model.scorer.num_candidates, d.num_waypoints,
+                               d.waypoint_interval).numpy()
+    dm = MomWorldDataModule(args.data, cfg, vocab)
+    dm.setup()
+    order = np.random.default_rng(0).permutation(len(dm.train_set))[:count]
+    return [dm.train_set[int(i)] for i in order], torch.from_numpy(vocab), dm.has_targets
+
+
+def _trainer(args, cfg) -> None:
+    import importlib
+
+    import torch.utils.deterministic as det
+
+    from momworld.model.planner import MomWorld
+
+    collate_module = importlib.import_module("momworld.data.collate")  # (the package exports
+    # a function of that name)
+
+    if not args.data:
+        raise SystemExit("--trainer needs --data (a generated world: the step collates its "
+                         "samples)")
+    b = cfg.train.batch_size
+    samples, vocab, has_targets = _samples(args, cfg, b * args.steps)
+    groups = [samples[i:i + b] for i in range(0, len(samples) - b + 1, b)]
+    new_tensor, encode = collate_module._tensor, planner_module.encode_targets
+    variants = {"before": (True, _old_tensor), "now": (False, new_tensor)}  # (fill, stacking)
+    models = {}
+    for name in variants:  # same initial weights
+        torch.manual_seed(0)
+        model = MomWorld(cfg, vocab).train()
+        models[name] = (model, torch.optim.Adam(model.optimizer_groups(cfg.train.lr)))
+    parts = dict.fromkeys(("collate", "forward", "targets", "loss_rest", "backward",
+                           "optimiser"), 0.0)
+    times = {k: [] for k in variants}
+    first = {}
+    fill_before = det.fill_uninitialized_memory
+    torch.use_deterministic_algorithms(True)  # as the CPU Trainer runs (deterministic=True)
+    try:
+        for i, group in enumerate(groups):
+            names = list(variants) if i % 2 == 0 else list(variants)[::-1]  # ABBA order
+            for name in names:
+                fill, stacking = variants[name]
+                model, optim = models[name]
+                det.fill_uninitialized_memory = fill
+                collate_module._tensor = stacking
+                clock = [time.process_time()]
+                start = clock[0]
+
+                def tick(part, name=name, clock=clock):
+                    now = time.process_time()
+                    if name == "now" and i > 0:  # the first step warms up
+                        parts[part] += now - clock[0]
+                    clock[0] = now
+
+                def timed_targets(*a, tick=tick, **kw):
+                    tick("loss_rest")
+                    q = encode(*a, **kw)
+                    tick("targets")
+                    return q
+
+                torch.manual_seed(100 + i)  # the same vocabulary dropout and flow noise
+                batch = collate_module.collate(group)
+                tick("collate")
+                out = model(batch)
+                tick("forward")
+                planner_module.encode_targets = timed_targets
+                try:
+                    total, _ = model.loss(batch, out)
+                finally:
+                    planner_module.encode_targets = encode
+                tick("loss_rest")
+                optim.zero_grad(set_to_none=True)
+                total.backward()
+                tick("backward")
+                if i == 0:
+                    first[name] = (total.detach().clone(), [
+                        p.grad.clone() for p in model.parameters() if p.grad is not None])
+                optim.step()
+                tick("optimiser")
+                times[name].append((clock[0] - start) * 1e3)
+    finally:
+        torch.use_deterministic_algorithms(False)
+        det.fill_uninitialized_memory = fill_before
+        collate_module._tensor = new_tensor
+    (la, ga), (lb, gb) = first["before"], first["now"]
+    steps = {k: v[1:] or v for k, v in times.items()}
+    total_ms = {k: sum(v) for k, v in steps.items()}
+    med = {k: float(torch.tensor(v).median()) for k, v in steps.items()}
+    counted = sum(parts.values())
+    print(json.dumps({
+        "preset": args.preset, "batch_size": b, "threads": torch.get_num_threads(),
+        "steps": len(groups), "cpu": cpu_capability(), "clock": "process CPU time",
+        "subscore_targets": has_targets, "deterministic": True,
+        "step_ms_median": {k: round(v, 1) for k, v in med.items()},
+        "samples_per_s": {k: round(b * len(steps[k]) / total_ms[k] * 1e3, 2) for k in steps},
+        "speedup_now_vs_before": round(total_ms["before"] / total_ms["now"], 3),
+        "per_step_ratio": [round(x / y, 3) for x, y in zip(steps["before"], steps["now"])],
+        "first_batch_loss_bitwise": bool(torch.equal(la, lb)),
+        "first_batch_grads_bitwise": len(ga) == len(gb) and all(
+            torch.equal(x, y) for x, y in zip(ga, gb)),
+        "now_parts_share": {k: round(v / counted, 3) for k, v in parts.items()},
+    }))
 
 
 if __name__ == "__main__":

@@ -258,8 +258,9 @@ def _lightning_info(shown: bool):
 def _no_uninitialized_fill():
     """The CPU Trainer runs with torch's deterministic algorithms, and with them torch fills
     every uninitialised allocation with NaN by default (to expose reads of memory no kernel
-    wrote). No kernel here reads such memory, so the fill only costs: off, a sumo-6s training
-    step took 1.17-1.21x less CPU time with bitwise the same loss and gradients. Restored after."""
+    wrote). No kernel here reads such memory (with the fill on, the loss and gradients are finite
+    and bitwise those without it, tests/training/test_step_cost.py), so the fill only costs: a
+    sumo-6s step 1.02-1.04x CPU time (`benchmarks/bench_training.py --trainer`). Restored after."""
     import torch.utils.deterministic as det
 
     before = det.fill_uninitialized_memory
