@@ -118,3 +118,27 @@ def test_step_times_are_sumo_clock_at_10hz(scenes):
         times = np.asarray(scene.metadata.extra[STEP_TIMES_KEY])
         assert times.shape == (scene.num_steps,) and times[0] >= 5.0
         np.testing.assert_allclose(np.diff(times), scene.dt, atol=1e-6)
+
+
+def test_poses_of_some_rows_are_those_of_the_whole_answer():
+    """The closed loop asks for the last poses of the ego and the agents' poses at one step:
+    bitwise the values the whole computation gives (stops, turns, runs, jumps)."""
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        t = int(rng.integers(1, 50))
+        speed = np.abs(rng.normal(5.0, 4.0, t)) * (rng.random(t) > 0.2)  # standing steps too
+        yaw = np.cumsum(rng.normal(0.0, 0.08, t))
+        xy = np.cumsum(0.1 * speed[:, None] * np.stack([np.cos(yaw), np.sin(yaw)], -1), 0)
+        if t > 10:
+            xy[t // 2:] += 8.0  # a jump: a new run
+        length, first = float(rng.uniform(3.0, 12.0)), float(rng.uniform(-3.0, 3.0))
+        centre, heading = trailing_pose(xy, length, first)
+        for last in (1, 2, t):
+            c, h = trailing_pose(xy, length, first, last=last)
+            assert np.array_equal(c, centre[-last:]) and np.array_equal(h, heading[-last:])
+        starts = rng.random(t) < 0.15
+        lengths, sumo_heading = rng.uniform(3.0, 12.0, t), rng.uniform(-3.0, 3.0, t)
+        centre, heading = trailing_pose_runs(xy, lengths, sumo_heading, starts)
+        rows = np.sort(rng.choice(t, int(rng.integers(1, t + 1)), replace=False))
+        c, h = trailing_pose_runs(xy, lengths, sumo_heading, starts, rows)
+        assert np.array_equal(c, centre[rows]) and np.array_equal(h, heading[rows])

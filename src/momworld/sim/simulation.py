@@ -256,7 +256,8 @@ class Simulation:
         rows = np.asarray(st.fronts[-40:], np.float64)  # (<=40, 4) x, y, angle, speed
         length = st.recorder.ego_size[0]
         first = float(sumo_angle_to_heading(rows[0, 2]))
-        centre, heading = trailing_pose(rows[:, :2], length, first)
+        # the last two poses only (the pose and the yaw rate read no more; the same values)
+        centre, heading = trailing_pose(rows[:, :2], length, first, last=2)
         prev = st.ego
         speed = float(rows[-1, 3])
         accel = 0.0 if prev is None else (speed - prev.speed) / STEP_LENGTH

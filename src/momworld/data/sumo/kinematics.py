@@ -90,21 +90,25 @@ class _Paths:
         return self.front[rows, None] + chord[..., None] * np.stack([np.cos(direction),
                                                                     np.sin(direction)], -1)
 
-    def smoothed(self, query: np.ndarray, sigma: float = SMOOTH_METRES) -> np.ndarray:
+    def smoothed(self, query: np.ndarray, sigma: float = SMOOTH_METRES,
+                 rows: np.ndarray | None = None) -> np.ndarray:
         """Each row's path smoothed by a Gaussian of width sigma in arc length (rounding off
         the corners of SUMO's lane polylines) as known at that row, at arc length query (R,):
         only rows <= it are read; ahead of its front the path goes on as `ahead` guesses.
-        Returns (R, 2)."""
+        rows: indices (R',) of the rows to smooth, query then (R',) (None: all rows; a row's
+        value does not depend on which other rows are asked for). Returns (R, 2) or (R', 2)."""
         offsets = np.arange(-3.0 * sigma, 3.0 * sigma + _SPACING / 2, _SPACING)  # (K,)
         weights = np.exp(-0.5 * (offsets / sigma) ** 2)
         weights /= weights.sum()
+        arc = self.arc if rows is None else self.arc[rows]
         g = query[:, None] + offsets[None]  # (R, K)
-        unknown = g > self.arc[:, None]
-        pts = self.driven(g)  # (R, K, 2)
-        rows, cols = np.flatnonzero(unknown.any(axis=1)), np.flatnonzero(unknown.any(axis=0))
-        if len(rows):
-            block = np.ix_(rows, cols)
-            guess = self.ahead(np.maximum(g[block] - self.arc[rows, None], 0.0), rows)
+        unknown = g > arc[:, None]
+        pts = self.driven(g, slice(None) if rows is None else rows)  # (R, K, 2)
+        picked, cols = np.flatnonzero(unknown.any(axis=1)), np.flatnonzero(unknown.any(axis=0))
+        if len(picked):
+            block = np.ix_(picked, cols)
+            guess = self.ahead(np.maximum(g[block] - arc[picked, None], 0.0),
+                               picked if rows is None else rows[picked])
             pts[block] = np.where(unknown[block][..., None], guess, pts[block])
         return (pts * weights[None, :, None]).sum(1)
 
@@ -122,47 +126,56 @@ def _paths(front: np.ndarray, first_heading: np.ndarray, starts: np.ndarray) -> 
     return _Paths(front, arc, run, np.stack([np.cos(h0), np.sin(h0)], -1))
 
 
-def _pose(paths: _Paths, length: np.ndarray,
-          first_heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (1) per row on the paths as known at that row; length (R,), first_heading (U,)."""
-    tip = paths.smoothed(paths.arc)
-    rear = paths.smoothed(paths.arc - length)
+def _pose(paths: _Paths, length: np.ndarray, first_heading: np.ndarray,
+          rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (1) per row on the paths as known at that row; length (R,), first_heading (U,);
+    rows: indices (R',) of the rows wanted (None: all)."""
+    pick = slice(None) if rows is None else rows
+    arc, length = paths.arc[pick], length[pick]
+    tip = paths.smoothed(arc, rows=rows)
+    rear = paths.smoothed(arc - length, rows=rows)
     chord = tip - rear
     heading = np.arctan2(chord[:, 1], chord[:, 0])
     degenerate = np.linalg.norm(chord, axis=1) < 1e-6  # zero length: keep SUMO's first heading
-    heading[degenerate] = first_heading[paths.run[degenerate]]
+    heading[degenerate] = first_heading[paths.run[pick][degenerate]]
     axis = np.stack([np.cos(heading), np.sin(heading)], -1)  # (R, 2)
     return tip - 0.5 * length[:, None] * axis, wrap_angle(heading)
 
 
-def trailing_pose(front_xy: np.ndarray, length: float,
-                  first_heading: float) -> tuple[np.ndarray, np.ndarray]:
+def trailing_pose(front_xy: np.ndarray, length: float, first_heading: float,
+                  last: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (1) on one continuous path, causally: the pose at step t uses steps <= t only.
 
     front_xy: (T, 2) front-bumper positions; length: body length L (m); first_heading:
     heading (rad) at step 0, used to extend the path backwards. The front and the rear point
-    are taken on the path smoothed as known at each step. Returns centre (T, 2) and heading
-    (T,) wrapped to [-pi, pi).
+    are taken on the path smoothed as known at each step. last: only the poses of the last
+    `last` steps (the same values as those steps of the whole answer). Returns centre (T, 2)
+    and heading (T,) wrapped to [-pi, pi) (T' = min(last, T) rows with `last`).
     """
     front = np.asarray(front_xy, np.float64)
     starts = np.zeros(len(front), bool)
     starts[:1] = True
     paths = _paths(front, np.full(len(front), float(first_heading)), starts)
-    return _pose(paths, np.full(len(front), float(length)), np.array([float(first_heading)]))
+    rows = None if last is None else np.arange(max(len(front) - last, 0), len(front))
+    return _pose(paths, np.full(len(front), float(length)), np.array([float(first_heading)]),
+                 rows)
 
 
 def trailing_pose_runs(front_xy: np.ndarray, length, sumo_heading: np.ndarray,
-                       run_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                       run_start: np.ndarray, rows: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (1) on rows made of several paths (the valid runs of one or many agents, each in
     time order), all at once and causally.
 
     front_xy: (R, 2); length: body length, a number or (R,) per row; sumo_heading: (R,) SUMO's
     headings (rad), read at each run's first row; run_start: (R,) bool, True where a new run
     begins (first row, another agent, after a gap). A step longer than `JUMP_METRES` also
-    starts a new run. Returns centre (R, 2) and heading (R,).
+    starts a new run. rows: indices (R',) of the rows whose pose is wanted (None: all); all
+    rows still make the paths, and each pose is the one the whole answer has. Returns centre
+    (R, 2) and heading (R,), or (R', 2) and (R',).
     """
     front = np.asarray(front_xy, np.float64)
-    if not len(front):
+    if not len(front) or (rows is not None and not len(rows)):
         return np.zeros((0, 2)), np.zeros(0)
     starts = np.asarray(run_start, bool).copy()
     starts[0] = True
@@ -170,7 +183,8 @@ def trailing_pose_runs(front_xy: np.ndarray, length, sumo_heading: np.ndarray,
     sumo_heading = np.asarray(sumo_heading, np.float64)
     paths = _paths(front, sumo_heading, starts)
     lengths = np.broadcast_to(np.asarray(length, np.float64), (len(front),))
-    return _pose(paths, lengths, sumo_heading[starts])
+    return _pose(paths, lengths, sumo_heading[starts],
+                 None if rows is None else np.asarray(rows, np.int64))
 
 
 def backward_derivative(values: np.ndarray, dt: float) -> np.ndarray:
