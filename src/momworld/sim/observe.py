@@ -30,7 +30,7 @@ from momworld.data.map_features import MapArrays, build_map_arrays
 from momworld.data.schema import AgentTracks, EgoIndex, EgoTrack, Scene, SceneMetadata
 from momworld.data.sumo.kinematics import ego_motion
 from momworld.data.sumo.recorder import Recorder
-from momworld.data.sumo.routing import route_commands
+from momworld.data.sumo.routing import RouteCommandTable
 from momworld.sim.simulation import EgoState
 
 __all__ = ["LiveObserver", "ego_track"]
@@ -80,6 +80,7 @@ class LiveObserver:
         self.position: list[float] = []
         self.row_end: list[int] = []  # recorder.agent_rows length after each step
         self._map_arrays: MapArrays | None = None
+        self._commands = RouteCommandTable.of(self.route, map_data)  # the route's, once
 
     def push(self, ego: EgoState, element: int, position: float) -> None:
         """Log the ego of the step just recorded, its route element (-1: none) and its metres
@@ -93,7 +94,8 @@ class LiveObserver:
     def num_steps(self) -> int:
         return len(self.states)
 
-    def _agents(self, lo: int, hi: int, radius: float | None) -> AgentTracks:
+    def _agents(self, lo: int, hi: int, radius: float | None,
+                steps: np.ndarray | None = None) -> AgentTracks:
         if self.replay is not None:
             return _slice_agents(self.replay, lo, hi)
         rec = self.recorder
@@ -106,28 +108,39 @@ class LiveObserver:
                     and (r[2] - x) ** 2 + (r[3] - y) ** 2 <= radius * radius}
             rows = [r for r in rows if r[1] in near]
         window.agent_rows = [(r[0] - lo, *r[1:]) for r in rows]
-        return window._agent_tracks(hi - lo)
+        return window._agent_tracks(hi - lo, steps)
 
-    def scene(self, lo: int = 0, hi: int | None = None, radius: float | None = None) -> Scene:
+    def scene(self, lo: int = 0, hi: int | None = None, radius: float | None = None,
+              agent_steps: np.ndarray | None = None) -> Scene:
         """Steps lo..hi-1 of the drive as a `Scene` (hi: all steps so far); radius: keep only
         the agents within this distance of the ego in the last history interval (all agent
-        columns stay, the others never valid)."""
+        columns stay, the others never valid); agent_steps: only these steps (of the Scene)
+        hold agents, the same as without it (the other steps' rows still make each agent's
+        driven path; for an observation of a few steps, the conversion's cost)."""
         hi = self.num_steps if hi is None else hi
         states = np.asarray(self.states[lo:hi], np.float64)  # (W, 4)
         length, width = self.recorder.ego_size
         lights = np.stack(self.recorder.lights[lo:hi])  # (W, C)
         element = np.asarray(self.element[lo:hi], np.int64)
-        commands = route_commands(self.route, element, np.asarray(self.position[lo:hi]), self.map)
+        commands = self._commands.commands(element, np.asarray(self.position[lo:hi]))
         meta = SceneMetadata(self.scene_id, self.network, 0, DT, "sumo-closed-loop",
                              {"first_step": lo})
-        return Scene(meta, ego_track(states, length, width), self._agents(lo, hi, radius),
-                     self.map, lights, self.route, commands)
+        return Scene(meta, ego_track(states, length, width),
+                     self._agents(lo, hi, radius, agent_steps), self.map, lights, self.route,
+                     commands)
 
-    def window_scene(self, radius: float | None = None) -> tuple[Scene, int]:
-        """The last `window` steps as a Scene and the index of the current step in it."""
+    def window_scene(self, radius: float | None = None, history: bool | None = None
+                     ) -> tuple[Scene, int]:
+        """The last `window` steps as a Scene and the index of the current step in it.
+        history: None, the agents of every step; True, of the current step and the one a
+        history interval earlier only; False, of the current step only (what an observation
+        reads: the same values)."""
         hi = self.num_steps
         lo = max(0, hi - self.window)
-        return self.scene(lo, hi, radius), hi - 1 - lo
+        t = hi - 1 - lo
+        steps = None if history is None else np.array([t, t - self.history_steps] if history
+                                                      else [t])
+        return self.scene(lo, hi, radius, steps), t
 
     def _radius(self, config: DataConfig) -> float:
         """Agents farther than this from the ego cannot enter an observation (the encoder's
@@ -141,7 +154,7 @@ class LiveObserver:
 
     def arrays(self, config: DataConfig) -> tuple[ObservationArrays, ObservationArrays, float]:
         """(current, history, v_t) observations of the current step, the dataset's way."""
-        scene, t = self.window_scene(self._radius(config))
+        scene, t = self.window_scene(self._radius(config), history=True)
         valid = t - self.history_steps >= 0
         frames = np.array([t, t - self.history_steps if valid else t])
         obs, _ = encode_observations(scene, self.map_arrays(scene), frames, config)
@@ -150,7 +163,7 @@ class LiveObserver:
     def current(self, config: DataConfig) -> ObservationArrays:
         """The observation of the current step alone (for the streaming planner, which keeps
         the history itself)."""
-        scene, t = self.window_scene(self._radius(config))
+        scene, t = self.window_scene(self._radius(config), history=False)
         obs, _ = encode_observations(scene, self.map_arrays(scene), np.array([t]), config)
         return obs[0]
 

@@ -23,22 +23,25 @@ from momworld.data.sumo.routing import planned_route_elements, route_commands
 __all__ = ["Recorder"]
 
 
-def _agent_poses(rows: np.ndarray, step: np.ndarray, col: np.ndarray,
-                 info: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _agent_poses(rows: np.ndarray, step: np.ndarray, col: np.ndarray, info: np.ndarray,
+                 keep: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Box centres (R, 2) and headings (R,) of agent rows sorted by (agent, step): vehicles
     and bicycles by Eq. (1) of `kinematics` on each run of consecutive steps (all at once),
-    persons (who side-step on their stripes) from SUMO's own angle."""
+    persons (who side-step on their stripes) from SUMO's own angle. keep: (R,) bool, only
+    those rows' poses ((R', 2), (R',)); every row still makes the driven paths."""
     sumo_heading = sumo_angle_to_heading(rows[:, 4])
     centre = front_to_centre(rows[:, 2:4], sumo_heading, info[col, 0])
     heading = sumo_heading.copy()
     new_run = np.ones(len(rows), bool)
     new_run[1:] = (col[1:] != col[:-1]) | (step[1:] != step[:-1] + 1)
     body = info[col, 2].astype(np.int64) != int(AgentType.PEDESTRIAN)
-    if body.any():
+    wanted = body if keep is None else body & keep
+    if wanted.any():
         first = new_run[body] | np.r_[True, np.diff(np.flatnonzero(body)) != 1]
-        centre[body], heading[body] = trailing_pose_runs(rows[body, 2:4], info[col[body], 0],
-                                                         sumo_heading[body], first)
-    return centre, heading
+        subset = None if keep is None else np.flatnonzero(keep[body])
+        centre[wanted], heading[wanted] = trailing_pose_runs(
+            rows[body, 2:4], info[col[body], 0], sumo_heading[body], first, subset)
+    return (centre, heading) if keep is None else (centre[keep], heading[keep])
 
 
 class Recorder:
@@ -55,6 +58,7 @@ class Recorder:
         self.columns: dict[str, int] = {}
         self.agent_info: list[tuple[float, float, int]] = []  # (length, width, type)
         self.lights: list[np.ndarray] = []
+        self._last_lights: tuple[tuple, np.ndarray] | None = None  # (state strings, row)
         self.step_times: list[float] = []  # SUMO's clock at each logged step (s)
         self.ego_size = (5.0, 1.8)
         self.collisions = 0
@@ -120,6 +124,16 @@ class Recorder:
         return True
 
     def _light_row(self, results: dict) -> np.ndarray:
+        """(C,) int64 light state of every connector from the signals' state strings; the
+        strings of the step before unchanged (most steps): a copy of that step's row."""
+        key = tuple(results.get(tls, {}).get(32, "") for tls in self.tls_ids)
+        if self._last_lights is not None and self._last_lights[0] == key:
+            return self._last_lights[1].copy()
+        row = self._light_row_of(results)
+        self._last_lights = (key, row.copy())
+        return row
+
+    def _light_row_of(self, results: dict) -> np.ndarray:
         row = np.full(len(self.sumo_map.map.connectors), int(LightState.GREEN), np.int64)
         for tls, conns in zip(self.tls_ids, self.tls_conns):
             state = results.get(tls, {}).get(32, "")
@@ -141,7 +155,9 @@ class Recorder:
         states[:, EgoIndex.YAW_RATE] = yaw_rate
         return EgoTrack(states, float(self.ego_size[0]), float(self.ego_size[1])), centre
 
-    def _agent_tracks(self, num_steps: int) -> AgentTracks:
+    def _agent_tracks(self, num_steps: int, steps: np.ndarray | None = None) -> AgentTracks:
+        """Agent rows -> box tracks of `num_steps` steps; steps: only these steps hold agents
+        (their values as without it: the earlier rows still make the driven paths)."""
         count = len(self.columns)
         states = np.zeros((num_steps, count, len(AgentIndex)))
         valid = np.zeros((num_steps, count), bool)
@@ -150,8 +166,11 @@ class Recorder:
             rows = np.array(self.agent_rows, np.float64)  # (R, 6)
             rows = rows[np.lexsort((rows[:, 0], rows[:, 1]))]  # by agent, then step
             step, col = rows[:, 0].astype(np.int64), rows[:, 1].astype(np.int64)
+            keep = None if steps is None else np.isin(step, steps)
+            centre, heading = _agent_poses(rows, step, col, info, keep)
+            if keep is not None:
+                rows, step, col = rows[keep], step[keep], col[keep]
             length, width = info[col, 0], info[col, 1]
-            centre, heading = _agent_poses(rows, step, col, info)
             speed = rows[:, 5]
             packed = np.stack([centre[:, 0], centre[:, 1], heading, speed * np.cos(heading),
                                speed * np.sin(heading), length, width], -1)  # (R, 7)

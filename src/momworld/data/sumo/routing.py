@@ -15,13 +15,15 @@ stage of the route (or the element the ego is on); only the current step is read
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from momworld.data.route import element_starts, route_stages
 from momworld.data.schema import Command, MapData, TurnDirection
 
-__all__ = ["DEFAULT_LOOKAHEAD", "dedupe_consecutive", "element_starts", "planned_route_elements",
-           "route_commands"]
+__all__ = ["DEFAULT_LOOKAHEAD", "RouteCommandTable", "dedupe_consecutive", "element_starts",
+           "planned_route_elements", "route_commands"]
 
 DEFAULT_LOOKAHEAD = 40.0
 
@@ -40,33 +42,53 @@ def dedupe_consecutive(items: list[str]) -> tuple[list[str], np.ndarray]:
     return out, index
 
 
+@dataclass(frozen=True)
+class RouteCommandTable:
+    """What the command rule needs of a route, computed once per route: turn (R,) int64 of
+    each element (-1: a lane), starts (R,) along-route metres of its start, stage (R,)."""
+
+    turn: np.ndarray
+    starts: np.ndarray
+    stage: np.ndarray
+
+    @classmethod
+    def of(cls, route: list[str], map_data: MapData) -> RouteCommandTable:
+        conns = map_data.connector_index
+        turn = np.array([int(map_data.connectors[conns[r]].turn) if r in conns else -1
+                         for r in route], np.int64)  # (R,)
+        return cls(turn, element_starts(route, map_data), route_stages(route, map_data))
+
+    def commands(self, step_element: np.ndarray, step_position: np.ndarray,
+                 lookahead: float = DEFAULT_LOOKAHEAD) -> np.ndarray:
+        """(T,) int64 `Command` of each step (see `route_commands`)."""
+        turn, starts, stage = self.turn, self.starts, self.stage
+        s = starts[np.maximum(step_element, 0)] + step_position  # (T,)
+        turning = np.isin(turn, [int(TurnDirection.LEFT), int(TurnDirection.RIGHT),
+                                 int(TurnDirection.UTURN)])
+        cur = np.maximum(step_element, 0)
+        ahead = ((stage[None, :] > stage[cur][:, None])
+                 | (np.arange(len(turn))[None, :] == cur[:, None]))  # (T, R)
+        near = starts[None, :] - s[:, None] <= lookahead  # (T, R)
+        candidate = ahead & near & turning[None, :]
+        first = np.where(candidate.any(axis=1), candidate.argmax(axis=1), -1)  # (T,)
+        out = np.full(len(step_element), int(Command.STRAIGHT), np.int64)
+        chosen = turn[np.maximum(first, 0)]
+        out[(first >= 0) & (chosen == int(TurnDirection.RIGHT))] = int(Command.RIGHT)
+        out[(first >= 0) & (chosen != int(TurnDirection.RIGHT))] = int(Command.LEFT)
+        out[step_element < 0] = int(Command.UNKNOWN)
+        return out
+
+
 def route_commands(route: list[str], step_element: np.ndarray, step_position: np.ndarray,
                    map_data: MapData, lookahead: float = DEFAULT_LOOKAHEAD) -> np.ndarray:
     """(T,) int64 `Command` of each step.
 
     step_element: (T,) index into `route` of the element the ego is on (-1: off the route).
-    step_position: (T,) metres from that element's start.
+    step_position: (T,) metres from that element's start. A caller that asks again and again
+    for one route (the closed loop, every planning call) keeps its `RouteCommandTable`.
     """
-    conns = map_data.connector_index
-    turn = np.array([int(map_data.connectors[conns[r]].turn) if r in conns else -1
-                     for r in route], np.int64)  # (R,)
-    starts = element_starts(route, map_data)  # (R,)
-    s = starts[np.maximum(step_element, 0)] + step_position  # (T,)
-    turning = np.isin(turn, [int(TurnDirection.LEFT), int(TurnDirection.RIGHT),
-                             int(TurnDirection.UTURN)])
-    stage = route_stages(route, map_data)  # (R,)
-    cur = np.maximum(step_element, 0)
-    ahead = ((stage[None, :] > stage[cur][:, None])
-             | (np.arange(len(route))[None, :] == cur[:, None]))  # (T, R)
-    near = starts[None, :] - s[:, None] <= lookahead  # (T, R)
-    candidate = ahead & near & turning[None, :]
-    first = np.where(candidate.any(axis=1), candidate.argmax(axis=1), -1)  # (T,)
-    out = np.full(len(step_element), int(Command.STRAIGHT), np.int64)
-    chosen = turn[np.maximum(first, 0)]
-    out[(first >= 0) & (chosen == int(TurnDirection.RIGHT))] = int(Command.RIGHT)
-    out[(first >= 0) & (chosen != int(TurnDirection.RIGHT))] = int(Command.LEFT)
-    out[step_element < 0] = int(Command.UNKNOWN)
-    return out
+    return RouteCommandTable.of(route, map_data).commands(step_element, step_position,
+                                                          lookahead)
 
 
 def _edge_lanes(edge_id: str, sumo_map, lanes: dict) -> list[str]:
