@@ -50,6 +50,8 @@ class RouteTracker:
         self.polygons = [_polygon(lanes[r]) for r in self.elements]
         for p in self.polygons:
             shapely.prepare(p)
+        self.polygon_array = np.empty(len(self.polygons), object)  # (R,): one query for all
+        self.polygon_array[:] = self.polygons
         last = self.stages == self.stages[-1]
         end = float(np.mean([self.starts[j] + self.lines[j].length for j in np.flatnonzero(last)]))
         self.start_pos = float(start_pos)
@@ -64,8 +66,10 @@ class RouteTracker:
     def locate(self, x: float, y: float) -> tuple[int, float]:
         """(element index or -1, along-route metres of the point from the route's start)."""
         stage_now = self.stages[max(self.element, 0)]
-        hits = [j for j, poly in enumerate(self.polygons)
-                if self.stages[j] >= stage_now - 1 and shapely.intersects_xy(poly, x, y)]
+        # stages never decrease along the route: the candidates are one slice of it
+        first = int(np.searchsorted(self.stages, stage_now - 1, side="left"))
+        inside = shapely.intersects_xy(self.polygon_array[first:], x, y)  # (R - first,)
+        hits = [first + int(k) for k in np.flatnonzero(inside)]
         if not hits:
             return -1, self.progress
         ahead = [j for j in hits if self.stages[j] >= stage_now]
