@@ -43,3 +43,30 @@ def test_trip_files_prefill_the_network_with_the_car_type(grid, tmp_path):
     (tmp_path / "empty").mkdir()
     plain = write_trips(grid, tmp_path / "empty", 7, 60.0, TrafficConfig(prefill=0.0), False)
     assert "initial.trips.xml" not in [f.name for f in plain]
+
+
+def _trips(folder):
+    """Each trip file's body (the header comment holds the time and the paths)."""
+    return {f.name: f.read_text().split("-->", 1)[1] for f in sorted(folder.glob("*.xml"))}
+
+
+def test_the_network_read_once_gives_the_trips_of_a_fresh_read(grid, tmp_path, monkeypatch):
+    import contextlib
+
+    from momworld.data.sumo import traffic
+
+    config = TrafficConfig(density=200.0)
+    fresh = []
+    with monkeypatch.context() as patch:  # randomTrips reads the network on every call
+        patch.setattr(traffic, "_network_read_once", lambda *a: contextlib.nullcontext())
+        for seed in (3, 11):
+            (tmp_path / f"fresh-{seed}").mkdir()
+            write_trips(grid, tmp_path / f"fresh-{seed}", seed, 120.0, config, False)
+            fresh.append(_trips(tmp_path / f"fresh-{seed}"))
+    traffic._NETS.clear()
+    for seed, expected in zip((3, 11), fresh):  # one read serves both seeds' three calls
+        (tmp_path / f"cached-{seed}").mkdir()
+        write_trips(grid, tmp_path / f"cached-{seed}", seed, 120.0, config, False)
+        assert _trips(tmp_path / f"cached-{seed}") == expected
+    assert len(traffic._NETS) == 1
+    assert fresh[0] != fresh[1] and len(fresh[0]) == 3

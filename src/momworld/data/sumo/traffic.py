@@ -58,6 +58,37 @@ def _random_trips_module():
     return randomTrips
 
 
+# networks randomTrips has read in this process, by (path, size, mtime): it reads the whole
+# network for every call (three a scene), never changes it, and the trips come out the same
+_NETS: dict[tuple, object] = {}
+_NETS_KEPT = 2
+
+
+@contextlib.contextmanager
+def _network_read_once(module, net_file: str | Path):
+    """While randomTrips runs, its reading of `net_file` (plain `readNet(path)`) is served from
+    `_NETS`, read on the first call."""
+    stat = os.stat(net_file)
+    key = (os.path.abspath(net_file), stat.st_size, stat.st_mtime_ns)
+    net_module = module.sumolib.net
+    read = net_module.readNet
+
+    def read_once(filename, **others):
+        if others or os.path.abspath(filename) != key[0]:
+            return read(filename, **others)
+        if key not in _NETS:
+            while len(_NETS) >= _NETS_KEPT:
+                _NETS.pop(next(iter(_NETS)))
+            _NETS[key] = read(filename)
+        return _NETS[key]
+
+    net_module.readNet = read_once
+    try:
+        yield
+    finally:
+        net_module.readNet = read
+
+
 def random_trips(net_file: str | Path, out_file: str | Path, seed: int, end: float,
                  density: float, extra: list[str]) -> None:
     """Run `randomTrips.py` in this process (its console output is swallowed). Trips are not
@@ -66,7 +97,8 @@ def random_trips(net_file: str | Path, out_file: str | Path, seed: int, end: flo
     args = ["-n", str(net_file), "-o", str(out_file), "-b", "0", "-e", f"{end:.1f}",
             "--insertion-density", f"{density:.3f}", "--seed", str(seed),
             "--no-validate"] + extra  # SUMO routes the trips itself (no duarouter, no stray files)
-    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()), \
+            _network_read_once(module, net_file):
         module.main(module.get_options(args))
 
 
