@@ -179,3 +179,27 @@ def test_near_centreline_is_exact_at_the_threshold():
     poses = rng.normal(0, 3, (50, 3))
     np.testing.assert_allclose(ego_corners(poses), box_corners(
         poses[:, 0], poses[:, 1], poses[:, 2], 5.176, 2.297), atol=1e-12)
+
+
+@pytest.mark.parametrize("convention", ["momworld", "navsim"])
+def test_tracking_only_the_first_steps_gives_those_states_of_the_whole_rollout(convention):
+    """The closed-loop controller simulates only the steps it drives (`keep`): bitwise the
+    first states of the whole rollout, for both trackers, in the ego frame and away from it."""
+    from momworld.metrics.pdm.scene import EgoStart
+    from momworld.metrics.pdm.tracker import TrackerConfig, track_plans
+
+    rng = np.random.default_rng(1)
+    cfg = TrackerConfig(convention=convention)
+    t = 0.5 * np.arange(1, 13)
+    for _ in range(30):
+        speed, bend = rng.uniform(0.0, 15.0), rng.normal(0.0, 0.05)
+        plan = np.stack([speed * t, bend * (speed * t) ** 2, rng.normal(0.0, 0.1, 12)], -1)
+        start = EgoStart(float(rng.uniform(0, 15)), float(rng.normal()), float(rng.normal(0, .2)))
+        keep = int(rng.integers(1, 6))
+        origin = None if rng.random() < 0.5 else rng.normal(0.0, 1.0, 3)
+        whole = track_plans(plan[None], 0.5, keep + 11, start, cfg, origin)
+        first = track_plans(plan[None], 0.5, keep + 11, start, cfg, origin, keep=keep)
+        for field in ("poses", "speed", "accel", "steering", "yaw_rate", "yaw_accel",
+                      "lat_accel"):
+            np.testing.assert_array_equal(getattr(first, field),
+                                          getattr(whole, field)[:, : keep + 1], err_msg=field)

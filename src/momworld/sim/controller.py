@@ -46,7 +46,8 @@ class EgoController:
                         steps + self.config.tracking_horizon + 1)
         reference = max(reference, steps + 1)
         start = EgoStart(float(ego.speed), float(ego.accel), float(ego.yaw_rate))
-        out = track_plans(plan[None], interval, reference, start, self.config)
+        # only the steps driven are simulated (the same states: a step never reads a later one)
+        out = track_plans(plan[None], interval, reference, start, self.config, keep=steps)
         poses = pose_to_global(out.poses[0, 1: steps + 1], ego.pose)  # (steps, 3)
         return [EgoState(float(p[0]), float(p[1]), float(p[2]), float(out.speed[0, k]),
                          float(out.accel[0, k]), float(out.yaw_rate[0, k]))

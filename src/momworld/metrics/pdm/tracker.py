@@ -205,17 +205,26 @@ def _lateral_command(e_lat: np.ndarray, e_head: np.ndarray, steer: np.ndarray,
     return -num / den
 
 
+def _first_states(rollout: Rollout, states: int) -> Rollout:
+    return Rollout(*(x[:, :states] for x in (rollout.poses, rollout.speed, rollout.accel,
+                                             rollout.steering, rollout.yaw_rate,
+                                             rollout.yaw_accel, rollout.lat_accel)))
+
+
 def simulate(ref: np.ndarray, start: EgoStart, cfg: TrackerConfig = TrackerConfig(),
-             start_pose: np.ndarray | None = None) -> Rollout:
+             start_pose: np.ndarray | None = None, keep: int | None = None) -> Rollout:
     """Track reference poses (N, S, 3) at `cfg.dt` from the ego state `start` at `start_pose`
-    (3,) (default (0, 0, 0)), with the tracker of `cfg.convention`."""
+    (3,) (default (0, 0, 0)), with the tracker of `cfg.convention`. keep: only the first
+    `keep` steps are simulated (the rollout holds keep + 1 states, those of the whole
+    rollout: a step reads the reference, never a later state)."""
     if Convention.parse(cfg.convention) is Convention.NAVSIM:
         from momworld.metrics.pdm.tracker_navsim import navsim_simulate
 
-        return navsim_simulate(ref, start, cfg, start_pose)
+        rollout = navsim_simulate(ref, start, cfg, start_pose)
+        return rollout if keep is None else _first_states(rollout, keep + 1)
     if start_pose is not None:
         shift = np.asarray(start_pose, float)
-        rollout = simulate(_to_frame(ref, shift), start, cfg)
+        rollout = simulate(_to_frame(ref, shift), start, cfg, keep=keep)
         rollout.poses = _from_frame(rollout.poses, shift)
         return rollout
     n_cand, s_len, _ = ref.shape
@@ -233,7 +242,7 @@ def simulate(ref: np.ndarray, start: EgoStart, cfg: TrackerConfig = TrackerConfi
     alpha_a = cfg.dt / (cfg.dt + cfg.accel_time_constant)  # backward-Euler first-order lag
     alpha_s = cfg.dt / (cfg.dt + cfg.steering_time_constant)
     last = s_len - 1
-    for k in range(last):
+    for k in range(last if keep is None else min(keep, last)):
         target = v_ref[:, min(k + horizon, last)]
         span = horizon * cfg.dt
         accel_cmd = (cfg.q_longitudinal * span * (target - v)
@@ -252,6 +261,8 @@ def simulate(ref: np.ndarray, start: EgoStart, cfg: TrackerConfig = TrackerConfi
                                          v * np.tan(steer) / cfg.wheelbase], 1)
         v = np.maximum(v + cfg.dt * acc, 0.0)
         poses[:, k + 1], speeds[:, k + 1], accels[:, k + 1], steers[:, k + 1] = pose, v, acc, steer
+    if keep is not None:
+        poses, speeds, accels, steers = (x[:, : keep + 1] for x in (poses, speeds, accels, steers))
     yaw = speeds * np.tan(steers) / cfg.wheelbase
     return Rollout(poses, speeds, accels, steers, yaw)
 
@@ -271,9 +282,10 @@ def _from_frame(poses: np.ndarray, origin: np.ndarray) -> np.ndarray:
 
 
 def track_plans(plans: np.ndarray, interval: float, steps: int, start: EgoStart,
-                cfg: TrackerConfig = TrackerConfig(), start_pose: np.ndarray | None = None
-                ) -> Rollout:
+                cfg: TrackerConfig = TrackerConfig(), start_pose: np.ndarray | None = None,
+                keep: int | None = None) -> Rollout:
     """Interpolate plans (N, T, 3) to 10 Hz over `steps` and simulate them. The plans start at
-    `start_pose` (3,) (default the origin; the rear axle's pose under that convention)."""
+    `start_pose` (3,) (default the origin; the rear axle's pose under that convention); keep:
+    simulate only the first `keep` steps (`simulate`)."""
     ref = interpolate_plans(plans, interval, steps, cfg.dt, start_pose)
-    return simulate(ref, start, cfg, start_pose)
+    return simulate(ref, start, cfg, start_pose, keep)
