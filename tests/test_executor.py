@@ -111,7 +111,7 @@ def test_cli_without_ray_is_one_line_exit_2_and_writes_nothing(argv, tmp_path):
     code = ("import sys; sys.modules['ray'] = None; sys.argv = ['momworld'] + sys.argv[1:]; "
             "from momworld.cli.main import main; main()")
     proc = subprocess.run([sys.executable, "-c", code, *argv, str(out)], capture_output=True,
-                          text=True, timeout=120)
+                          text=True, timeout=300)  # imports take 75-120 s at load 10
     assert proc.returncode == 2, proc.stderr[-2000:]
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr
