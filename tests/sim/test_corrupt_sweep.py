@@ -286,3 +286,29 @@ def test_the_command_sweeps_momworld_and_base(world, tmp_path, capsys):
     capsys.readouterr()
     assert run_cli(argv) == 0
     assert "4 drive(s) were already done (resumed)" in " ".join(capsys.readouterr().out.split())
+
+
+@pytest.mark.slow  # six drives of a tiny model in this process; the quick demo runs this path too
+def test_the_demo_sweep_reuses_the_closed_loop_sections_clean_drives(world, tmp_path,
+                                                                     monkeypatch):
+    from momworld.sim.runner import DriveRequest, run_drives
+    from momworld.training import demo_drive
+    from momworld.training.demo_robustness import CLOSED_LOOP_LEVELS, closed_loop_robustness
+
+    pairs = world["pairs"][:1]
+    monkeypatch.setattr(demo_drive, "demo_routes", lambda budget: ("tiny", pairs))
+    runs = {"MomWorld": world["tiny"], "Base planner": world["tiny"]}
+    # the closed-loop section's clean drive of MomWorld
+    run_drives(DriveRequest("tiny", pairs, PlannerSpec("momworld", str(world["tiny"])),
+                            "reactive", 0, 0, tmp_path / "drive" / "momworld", clips=0))
+    (tmp_path / "report.md").write_text("# report\n")
+    lines = []
+    text = closed_loop_robustness(tmp_path, runs, "quick", 2, 0, lines.append)
+    assert "(1 drives reused)" in lines[-1]  # MomWorld's clean route, not driven again
+    assert (tmp_path / "report.md").read_text() == "# report\n" + text
+    assert "### Closed loop" in text and CLOSED_LOOP_LEVELS in text
+    for setting in ("clean", "agent_dropout:0.5", "agent_dropout:1"):
+        for planner in ("MomWorld", "Base planner"):
+            assert f"| {setting} | {planner} |" in text, (setting, planner)
+    assert (tmp_path / "drive-sweep" / "figures" / "degradation.png").is_file()
+    assert "drive-sweep/figures/degradation.png" in text

@@ -160,7 +160,7 @@ def run_demo(out: Path, budget: str = "default", workers: int = 2, seed: int = 0
     stages (targets, training, evaluation); see `_Log`."""
     from momworld.training.demo_drive import closed_loop_section
     from momworld.training.demo_report import write_report
-    from momworld.training.demo_robustness import robustness_section
+    from momworld.training.demo_robustness import closed_loop_robustness, robustness_section
 
     if budget not in BUDGETS:
         raise ValueError(f"unknown budget {budget!r}; choose one of {', '.join(BUDGETS)}")
@@ -187,6 +187,7 @@ def run_demo(out: Path, budget: str = "default", workers: int = 2, seed: int = 0
         closed_loop_section(out, runs, b.name, workers, seed, log)
     with log.stage("robustness", ""):
         robustness_section(out, data, runs, b.name, log)
+        closed_loop_robustness(out, runs, b.name, workers, seed, log)
     meta = {"budget": asdict(b), "seed": seed, "preset": PRESET, "overrides": list(common),
             "seconds": time.perf_counter() - log.start}
     atomic_write_bytes(out / "demo.json", (json.dumps(meta, indent=1) + "\n").encode())
