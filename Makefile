@@ -10,6 +10,9 @@ PY ?= $(VENV)/bin/python
 # the CPU build; on a GPU machine install your torch build into the venv first, or pass
 # TORCH="torch" to keep the one that is there
 TORCH ?= torch==2.13.0
+# the package's extras to install; CI adds ray (`.ci/run`), so its Ray tests run there (without
+# it they skip)
+EXTRAS ?= test
 # the folder of PY's scripts, found when a recipe runs (after the venv exists)
 BIN = $(shell $(PY) -c 'import os, sys; print(os.path.dirname(sys.executable))' 2>/dev/null \
 	|| dirname "$(abspath $(PY))")
@@ -30,7 +33,7 @@ setup: venv
 	$(PY) -m pip install --disable-pip-version-check --progress-bar off "$(TORCH)"
 	@echo "setup: installing momworld and its dependencies (Lightning, SUMO, shapely, ...;"\
 	      "about a minute)"
-	$(PY) -m pip install --disable-pip-version-check --progress-bar off -e ".[test]"
+	$(PY) -m pip install --disable-pip-version-check --progress-bar off -e ".[$(EXTRAS)]"
 	$(PY) -m pip install --disable-pip-version-check --progress-bar off --no-deps \
 		"nuscenes-devkit==1.2.0"  # its metadata pins numpy<2 (see pyproject's nuscenes extra)
 	@echo "setup: done; momworld is $(BIN)/momworld"
