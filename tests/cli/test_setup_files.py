@@ -93,5 +93,6 @@ def test_ci_makes_a_fresh_venv_and_passes_the_status_on(tmp_path):
     assert proc.returncode == 7
     calls = log.read_text()
     assert "-m venv .venv-ci" in calls
-    assert "make test VENV=.venv-ci (stale: no)" in calls
+    # with the ray extra, so that CI runs the Ray executor tests
+    assert "make test VENV=.venv-ci EXTRAS=test,ray (stale: no)" in calls
     assert "make test exited 7" in proc.stdout
