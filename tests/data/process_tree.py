@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -17,12 +18,20 @@ def momworld_cmd(*args: str) -> list[str]:
     return [*prefix, *args]
 
 
+def _default_signals() -> None:
+    """In the child before exec: SIGINT and SIGTERM back to their defaults, as in a shell that
+    starts a command (an ignored disposition is inherited through exec, and a test process
+    can carry one that an earlier test's library installed: then Ctrl-C would never arrive)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def start(cmd: list[str], log: Path) -> subprocess.Popen:
     """Start `cmd` as the leader of a new session (so its whole tree can be found)."""
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
     with open(log, "wb") as fh:
         return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True)
+                                start_new_session=True, preexec_fn=_default_signals)
 
 
 def session_processes(sid: int) -> dict[int, str]:
