@@ -19,6 +19,7 @@ planner is never called, the drive is only logged).
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -27,13 +28,13 @@ import torch
 
 from momworld.data.schema import AgentIndex, AgentTracks, EgoTrack, MapData, Scene
 from momworld.metrics.pdm import build_pdm_scene, pdm_closed_plan
-from momworld.metrics.pdm.scene import SIM_DT
+from momworld.metrics.pdm.scene import SIM_DT, world_map
 from momworld.sim.observe import LiveObserver
 from momworld.sim.simulation import EgoState
 
 __all__ = ["PLANNERS", "ConstantVelocityDrivePlanner", "DrivePlanner", "ExpertDrivePlanner",
            "ModelDrivePlanner", "PDMClosedDrivePlanner", "PlannerSpec", "closed_loop_problem",
-           "crop_map", "forecast_scene",
+           "MapCrop", "crop_map", "forecast_scene",
            "load_streaming", "make_planner"]
 
 PLANNERS = ("momworld", "base", "pdm-closed", "constant-velocity", "expert")
@@ -108,40 +109,107 @@ def forecast_scene(scene: Scene, t: int, horizon_steps: int) -> Scene:
                  scene.route, commands)
 
 
+class MapCrop:
+    """What `crop_map` keeps of one map, for any ego position: every lane, connector and
+    junction vertex in one array, so one distance computation per call decides them all (the
+    same comparison `hypot(...) <= radius` per vertex as one element at a time)."""
+
+    def __init__(self, m: MapData) -> None:
+        self.map = m
+        groups = [[x.centerline for x in m.lanes], [c.centerline for c in m.connectors],
+                  [j.polygon for j in m.junctions]]
+        self.sizes = [len(g) for g in groups]
+        parts = [np.asarray(p, np.float64).reshape(-1, 2) for g in groups for p in g]
+        lengths = np.array([len(p) for p in parts], np.int64)
+        self.points = np.concatenate(parts, 0) if parts else np.zeros((0, 2))
+        self.starts = np.r_[0, np.cumsum(lengths)[:-1]].astype(np.int64)
+        self.empty = lengths == 0
+        self.ids = [x.id for x in m.lanes] + [c.id for c in m.connectors]
+
+    def keep(self, xy: np.ndarray, route: list[str], radius: float
+             ) -> tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
+        """Indices of the lanes, connectors and junctions `crop_map` keeps around `xy`."""
+        within = np.hypot(*(self.points - xy).T) <= radius
+        near = (np.logical_or.reduceat(within, self.starts) if len(self.starts)
+                else np.zeros(0, bool))
+        near &= ~self.empty
+        on_route = set(route)
+        lanes, conns, _ = self.sizes
+        element = near[: lanes + conns] | np.array([i in on_route for i in self.ids], bool)
+        return (tuple(np.nonzero(element[:lanes])[0].tolist()),
+                tuple(np.nonzero(element[lanes:])[0].tolist()),
+                tuple(np.nonzero(near[lanes + conns:])[0].tolist()))
+
+    def crop(self, scene: Scene, keep: tuple) -> Scene:
+        """`scene` (on this map) with only the elements `keep` names, the light columns cut
+        to match."""
+        m = self.map
+        lanes, conns, junctions = keep
+        cropped = MapData([m.lanes[i] for i in lanes], [m.connectors[i] for i in conns],
+                          [m.junctions[i] for i in junctions], m.name)
+        return replace(scene, map=cropped, light_states=scene.light_states[:, list(conns)])
+
+
 def crop_map(scene: Scene, t: int, radius: float) -> Scene:
     """`scene` with only the lanes, connectors and junctions within `radius` of the ego at
     step t (and every route element), the light columns cut to match."""
-    m = scene.map
-    xy = scene.ego.states[t, :2]
-    route = set(scene.route)
-
-    def near(points: np.ndarray) -> bool:
-        return bool((np.hypot(*(points - xy).T) <= radius).any())
-
-    lanes = [x for x in m.lanes if x.id in route or near(x.centerline)]
-    keep = [k for k, c in enumerate(m.connectors) if c.id in route or near(c.centerline)]
-    junctions = [j for j in m.junctions if near(j.polygon)]
-    cropped = MapData(lanes, [m.connectors[k] for k in keep], junctions, m.name)
-    return replace(scene, map=cropped, light_states=scene.light_states[:, keep])
+    crop = MapCrop(scene.map)
+    return crop.crop(scene, crop.keep(scene.ego.states[t, :2], scene.route, radius))
 
 
 class PDMClosedDrivePlanner(DrivePlanner):
     """PDM-Closed on the live window (see the module docstring); plans at 10 Hz. The map is
     cut to `map_radius` around the ego and agents beyond `agent_radius` are left out (the
-    horizon's reach at the speed limits is well inside both)."""
+    horizon's reach at the speed limits is well inside both).
+
+    The network does not change during a drive, so its geometry is built once per route and
+    reused (`reuse_map`): each element's repaired world-frame outline once, the world-frame
+    map of a cut (its unions) once per set of kept elements (the cut changes only when an
+    element enters or leaves the radius), moved to the ego frame per call as for a logged
+    scene. Plans are bitwise those of rebuilding it every call (`reuse_map=False`)."""
 
     name = "pdm-closed"
+    MAPS_KEPT = 8  # world-frame maps of recent cuts kept per route
 
     def __init__(self, interval: float = 0.5, horizon: float = 4.0, map_radius: float = 120.0,
-                 agent_radius: float = 100.0) -> None:
+                 agent_radius: float = 100.0, reuse_map: bool = True) -> None:
         self.interval, self.horizon = interval, horizon
         self.map_radius, self.agent_radius = map_radius, agent_radius
+        self.reuse_map = reuse_map
+        self.reset()
+
+    def reset(self) -> None:
+        self._crop: MapCrop | None = None
+        self._outlines: dict = {}
+        self._worlds: OrderedDict = OrderedDict()
+        self.map_builds = 0  # world-frame maps built this route (cache misses)
+
+    def _world(self, scene: Scene, key: tuple):
+        world = self._worlds.get(key)
+        if world is None:
+            world = self._worlds[key] = world_map(scene, self._outlines)
+            self.map_builds += 1
+            while len(self._worlds) > self.MAPS_KEPT:
+                self._worlds.popitem(last=False)
+        self._worlds.move_to_end(key)
+        return world
 
     def plan(self, observer: LiveObserver, ego: EgoState) -> tuple[np.ndarray, float]:
         scene, t = observer.window_scene(self.agent_radius)
         steps = int(round(self.horizon / SIM_DT))
-        scene = crop_map(forecast_scene(scene, t, steps), t, self.map_radius)
-        return pdm_closed_plan(build_pdm_scene(scene, t, horizon=self.horizon)), SIM_DT
+        scene = forecast_scene(scene, t, steps)
+        if not self.reuse_map:
+            scene = crop_map(scene, t, self.map_radius)
+            self.map_builds += 1
+            return pdm_closed_plan(build_pdm_scene(scene, t, horizon=self.horizon)), SIM_DT
+        if self._crop is None or self._crop.map is not scene.map:
+            self.reset()
+            self._crop = MapCrop(scene.map)
+        keep = self._crop.keep(scene.ego.states[t, :2], scene.route, self.map_radius)
+        scene = self._crop.crop(scene, keep)
+        world = self._world(scene, (keep, tuple(scene.route)))
+        pdm = build_pdm_scene(scene, t, horizon=self.horizon, world=world)
+        return pdm_closed_plan(pdm), SIM_DT
 
 
 class ModelDrivePlanner(DrivePlanner):

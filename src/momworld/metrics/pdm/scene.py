@@ -157,6 +157,10 @@ def _polygon(lane) -> shapely.Geometry:
     return valid_polygon(np.concatenate([lane.left_boundary, lane.right_boundary[::-1]], 0))
 
 
+def _junction_polygon(junction) -> shapely.Geometry:
+    return valid_polygon(junction.polygon)
+
+
 def _agents(scene: Scene, t: int, times: np.ndarray, origin: np.ndarray):
     alive = scene.agents.valid[t]
     i0, i1, w, inside = _interp_index(scene, times)
@@ -246,12 +250,24 @@ def _route_elements(scene: Scene) -> tuple[list[str], list[int], np.ndarray]:
     return on_route, route_conn_idx, line[keep]
 
 
-def world_map(scene: Scene) -> WorldMap:
-    """The `WorldMap` of `scene` (see `scene_world_map` for the cached one)."""
+def world_map(scene: Scene, outlines: dict | None = None) -> WorldMap:
+    """The `WorldMap` of `scene` (see `scene_world_map` for the cached one). outlines: a dict
+    kept by the caller across calls on maps sharing lane, connector and junction objects (a
+    network cut to different windows): each element's repaired world-frame outline is computed
+    once and reused (the same polygon, so the same unions)."""
     m = scene.map
-    lane_polys = np.array([_polygon(ln) for ln in m.lanes] or [], dtype=object)
-    conn_polys = np.array([_polygon(c) for c in m.connectors] or [], dtype=object)
-    junction_polys = np.array([valid_polygon(j.polygon) for j in m.junctions] or [], dtype=object)
+    memo = {} if outlines is None else outlines
+
+    def outline(element, ring):
+        hit = memo.get(id(element))
+        if hit is None or hit[0] is not element:
+            hit = memo[id(element)] = (element, ring(element))
+        return hit[1]
+
+    lane_polys = np.array([outline(ln, _polygon) for ln in m.lanes] or [], dtype=object)
+    conn_polys = np.array([outline(c, _polygon) for c in m.connectors] or [], dtype=object)
+    junction_polys = np.array([outline(j, _junction_polygon) for j in m.junctions] or [],
+                              dtype=object)
     on_route, route_conn_idx, line = _route_elements(scene)
     route_ids = set(on_route)
     route_polys = [p for ln, p in zip(m.lanes, lane_polys) if ln.id in route_ids]
@@ -309,13 +325,15 @@ def _prepared(geom) -> object:
     return geom
 
 
-def build_pdm_scene(scene: Scene, t: int, horizon: float = 4.0, shared_map: bool = True
-                    ) -> PDMScene:
+def build_pdm_scene(scene: Scene, t: int, horizon: float = 4.0, shared_map: bool = True,
+                    world: WorldMap | None = None) -> PDMScene:
     """Prepare `scene` at log step `t` for scoring plans over `horizon` seconds (at 10 Hz).
 
     shared_map: the map geometry (repaired outlines, drivable-area unions) is built once per
     scene in the world frame (`scene_world_map`) and moved rigidly to the ego frame at t;
     False rebuilds it in the ego frame from the lanes (the earlier path, kept for comparison).
+    world: the `WorldMap` of `scene` built by the caller (`world_map`; e.g. kept across the
+    calls of a closed-loop drive whose scenes are new objects each time), moved instead.
     Raises ValueError if t is outside the log, or the map has no lanes or the route is empty
     (the scorer needs a drivable area and a route centreline for progress).
     """
@@ -333,7 +351,9 @@ def build_pdm_scene(scene: Scene, t: int, horizon: float = 4.0, shared_map: bool
     times = t0 + SIM_DT * np.arange(steps + 1)
     boxes, vel, valid, types = _agents(scene, t, times, origin)
     m = scene.map
-    if shared_map:
+    if world is not None:
+        geometry = _moved_map(world, origin)
+    elif shared_map:
         geometry = _moved_map(scene_world_map(scene), origin)
     else:
         geometry = _local_map(scene, origin)
