@@ -77,3 +77,56 @@ def test_base_note_under_each_table_with_the_base_planner():
     assert "| Base planner | 2 |" in blocks[0] and "| Base planner | 3 |" in blocks[1]
     assert "TPC" in blocks[1]  # the table without the base planner got no note
     assert "MomAD" in BASE_PLANNER_NOTE and "Q_t" in BASE_PLANNER_NOTE
+
+
+def _open_loop(offsets_y: np.ndarray):
+    """A real open-loop result: 4 scenes x 5 samples, the plan = the GT moved by offsets_y (S,)
+    sideways, no agents."""
+    from momworld.metrics.open_loop import evaluate_open_loop
+
+    s, t = len(offsets_y), 12
+    gt = np.zeros((s, t, 3))
+    gt[:, :, 0] = np.arange(1, t + 1) * 2.0
+    plans = gt.copy()
+    plans[:, :, 1] += offsets_y[:, None]
+    scene = np.repeat(np.arange(4), 5)
+    return evaluate_open_loop(plans, gt, np.zeros((s, t, 1, 5)), np.zeros((s, t, 1), bool),
+                              scene, np.tile(np.arange(5) * 5, 4), np.zeros((s, 3))), scene
+
+
+def test_take_resamples_with_repeats():
+    ol, _ = _open_loop(np.arange(20, dtype=float))
+    part = ol.take(np.array([3, 3, 0]))
+    assert part.l2[:, 0].tolist() == [3.0, 3.0, 0.0]
+    with pytest.raises(ValueError, match="take"):
+        ol.take(np.array([20]))
+
+
+def test_difference_interval_is_exact_for_a_constant_gap():
+    from momworld.training.report_text import _avg_l2, difference_interval
+
+    ours, scene = _open_loop(np.full(20, 1.0))
+    other, _ = _open_loop(np.full(20, 2.0))
+    lo, hi = difference_interval(ours, other, scene, _avg_l2, resamples=200)
+    assert lo == pytest.approx(-1.0) and hi == pytest.approx(-1.0)
+
+
+def test_difference_interval_widens_with_scene_to_scene_spread():
+    from momworld.training.report_text import _avg_l2, difference_interval
+
+    ours, scene = _open_loop(np.repeat([0.0, 1.0, 3.0, 4.0], 5))  # per-scene gaps differ
+    other, _ = _open_loop(np.full(20, 2.0))
+    lo, hi = difference_interval(ours, other, scene, _avg_l2, resamples=500)
+    assert lo < 0.0 < hi  # the mean gap is 0, the scenes disagree
+    assert lo >= -2.0 and hi <= 2.0
+
+
+def test_comparison_lines_with_groups_carry_intervals():
+    ours, scene = _open_loop(np.full(20, 1.0))
+    other, _ = _open_loop(np.full(20, 2.0))
+    methods = {"MomWorld": SimpleNamespace(name="MomWorld", open_loop=ours),
+               "Base planner": SimpleNamespace(name="Base planner", open_loop=other)}
+    result = SimpleNamespace(methods=list(methods.values()), method=methods.__getitem__)
+    lines = comparison_lines(result, groups=scene)
+    assert "difference [-1.00, -1.00] m" in lines[0]
+    assert "4 validation scenes" in lines[-1]

@@ -263,7 +263,16 @@ class OpenLoopResult:
         mask = _array(mask, bool)
         if mask.shape != self.valid.shape:
             raise ValueError(f"subset mask: expected shape {self.valid.shape}, got {mask.shape}")
-        per_sample = {f.name: getattr(self, f.name)[mask] for f in fields(self)
+        return self.take(np.nonzero(mask)[0])
+
+    def take(self, index: np.ndarray) -> OpenLoopResult:
+        """The result of the samples `index` (M,) int, in that order and with repeats (a
+        bootstrap resample); TPC values keep their comparison with the predecessor in the full
+        set."""
+        index = _array(index, np.int64)
+        if index.ndim != 1 or (index.size and (index.min() < 0 or index.max() >= len(self.valid))):
+            raise ValueError(f"take: indices must be (M,) in [0, {len(self.valid)})")
+        per_sample = {f.name: getattr(self, f.name)[index] for f in fields(self)
                       if f.name not in ("step_times", "horizons")}
         return replace(self, **per_sample)
 

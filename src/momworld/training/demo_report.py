@@ -223,9 +223,11 @@ def _speed_section(result, val, vocab: np.ndarray) -> str:
             "any candidate scorer can reach.\n\n" + speed_bucket_markdown(rows))
 
 
-def _findings(result, gate: float, steps: dict[str, int | None]) -> str:
+def _findings(result, gate: float, steps: dict[str, int | None],
+              groups: np.ndarray | None = None) -> str:
     lines = ["## What the results show", "", checkpoint_sentence(steps),
-             *moflow_lines(result, REFINED, BASE, gate), *comparison_lines(result)]
+             *moflow_lines(result, REFINED, BASE, gate),
+             *comparison_lines(result, groups=groups)]
     return "\n".join(lines) + "\n"
 
 
@@ -251,7 +253,9 @@ def write_report(out: Path, data: Path, runs: dict[str, Path], train_results: di
                               + "\n" + _speed_section(result, val, vocab))
     fig_md = "\n\n".join(f"![{k}]({p.relative_to(out).as_posix()})\n\n*Figure {i}: "
                           f"{captions[k]}*" for i, (k, p) in enumerate(figs.items(), 1))
-    text = (_header(data, budget, train_results, val) + "\n" + _findings(result, gate, steps)
+    scenes = np.array([val.sample_key(i)[0] for i in range(len(val))])
+    text = (_header(data, budget, train_results, val) + "\n"
+            + _findings(result, gate, steps, scenes)
             + "\n" + body + "\n## Figures\n\n" + fig_md)
     atomic_write_bytes(out / "report.md", (text + "\n").encode())
     eff = moflow_effect(result.method(REFINED).plans, result.method(BASE).plans)

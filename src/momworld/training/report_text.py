@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["BASE_PLANNER_NOTE", "annotate_base_rows", "checkpoint_sentence", "comparison_lines",
-           "moflow_effect", "moflow_lines"]
+           "difference_interval", "moflow_effect", "moflow_lines"]
 
 BASE_PLANNER_NOTE = ("*Base planner*: candidate scoring on the current scene queries Q_t "
                      "alone, every MomWorld part off (the component table's base row). The "
@@ -80,21 +80,59 @@ def moflow_lines(result, refined_name: str, base_name: str, gate: float) -> list
     ]
 
 
+def difference_interval(ours, other, groups: np.ndarray, stat, resamples: int = 2000,
+                        seed: int = 0, level: float = 0.95) -> tuple[float, float]:
+    """Percentile interval of stat(ours) - stat(other) under a paired cluster bootstrap: whole
+    groups (e.g. scenes, whose samples are correlated) are drawn with replacement and both
+    planners are scored on the same draw. ours, other: `OpenLoopResult`s of the same samples;
+    groups (S,) a label per sample; stat(OpenLoopResult) -> float."""
+    groups = np.asarray(groups)
+    labels = np.unique(groups)
+    members = [np.nonzero(groups == g)[0] for g in labels]
+    rng = np.random.default_rng(seed)
+    diffs = np.empty(resamples)
+    for b in range(resamples):
+        idx = np.concatenate([members[i] for i in rng.integers(0, len(labels), len(labels))])
+        diffs[b] = stat(ours.take(idx)) - stat(other.take(idx))
+    tail = 100.0 * (1.0 - level) / 2.0
+    lo, hi = np.nanpercentile(diffs, [tail, 100.0 - tail])
+    return float(lo), float(hi)
+
+
 def comparison_lines(result, ours: str = "MomWorld",
                      others: tuple[str, ...] = ("Base planner", "Constant velocity",
-                                                "PDM-Closed")) -> list[str]:
+                                                "PDM-Closed"),
+                     groups: np.ndarray | None = None) -> list[str]:
     """One sentence per baseline: L2 Avg, collision Avg (stp3, shown horizons) and aligned TPC
-    of `ours` against it, with the relative change."""
+    of `ours` against it, with the relative change; with `groups` (S,) (the scene of each
+    sample), each difference also gets its 95 % paired bootstrap interval over the groups."""
     names = {m.name for m in result.methods}
     o = result.method(ours).open_loop
     lines = []
     for other in (n for n in others if n in names):
         p = result.method(other).open_loop
+        ci = {}
+        if groups is not None:
+            ci = {k: difference_interval(o, p, groups, f) for k, f in
+                  (("l2", _avg_l2), ("col", _avg_col), ("tpc", _avg_tpc))}
+
+        def diff(key: str, unit: str) -> str:
+            if key not in ci:
+                return ""
+            lo, hi = ci[key]
+            return f"; difference [{lo:+.2f}, {hi:+.2f}]{unit}"
+
         lines.append(
             f"- {ours} vs {other}: L2 Avg {_avg_l2(o):.3f} vs {_avg_l2(p):.3f} m "
-            f"({_pct(_avg_l2(o), _avg_l2(p))}), collision Avg {_avg_col(o):.2f} vs "
-            f"{_avg_col(p):.2f}% ({_pct(_avg_col(o), _avg_col(p))}), aligned TPC Avg "
-            f"{_avg_tpc(o):.3f} vs {_avg_tpc(p):.3f} m ({_pct(_avg_tpc(o), _avg_tpc(p))}).")
+            f"({_pct(_avg_l2(o), _avg_l2(p))}{diff('l2', ' m')}), collision Avg "
+            f"{_avg_col(o):.2f} vs {_avg_col(p):.2f}% ({_pct(_avg_col(o), _avg_col(p))}"
+            f"{diff('col', ' points')}), aligned TPC Avg {_avg_tpc(o):.3f} vs "
+            f"{_avg_tpc(p):.3f} m ({_pct(_avg_tpc(o), _avg_tpc(p))}{diff('tpc', ' m')}).")
+    if groups is not None and lines:
+        lines.append(f"- The bracketed ranges are 95 % intervals of each difference ({ours} minus "
+                     f"the other), a paired bootstrap over the {len(np.unique(groups))} "
+                     "validation scenes (2,000 resamples of whole scenes: samples of one scene "
+                     "are correlated); a range that contains 0 is no evidence of a difference.")
     return lines
 
 
