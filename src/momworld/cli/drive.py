@@ -141,7 +141,9 @@ def drive_command(
                                              "files (routes are made on each); default: the "
                                              "frozen set sumo-routes-v1."),
     planner: str = typer.Option(..., "--planner", help="momworld, base, pdm-closed, "
-                                                       "constant-velocity or expert."),
+                                                       "constant-velocity or expert; several "
+                                                       "comma-separated: each drives, one "
+                                                       "table."),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="Run folder (momworld, base)."),
     routes: int = typer.Option(DEFAULT_ROUTES, "--routes", help="Drive the first R routes "
                                                                 "(per network for .net.xml)."),
@@ -162,9 +164,9 @@ def drive_command(
     corrupt_sweep: list[str] = typer.Option([], "--corrupt-sweep", help="KIND:L1,L2,... "
                                             "(repeatable): drive clean and at every level; "
                                             "table and degradation curves (momworld, base)."),
-    base: Path = typer.Option(None, "--base", help="With --corrupt-sweep and --planner "
-                                                   "momworld: the base planner's run, swept "
-                                                   "beside it."),
+    base: Path = typer.Option(None, "--base", help="The base planner's run: swept beside "
+                                                   "momworld (--corrupt-sweep), or for base "
+                                                   "in a --planner list."),
     executor: str = executor_option(),
     ray_address: str = ray_address_option(),
 ) -> None:
@@ -177,6 +179,11 @@ def drive_command(
         raise UsageError(f"--traffic {traffic}: choose reactive or replay")
     if routes < 1 or workers < 0 or clips < 0:
         raise UsageError("--routes must be at least 1, --workers and --clips at least 0")
+    if "," in planner:
+        _compare(planner, checkpoint, base, list(sources or []), routes, traffic, workers, seed,
+                 out, rate, clips, scenarios, corrupt, list(corrupt_sweep or []),
+                 executor_spec(executor, ray_address))
+        return
     axes = _sweep_axes(list(corrupt_sweep or []), planner, corrupt, base, scenarios)
     corruption = _corruption(corrupt, planner)
     spec, hz = _planner_spec(planner, checkpoint, rate)
@@ -221,6 +228,50 @@ def _sweep(name, pairs, specs, axes, traffic, seed, corrupt_seed, workers, out, 
         console.print(f"{result.skipped} drive(s) were already done (resumed)")
     console.print(f"wrote {out / 'sweep.json'}, {out / 'sweep.md'}"
                   + (f" and {result.figure}" if result.figure else ""))
+
+
+def _compare(planners, checkpoint, base, sources, routes, traffic, workers, seed, out, rate,
+             clips, scenarios, corrupt, sweep, where) -> None:
+    """`--planner a,b,...`: every planner drives the routes (`sim.compare`): momworld with
+    --checkpoint, base with --base; one table (and the per-event-type rows)."""
+    from momworld.cli.paths import check_output_dir
+    from momworld.cli.progress import cli_console
+    from momworld.sim.compare import CompareRequest, compare_rich_table, parse_planners
+    from momworld.sim.planners import PLANNERS
+
+    try:
+        names = parse_planners(planners, list(PLANNERS))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if corrupt or sweep:
+        raise UsageError("--corrupt / --corrupt-sweep with several planners: corrupt one "
+                         "model planner's drive, or sweep with --planner momworld --base RUN")
+    runs = {"momworld": (checkpoint, "--checkpoint"), "base": (base, "--base")}
+    for name, (run, option) in runs.items():
+        if name in names and run is None:
+            raise UsageError(f"--planner {planners}: {name} needs {option} RUN")
+        if name not in names and run is not None:
+            raise UsageError(f"{option} is for the {name} planner, which --planner {planners} "
+                             "does not list")
+    specs = [_planner_spec(n, runs[n][0] if n in runs else None, rate) for n in names]
+    check_output_dir(out)
+    name, pairs = _route_source(sources, routes, seed)
+    scenario_set = _scenarios(scenarios, [r.route_id for r, _ in pairs])
+    console = cli_console()
+    console.print(f"driving {len(pairs)} routes of {name} with {', '.join(names)} ({traffic} "
+                  f"traffic, {workers} workers, seed {seed}"
+                  + (f", scenarios {scenario_set}" if scenario_set else "") + f") -> {out}")
+    from momworld.sim.compare import run_compare
+
+    request = CompareRequest(name, tuple(pairs), tuple(s for s, _ in specs),
+                             tuple(hz for _, hz in specs), out, traffic, seed, workers, clips,
+                             scenario_set, where)
+    result = run_compare(request, console)
+    console.print(compare_rich_table(result))
+    if result.skipped:
+        console.print(f"{result.skipped} drive(s) were already done (resumed)")
+    console.print(f"wrote {out / 'compare.json'}, {out / 'compare.md'} and one folder per "
+                  "planner")
 
 
 def viz_drive_command(

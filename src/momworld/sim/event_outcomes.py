@@ -9,7 +9,8 @@ minimum TTC under `NEAR_MISS_TTC` without a collision in the window. The bound i
 time-to-collision bound (0.95 s) rounded to 1 s.
 
 Per event type (`per_event_type`, over the routes where an event of that type fired): routes,
-events fired / skipped, and for Driving Score, success, collision, near miss (% of routes)
+routes that hold one (`held`: a drive that ends before the trigger leaves it pending), events
+fired / skipped, and for Driving Score, success, collision, near miss (% of routes)
 and minimum TTC the mean over routes with a percentile bootstrap 95 % interval over routes
 (`sim.bootstrap`, seeded).
 """
@@ -70,7 +71,7 @@ def event_outcomes(log: DriveLog, geo: DriveGeometry, events: Sequence[dict],
 def per_event_type(results: Sequence[dict], samples: int = 1000, seed: int = 0
                    ) -> dict[str, dict]:
     """Per event type over the scored routes where one fired (see the module docstring):
-    routes, fired, skipped, collisions (count), near_misses (count), and per metric of
+    routes, held, fired, skipped, collisions (count), near_misses (count), and per metric of
     `_METRICS` its mean and `<metric>_ci` [lo, hi]."""
     rows: dict[str, dict] = {}
     for r in results:
@@ -79,9 +80,10 @@ def per_event_type(results: Sequence[dict], samples: int = 1000, seed: int = 0
             continue
         for kind in sorted({e["type"] for e in r.get("events", [])}):
             mine = [e for e in r["events"] if e["type"] == kind]
-            row = rows.setdefault(kind, {"routes": 0, "fired": 0, "skipped": 0,
+            row = rows.setdefault(kind, {"routes": 0, "held": 0, "fired": 0, "skipped": 0,
                                          "collisions": 0, "near_misses": 0,
                                          "_values": {m: [] for m in _METRICS}})
+            row["held"] += 1
             fired = [e for e in mine if e["state"] in FIRED]
             row["fired"] += len(fired)
             row["skipped"] += sum(e["state"] == "skipped" for e in mine)
