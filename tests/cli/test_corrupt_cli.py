@@ -92,3 +92,28 @@ def test_eval_subsets_tables(tmp_path, checkpoint, capsys):
     assert "two_stage" not in summary
     md = (out / "results.md").read_text()
     assert "| Method | braking (" in md and "not scored (no PDM scores)" in md
+
+
+def test_eval_corrupt_on_a_few_samples(data_dir, checkpoint, tmp_path, capsys):
+    """--samples N: the same table on N samples evenly spaced over the split."""
+    out = tmp_path / "few"
+    code = _run(["eval", str(data_dir), "--checkpoint", str(checkpoint), "--out", str(out),
+                 "--no-pdm", "--corrupt", "agent_dropout:1", "--samples", "3", "--split", "all"])
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((out / "robustness.json").read_text())
+    assert summary["samples"] == 3 and summary["settings"] == ["clean", "agent_dropout:1"]
+    cell = summary["metrics"]["agent_dropout:1"]["MomWorld"]["l2"]
+    assert cell["n"] <= 3 and cell["mean"] is not None
+
+
+@pytest.mark.parametrize("extra, phrase", [
+    (["--samples", "3"], "--samples is for --corrupt"),
+    (["--samples", "-1", "--corrupt", "agent_dropout:1"], "--samples -1: must be 0"),
+])
+def test_eval_bad_samples_is_one_line(extra, phrase, data_dir, checkpoint, tmp_path, capsys):
+    out = tmp_path / "bad"
+    code = _run(["eval", str(data_dir), "--checkpoint", str(checkpoint), "--out", str(out),
+                 *extra])
+    err = capsys.readouterr().err
+    assert code == 2 and phrase in err and "Traceback" not in err and len(err.splitlines()) == 1
+    assert not out.exists()

@@ -53,6 +53,8 @@ def eval_command(
                                       "repeatable: evaluate clean and under each corruption of "
                                       "the planners' inputs (momworld.data.corruptions)"),
     corrupt_seed: int = typer.Option(0, "--corrupt-seed", help="seed of the corruptions"),
+    samples: int = typer.Option(0, "--samples", help="with --corrupt: plan N samples evenly "
+                                "spaced over the split (0: all)"),
     subsets: bool = typer.Option(False, "--subsets", help="also the turning, braking, "
                                  "lane-change, yield and hard-split tables (two-stage EPDMS)"),
     executor: str = executor_option(),
@@ -72,6 +74,10 @@ def eval_command(
     if pdm_convention not in ("navsim", "momworld"):
         raise UsageError(f"--pdm-convention {pdm_convention!r}: choose navsim or momworld")
     settings = _corruption_settings(corrupt)  # a bad --corrupt is named before anything runs
+    if samples and not corrupt:
+        raise UsageError("--samples is for --corrupt (the other evaluations plan every sample)")
+    if samples < 0:
+        raise UsageError(f"--samples {samples}: must be 0 (every sample) or more")
     if corrupt and (subsets or ablations):
         raise UsageError(f"--corrupt with {'--subsets' if subsets else '--ablations'}: run "
                          "them as separate evaluations")
@@ -107,7 +113,7 @@ def eval_command(
                     md = robustness_checkpoint(data, checkpoint, base, out, split, settings,
                                                corrupt_seed, batch_size, pdm, console,
                                                lambda label, i, n: update(i, n, label),
-                                               executor=spec)
+                                               executor=spec, samples=samples)
                 console.print(md)
                 return
             from momworld.training.eval_run import evaluate_checkpoint

@@ -112,10 +112,11 @@ def evaluate_robustness(planners: Sequence, dataset, settings: Sequence[Sequence
 def robustness_checkpoint(data, checkpoint, base, out, split: str,
                           settings: Sequence[Sequence[Corruption]], seed: int = 0,
                           batch_size: int = 16, pdm: bool = True, console=None,
-                          progress=None, executor=None) -> str:
+                          progress=None, executor=None, samples: int = 0) -> str:
     """`momworld eval --corrupt`: MomWorld, the base planner (when given) and constant velocity
     clean and under each setting; writes OUT/robustness.json, robustness.md and
-    degradation.png; returns the Markdown. PDM scoring runs on `executor`."""
+    degradation.png; returns the Markdown. PDM scoring runs on `executor`. samples: plan only
+    that many samples evenly spaced over the split (0: every sample)."""
     import json
     from pathlib import Path
 
@@ -129,6 +130,10 @@ def robustness_checkpoint(data, checkpoint, base, out, split: str,
     read_manifest(data)
     model = load_weights(checkpoint)
     dataset = MomWorldDataset(data, model.config.data, split)
+    if samples < 0:
+        raise ValueError(f"--samples {samples}: must be 0 (every sample) or more")
+    if samples:
+        dataset = dataset.thinned(samples)
     planners = [ModelPlanner("MomWorld", model)]
     if base is not None:
         base_model = load_weights(base)
