@@ -85,8 +85,12 @@ PRESETS: dict[str, tuple[str, ...]] = {
     # over 3 base-planner seeds on 6 networks and -0.22 m [-0.36, -0.09] on 27 networks).
     # MoFlow recipe for runs of a few hundred steps: Adam moves the HARF gate logit b by ~lr
     # per step, so at the paper's b = -4 and lr 2e-4 sigma(b) cannot leave 0.018; here b
-    # starts at 0 (sigma 0.5) and learns 50x faster, the vector field 5x (the gate still
-    # closes where the flow does not help).
+    # starts at 0 (sigma 0.5) and learns 50x faster. The vector field's output layer starts at
+    # zero (the flow begins as the identity) at the base lr: a randomly initialised field at
+    # 5x lr still moved tau_hat 12.4 m from tau0 after 500 demo steps (L2 at 1 s 11.8 vs
+    # 1.84 m; its validation L_fm 0.180, the zero field's 0.178: nothing learned), so HARF
+    # shut the gate (sigma(b) 0.057); zero-initialised: tau_hat within 2.1 m, sigma(b) 0.31,
+    # the refined plan 0.26 m from tau0 (seed 0, the demo's world and budget).
     # L_world kept off the scene encoder: the vector encoder has no L_percep to anchor Q_t, and
     # with the joint objective the +SMD row's scene queries collapsed (across-scene std of Q_t
     # 0.10 vs the base planner's 0.36, L_future 0.002; L2 Avg 8.78 / 11.86 m over seeds 0 / 1 at
@@ -95,7 +99,7 @@ PRESETS: dict[str, tuple[str, ...]] = {
                 "data.points_per_polyline=10", "model.scorer.imitation_weight=4.0",
                 "model.dim=128", "model.ffn=512", "model.heads=4",
                 "model.scorer.num_candidates=1024", "model.refine.gate_init=0",
-                "model.refine.gate_lr_scale=50", "model.flow.lr_scale=5",
+                "model.refine.gate_lr_scale=50", "model.flow.zero_init_output=true",
                 "model.world.encoder_gradient=false"),
     # unit tests
     "tiny": (

@@ -73,4 +73,4 @@ def test_zero_init_output_starts_the_flow_at_the_base_plan(batch):
 def test_sumo_preset_opens_the_gate_for_short_runs():
     m = preset_config("sumo-6s").model
     assert m.refine.gate_init == 0.0 and m.refine.gate_lr_scale == 50.0
-    assert m.flow.lr_scale == 5.0
+    assert m.flow.lr_scale == 1.0 and m.flow.zero_init_output  # the flow starts as identity
