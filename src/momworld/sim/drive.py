@@ -25,6 +25,7 @@ from momworld.data.schema import AgentTracks, EgoIndex
 from momworld.sim.controller import EgoController
 from momworld.sim.drive_log import DriveLog, Termination
 from momworld.sim.infractions import DEFAULT_CONFIG
+from momworld.sim.loop_health import plan_distance
 from momworld.sim.observe import LiveObserver
 from momworld.sim.planners import DrivePlanner, ExpertDrivePlanner
 from momworld.sim.progress import RouteTracker, route_elements
@@ -60,6 +61,7 @@ class _Loop:
     plan_times: list
     latency: list
     plans: list = field(default_factory=list)  # (T', 2) global xy of each plan
+    plan_distance: list = field(default_factory=list)  # m to each plan's pose 1 s ahead
     last_progress_step: int = 0
     best: float = 0.0
 
@@ -107,6 +109,7 @@ def _plan(planner: DrivePlanner, controller: EgoController, loop: _Loop, ego: Eg
     plan, interval = planner.plan(loop.observer, ego)
     states = controller.follow(plan, interval, ego, steps)
     plan = np.asarray(plan, np.float64)
+    loop.plan_distance.append(plan_distance(plan, interval))
     loop.plans.append(pose_to_global(plan[:: max(1, len(plan) // 12)], ego.pose)[:, :2])
     loop.plan_times.append(now)
     loop.latency.append(time.perf_counter() - start)
@@ -209,7 +212,16 @@ def _loop(route, sim, planner, traffic, seed, elements, replay_agents, own_log, 
                "network": sim.sumo_map.map.name, "planning_interval": planner.interval,
                "sumo_time0": sim.start_time,
                "sumo_collisions": int(sim.recorder.collisions),
-               **({"plans_xy": _stack_plans(loop.plans)} if loop.plans else {})})
+               **({"plans_xy": _stack_plans(loop.plans),
+                   "plan_distance_1s": np.asarray(loop.plan_distance, np.float64)}
+                  if loop.plans else {}),
+               **_history_valid(planner)})
+
+
+def _history_valid(planner: DrivePlanner) -> dict:
+    """v_t of each call of a model planner (its `history_valid`, reset per route)."""
+    valid = getattr(planner, "history_valid", None)
+    return {} if valid is None else {"history_valid": np.asarray(valid, np.float64)}
 
 
 def _stack_plans(plans: list) -> np.ndarray:

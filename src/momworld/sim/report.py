@@ -47,6 +47,29 @@ def _terminations(scores: list) -> str:
     return ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
 
 
+def _loop_line(results: list[dict]) -> str:
+    """One line of the loop's figures over the routes that have them (`sim.loop_health`)."""
+    loops = [r["loop"] for r in results if r.get("score") is not None and r.get("loop")]
+
+    def mean(key: str) -> float | None:
+        values = [x[key] for x in loops if x.get(key) is not None]
+        return sum(values) / len(values) if values else None
+
+    planned, driven = mean("plan_speed_1s_mean"), mean("driven_speed_1s_mean")
+    if planned is None or driven is None:
+        return ""
+    parts = [f"planned vs driven speed over each call's first second {planned:.1f} vs "
+             f"{driven:.1f} m/s (|error| {mean('speed_error_1s_mean') or 0.0:.2f})"]
+    valid, moves = mean("history_valid_share"), mean("standing_calls_plan_moves")
+    if valid is not None:
+        parts.append(f"history valid (v_t = 1) on {100 * valid:.0f} % of calls")
+    if moves is not None:
+        standing = sum(x["standing_calls"] for x in loops)
+        parts.append(f"{standing} calls with the ego standing, {100 * moves:.0f} % of their "
+                     "plans move it")
+    return f"Loop (mean over routes): {'; '.join(parts)}.\n"
+
+
 def run_report(request, results: list[dict]) -> tuple[dict, str, object]:
     """(summary as JSON-safe dict, report markdown, rich table) of one run."""
     scores = drive_scores(request.out, results)
@@ -59,6 +82,7 @@ def run_report(request, results: list[dict]) -> tuple[dict, str, object]:
                 f"{summary_markdown(summaries, context)}\n"
                 f"{ability_markdown(summaries, context)}\n"
                 f"Drive endings: {_terminations(scores) or 'none'}.\n"
+                f"{_loop_line(results)}"
                 f"{_failures(results)}")
     table = summary_rich_table(summaries, context)
     return {k: v.to_dict() for k, v in summary.items()}, markdown, table

@@ -170,6 +170,7 @@ def _drive(task: DriveTask):
 def _result(task: DriveTask, route, log) -> dict:
     from momworld.sim.event_outcomes import event_outcomes
     from momworld.sim.log_geometry import drive_geometry
+    from momworld.sim.loop_health import loop_health
     from momworld.sim.scores import score_drive
 
     geo = drive_geometry(log.scene)
@@ -184,7 +185,7 @@ def _result(task: DriveTask, route, log) -> dict:
             "realtime_factor": sim_seconds / max(log.wall_seconds, 1e-9),
             "planner_calls": int(latency.size),
             "planner_latency_ms_mean": float(latency.mean() * 1e3) if latency.size else None,
-            "log_file": Path(task.log_file).name, "error": "",
+            "log_file": Path(task.log_file).name, "error": "", "loop": loop_health(log),
             "events": event_outcomes(log, geo, log.extra.get("events", []), score.events)}
 
 
