@@ -312,3 +312,52 @@ def test_the_demo_sweep_reuses_the_closed_loop_sections_clean_drives(world, tmp_
             assert f"| {setting} | {planner} |" in text, (setting, planner)
     assert (tmp_path / "drive-sweep" / "figures" / "degradation.png").is_file()
     assert "drive-sweep/figures/degradation.png" in text
+
+
+def test_the_demo_sweep_links_the_clean_drives_and_appends_its_table(world, tmp_path,
+                                                                     monkeypatch):
+    """The demo section's path at a few CPU seconds, so that it stays far inside its time
+    limit on a loaded machine. The slow test above drives the tiny model for 6 s a route and
+    draws the figure; profiled, drawing it (matplotlib's import, layout, PNG) was three
+    quarters of that test's call. Here routes are cut to 2 s, the planner stands still without
+    a model call and the figure is a stand-in file (the drawing is tested by
+    test_the_command_sweeps_momworld_and_base)."""
+    from momworld.sim import runner
+    from momworld.sim.runner import DriveRequest, run_drives
+    from momworld.training import demo_drive
+    from momworld.training.demo_robustness import CLOSED_LOOP_LEVELS, closed_loop_robustness
+    from momworld.viz import robustness as viz_robustness
+
+    pairs = tuple((replace(r, time_limit=2.0), net) for r, net in world["pairs"][:1])
+    monkeypatch.setattr(demo_drive, "demo_routes", lambda budget: ("tiny", pairs))
+    monkeypatch.setattr(runner, "_planner", lambda spec: ModelDrivePlanner(spec.name,
+                                                                           _Standstill()))
+    drawn = []
+
+    def stand_in(result, out, *args, **kwargs):
+        drawn.append(result)
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_bytes(b"png")
+        return Path(out)
+
+    monkeypatch.setattr(viz_robustness, "plot_degradation", stand_in)
+    runs = {"MomWorld": world["tiny"], "Base planner": world["tiny"]}
+    run_drives(DriveRequest("tiny", pairs, PlannerSpec("momworld", str(world["tiny"])),
+                            "reactive", 0, 0, tmp_path / "drive" / "momworld", clips=0))
+    (tmp_path / "report.md").write_text("# report\n")
+    lines = []
+    text = closed_loop_robustness(tmp_path, runs, "quick", 2, 0, lines.append)
+    assert "(1 drives reused)" in lines[-1]
+    (sweep,) = drawn
+    assert sweep.settings == ["clean", "agent_dropout:0.5", "agent_dropout:1"]
+    assert sweep.planners == ["MomWorld", "Base planner"] and sweep.num_samples == 1
+    clean = tmp_path / "drive-sweep" / "momworld" / "clean" / "routes"
+    (linked,) = clean.glob("*.json")
+    assert linked.samefile(next((tmp_path / "drive" / "momworld" / "routes").glob("*.json")))
+    assert (tmp_path / "report.md").read_text() == "# report\n" + text
+    assert "### Closed loop" in text and CLOSED_LOOP_LEVELS in text
+    for setting in ("clean", "agent_dropout:0.5", "agent_dropout:1"):
+        for planner in ("MomWorld", "Base planner"):
+            assert f"| {setting} | {planner} |" in text, (setting, planner)
+    assert (tmp_path / "drive-sweep" / "figures" / "degradation.png").is_file()
+    assert "drive-sweep/figures/degradation.png" in text
