@@ -2,7 +2,7 @@
 
     python benchmarks/bench_drive.py [--routes 2] [--seconds 40] [--checkpoint RUN]
         [--base-checkpoint RUN] [--planners momworld,base,pdm-closed,constant-velocity,expert]
-        [--profile]
+        [--profile] [--pdm-map-reuse]
 
 Each planner drives the first `--routes` routes of sumo-routes-v1 (each cut to `--seconds`)
 in this process (one worker, one torch thread), reactive traffic, at its planning rate (2 Hz
@@ -16,7 +16,9 @@ this process (what one worker gets from a core of its own, on a machine busy wit
 jobs), mean planner latency (observation + plan + tracking) and the planner's share. Route
 set-up (trip files, SUMO start, warm-up) is inside the timed drive. `--profile` adds the CPU
 seconds per component of the loop (`drive_profile.py`: model, SUMO, pose smoothing,
-observation, controller, ...).
+observation, controller, ...). `--pdm-map-reuse` drives PDM-Closed twice in the same run, its
+map geometry rebuilt on every call and then built once per route and cut (the default), and
+prints the CPU seconds per call of both, their ratio and whether the drives' logs are equal.
 """
 
 from __future__ import annotations
@@ -35,7 +37,8 @@ from momworld.data.sumo.mapping import read_map
 from momworld.sim.controller import EgoController
 from momworld.sim.drive import DriveConfig, drive_route
 from momworld.sim.observe import LiveObserver
-from momworld.sim.planners import ModelDrivePlanner, PlannerSpec, make_planner
+from momworld.sim.planners import (ModelDrivePlanner, PDMClosedDrivePlanner, PlannerSpec,
+                                   make_planner)
 from momworld.sim.progress import RouteTracker, route_elements
 from momworld.sim.routes import load_route_set
 from momworld.sim.simulation import Simulation
@@ -89,7 +92,8 @@ def shadow_drive(route, sim: Simulation, planner) -> tuple[float, list[float]]:
     return frame.step * 0.1, latency
 
 
-def bench(name: str, planner, routes, sims, profile: bool = False) -> dict:
+def bench(name: str, planner, routes, sims, profile: bool = False,
+          logs: list | None = None) -> dict:
     sim_seconds, wall, latency, mode = 0.0, 0.0, [], "closed loop"
     warm = replace(routes[0], time_limit=1.0)  # first calls import and allocate: not timed
     shadow = getattr(planner, "shadow", False)
@@ -107,6 +111,8 @@ def bench(name: str, planner, routes, sims, profile: bool = False) -> dict:
             else:
                 log = drive_route(route, sim, planner, "reactive", 0, config=DriveConfig())
                 seconds, lat = log.scene.num_steps * 0.1, list(log.planner_latency)
+                if logs is not None:
+                    logs.append(log)
             wall += time.perf_counter() - start
             cpu += time.process_time() - cpu_start
         sim_seconds += seconds
@@ -136,6 +142,8 @@ def main() -> None:
                         default="momworld,base,pdm-closed,constant-velocity,expert")
     parser.add_argument("--profile", action="store_true",
                         help="CPU seconds per component of the loop (drive_profile.py)")
+    parser.add_argument("--pdm-map-reuse", action="store_true",
+                        help="PDM-Closed with its map rebuilt per call vs reused, same run")
     args = parser.parse_args()
     torch.set_num_threads(1)
     route_set = load_route_set("sumo-routes-v1")
@@ -155,6 +163,41 @@ def main() -> None:
         else:
             planner = make_planner(PlannerSpec(name, checkpoints.get(name, "")))
         print(json.dumps(bench(name, planner, routes, sims, args.profile)), flush=True)
+    if args.pdm_map_reuse:
+        print(json.dumps(map_reuse(routes, sims, args.profile)), flush=True)
+
+
+def _same_logs(a, b) -> bool:
+    def record(log):
+        s = log.scene
+        return [s.ego.states, s.agents.states, s.agents.valid, s.light_states, s.commands,
+                log.progress, log.ego_element, log.planner_times,
+                log.extra.get("plans_xy", np.zeros(0)), np.array(str(log.termination))]
+
+    return len(a) == len(b) and all(np.array_equal(x, y) for la, lb in zip(a, b)
+                                    for x, y in zip(record(la), record(lb)))
+
+
+def map_reuse(routes, sims, profile: bool) -> dict:
+    """PDM-Closed rebuilding its map every call, then reusing it (`PDMClosedDrivePlanner
+    .reuse_map`), on the same routes in this run: CPU seconds per planning call (the planner's
+    own, from the component profile when `profile`, else the drive's), ratio, logs equal."""
+    rows, logs = {}, {}
+    for label, reuse in (("rebuilt", False), ("reused", True)):
+        planner = PDMClosedDrivePlanner(reuse_map=reuse)
+        logs[label] = []
+        rows[label] = bench(f"pdm-closed (map {label})", planner, routes, sims, profile,
+                            logs[label])
+    per_call = {}
+    for label, row in rows.items():
+        cpu = row["cpu_by_component"]["planner (rest)"]["cpu_s"] if profile else row["cpu_s"]
+        per_call[label] = cpu / max(row["planner_calls"], 1)
+    return {"comparison": "pdm-closed map reuse", "rows": rows,
+            "planner_cpu_ms_per_call": {k: round(1e3 * v, 1) for k, v in per_call.items()},
+            "drive_cpu_s": {k: r["cpu_s"] for k, r in rows.items()},
+            "planner_speedup_cpu": round(per_call["rebuilt"] / per_call["reused"], 3),
+            "drive_speedup_cpu": round(rows["rebuilt"]["cpu_s"] / rows["reused"]["cpu_s"], 3),
+            "logs_identical": _same_logs(logs["rebuilt"], logs["reused"])}
 
 
 if __name__ == "__main__":
