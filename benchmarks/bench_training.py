@@ -9,12 +9,14 @@ JSON line.
     python benchmarks/bench_training.py --data DATA --preset sumo-6s --threads 2 --steps 6
 
 `--trainer` compares the step as `momworld train` runs it on CPU (Lightning's deterministic
-mode, the batch collated from memoized samples, the cheaper target encoding): before = torch's
-default NaN fill of every uninitialised allocation under deterministic algorithms and the
-two-pass collate (float64 batch, then float32); now = no fill (`momworld.training.run`) and the
-one-pass collate. Same batches, interleaved (the order alternating step by step); loss and gradients of the first batch compared
-bit for bit; the CPU time of each part of the step (collate, forward, target encoding, the
-rest of the loss, backward, optimiser) for the "now" variant.
+mode without torch's NaN fill, the batch collated from memoized samples): before = the scene
+encoder over every slot (current and history frames in two calls, the future targets with
+the slots compacted and each chunk's common padding cut off); now = the encoder on the valid
+tokens only (`VectorSceneEncoder.forward_packed`: both frames in one call, and the future
+targets). Same batches, interleaved (the order alternating step by step); the loss and
+gradients of the first batch compared (equal up to float rounding: the largest relative
+difference is printed); the CPU time of each part of the step (collate, forward, target
+encoding, the rest of the loss, backward, optimiser) for both variants.
 
     python benchmarks/bench_training.py --data DATA --trainer --threads 1 --steps 6
 
@@ -165,18 +167,6 @@ def _curve(args, cfg, batches) -> None:
 
 
 
-def _old_tensor(arrays):
-    """collate's stacking before: a float64 batch, then a second pass to float32."""
-    import numpy as np
-
-    stacked = np.stack(arrays)
-    if stacked.dtype == bool:
-        return torch.from_numpy(stacked)
-    if np.issubdtype(stacked.dtype, np.integer):
-        return torch.from_numpy(stacked.astype(np.int64))
-    return torch.from_numpy(stacked.astype(np.float32))
-
-
 def _samples(args, cfg, count):
     """`count` memoized training samples of the world (as a run's sample cache holds them)."""
     import numpy as np
@@ -210,34 +200,33 @@ def _trainer(args, cfg) -> None:
     b = cfg.train.batch_size
     samples, vocab, has_targets = _samples(args, cfg, b * args.steps)
     groups = [samples[i:i + b] for i in range(0, len(samples) - b + 1, b)]
-    new_tensor, encode = collate_module._tensor, planner_module.encode_targets
-    variants = {"before": (True, _old_tensor), "now": (False, new_tensor)}  # (fill, stacking)
+    encode = planner_module.encode_targets
+    variants = {"before": False, "now": True}  # the encoder skips the padding slots
     models = {}
-    for name in variants:  # same initial weights
+    for name, packed in variants.items():  # same initial weights
         torch.manual_seed(0)
         model = MomWorld(cfg, vocab).train()
+        model.encoder.skips_padding = packed
         models[name] = (model, torch.optim.Adam(model.optimizer_groups(cfg.train.lr)))
-    parts = dict.fromkeys(("collate", "forward", "targets", "loss_rest", "backward",
-                           "optimiser"), 0.0)
+    part_names = ("collate", "forward", "targets", "loss_rest", "backward", "optimiser")
+    parts = {k: dict.fromkeys(part_names, 0.0) for k in variants}
     times = {k: [] for k in variants}
     first = {}
     fill_before = det.fill_uninitialized_memory
     torch.use_deterministic_algorithms(True)  # as the CPU Trainer runs (deterministic=True)
+    det.fill_uninitialized_memory = False  # as `momworld.training.run` sets it
     try:
         for i, group in enumerate(groups):
             names = list(variants) if i % 2 == 0 else list(variants)[::-1]  # ABBA order
             for name in names:
-                fill, stacking = variants[name]
                 model, optim = models[name]
-                det.fill_uninitialized_memory = fill
-                collate_module._tensor = stacking
                 clock = [time.process_time()]
                 start = clock[0]
 
                 def tick(part, name=name, clock=clock):
                     now = time.process_time()
-                    if name == "now" and i > 0:  # the first step warms up
-                        parts[part] += now - clock[0]
+                    if i > 0:  # the first step warms up
+                        parts[name][part] += now - clock[0]
                     clock[0] = now
 
                 def timed_targets(*a, tick=tick, **kw):
@@ -269,12 +258,12 @@ def _trainer(args, cfg) -> None:
     finally:
         torch.use_deterministic_algorithms(False)
         det.fill_uninitialized_memory = fill_before
-        collate_module._tensor = new_tensor
     (la, ga), (lb, gb) = first["before"], first["now"]
     steps = {k: v[1:] or v for k, v in times.items()}
     total_ms = {k: sum(v) for k, v in steps.items()}
     med = {k: float(torch.tensor(v).median()) for k, v in steps.items()}
-    counted = sum(parts.values())
+    grad_rel = max(float((x - y).abs().max() / x.abs().max().clamp(min=1e-30))
+                   for x, y in zip(ga, gb))
     print(json.dumps({
         "preset": args.preset, "batch_size": b, "threads": torch.get_num_threads(),
         "steps": len(groups), "cpu": cpu_capability(), "clock": "process CPU time",
@@ -283,10 +272,12 @@ def _trainer(args, cfg) -> None:
         "samples_per_s": {k: round(b * len(steps[k]) / total_ms[k] * 1e3, 2) for k in steps},
         "speedup_now_vs_before": round(total_ms["before"] / total_ms["now"], 3),
         "per_step_ratio": [round(x / y, 3) for x, y in zip(steps["before"], steps["now"])],
-        "first_batch_loss_bitwise": bool(torch.equal(la, lb)),
-        "first_batch_grads_bitwise": len(ga) == len(gb) and all(
-            torch.equal(x, y) for x, y in zip(ga, gb)),
-        "now_parts_share": {k: round(v / counted, 3) for k, v in parts.items()},
+        "first_batch_loss": [float(la), float(lb)],
+        "first_batch_loss_rel_diff": float((la - lb).abs() / la.abs()),
+        "first_batch_grads_same_set": len(ga) == len(gb),
+        "first_batch_grads_max_rel_diff": grad_rel,
+        "parts_ms_per_step": {k: {p: round(t / max(1, len(steps[k])) * 1e3, 1)
+                                  for p, t in v.items()} for k, v in parts.items()},
     }))
 
 

@@ -41,8 +41,15 @@ EGO_FEATURES = len(EgoStatusIndex) + len(Command)
 class SceneEncoder(nn.Module, abc.ABC):
     """Observation (leading dims (B,)) -> Scene Queries (B, Q, D)."""
 
+    skips_padding = False  # whether `forward_packed` leaves the padding slots out
+
     @abc.abstractmethod
     def forward(self, obs: Observation) -> torch.Tensor: ...
+
+    def forward_packed(self, obs: Observation) -> torch.Tensor:
+        """`forward` computed for many observations at once, as cheaply as the encoder can
+        (the training step's path); equal to `forward` up to float rounding."""
+        return self(obs)
 
     def perception_loss(self, obs: Observation, queries: torch.Tensor) -> torch.Tensor:
         """L_percep. Encoders without perception heads return 0 (a graph-free scalar)."""
@@ -52,6 +59,8 @@ class SceneEncoder(nn.Module, abc.ABC):
 class VectorSceneEncoder(SceneEncoder):
     """Agents, polylines (PointNet per polyline) and ego status -> tokens -> a transformer ->
     Q learnable scene queries cross-attending to the tokens."""
+
+    skips_padding = True
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -70,22 +79,27 @@ class VectorSceneEncoder(SceneEncoder):
                                                       batch_first=True, norm_first=True)
         self.norm = nn.LayerNorm(d)
 
-    def _agent_tokens(self, obs: Observation) -> torch.Tensor:
-        a = obs.agents  # (B, A, 7)
+    def _agent_tokens(self, agents: torch.Tensor, types: torch.Tensor) -> torch.Tensor:
+        """agents (*S, 7), types (*S,) -> tokens (*S, D)."""
+        a = agents
         feats = torch.cat([
             a[..., 0:2] / POS_SCALE, torch.sin(a[..., 2:3]), torch.cos(a[..., 2:3]),
             a[..., 3:5] / SPEED_SCALE, a[..., 5:7] / 5.0,
-            nn.functional.one_hot(obs.agent_types.clamp(0, len(AgentType) - 1),
+            nn.functional.one_hot(types.clamp(0, len(AgentType) - 1),
                                   len(AgentType)).to(a.dtype),
-        ], dim=-1)  # (B, A, 8 + types)
+        ], dim=-1)  # (*S, 8 + types)
         return self.agent_embed(feats) + self.kind_embed[0]
 
-    def _polyline_tokens(self, obs: Observation) -> torch.Tensor:
-        pts = obs.map_points / POS_SCALE  # (B, L, P, 2)
-        step = torch.diff(pts, dim=-2, append=pts[..., -1:, :])  # (B, L, P, 2)
-        per_point = self.point_embed(torch.cat([pts, step], dim=-1))  # (B, L, P, D)
-        pooled = per_point.max(dim=-2).values  # (B, L, D) PointNet max-pool
-        attrs = obs.map_attrs.clone()
+    def _polyline_tokens(self, points: torch.Tensor, attrs: torch.Tensor) -> torch.Tensor:
+        """points (*S, P, 2), attrs (*S, 7) -> tokens (*S, D)."""
+        pts = points / POS_SCALE  # (*S, P, 2)
+        step = torch.diff(pts, dim=-2, append=pts[..., -1:, :])  # (*S, P, 2)
+        per_point = self.point_embed(torch.cat([pts, step], dim=-1))  # (*S, P, D)
+        if per_point.requires_grad:  # PointNet max-pool (*S, D)
+            pooled = per_point.max(dim=-2).values
+        else:  # the same values, without computing the argmax indices (7x cheaper)
+            pooled = per_point.amax(dim=-2)
+        attrs = attrs.clone()
         attrs[..., MapAttrIndex.SPEED_LIMIT] = attrs[..., MapAttrIndex.SPEED_LIMIT] / 20.0
         attrs[..., MapAttrIndex.WIDTH] = attrs[..., MapAttrIndex.WIDTH] / 5.0
         return self.polyline_embed(torch.cat([pooled, attrs], dim=-1)) + self.kind_embed[1]
@@ -93,7 +107,8 @@ class VectorSceneEncoder(SceneEncoder):
     def forward(self, obs: Observation) -> torch.Tensor:
         """obs with leading dims (B,) -> Q_t (B, Q, D)."""
         ego = self.ego_embed(ego_status_features(obs)).unsqueeze(1) + self.kind_embed[2]
-        tokens = torch.cat([ego, self._agent_tokens(obs), self._polyline_tokens(obs)], dim=1)
+        tokens = torch.cat([ego, self._agent_tokens(obs.agents, obs.agent_types),
+                            self._polyline_tokens(obs.map_points, obs.map_attrs)], dim=1)
         ones = torch.ones_like(obs.agent_mask[:, :1])
         valid = torch.cat([ones, obs.agent_mask, obs.map_mask], dim=1)  # (B, 1 + A + L)
         pad = ~valid
@@ -101,6 +116,100 @@ class VectorSceneEncoder(SceneEncoder):
         queries = self.queries.unsqueeze(0).expand(tokens.shape[0], -1, -1)  # (B, Q, D)
         queries = self.query_layer(queries, tokens, memory_key_padding_mask=pad)
         return self.norm(queries)
+
+
+    def forward_packed(self, obs: Observation) -> torch.Tensor:
+        """`forward` without the padding slots: only valid agents and polylines are embedded,
+        and every row-wise step of the transformer (norms, projections, FFNs) runs on the
+        valid tokens alone, packed into one (T, D) matrix; they are laid out per observation
+        (ego, then its valid agents, then its valid polylines, up to the batch's longest row)
+        only for the attention products, with the padding masked out. Padded slots never reach
+        a valid token in `forward` either (masked out of every attention, their outputs
+        unused), so this computes the same function: equal to `forward` up to float rounding
+        (other matrix shapes), with far less work on sparsely filled observations. Parameters
+        and their names are `forward`'s."""
+        b = obs.lead_shape[0]
+        am, mm = obs.agent_mask, obs.map_mask  # (B, A), (B, L)
+        ego = self.ego_embed(ego_status_features(obs)) + self.kind_embed[2]  # (B, D)
+        agents = self._agent_tokens(obs.agents[am], obs.agent_types[am])  # (Na, D)
+        lines = self._polyline_tokens(obs.map_points[mm], obs.map_attrs[mm])  # (Nl, D)
+        x = torch.cat([ego, agents, lines], dim=0)  # (T, D) packed tokens
+        layout = _TokenLayout(am, mm)
+        for layer in self.tokens.layers:
+            x = x + _packed_self_attention(layer.self_attn, layer.norm1(x), layout)
+            x = x + layer.linear2(layer.activation(layer.linear1(layer.norm2(x))))
+        q_layer = self.query_layer
+        queries = self.queries.unsqueeze(0)  # (1, Q, D): the self-attention block is the
+        # same for every observation, so it runs once
+        q = queries + q_layer._sa_block(q_layer.norm1(queries), None, None)
+        q = q.expand(b, -1, -1)  # (B, Q, D)
+        q = q + _packed_cross_attention(q_layer.multihead_attn, q_layer.norm2(q), x, layout)
+        q = q + q_layer._ff_block(q_layer.norm3(q))
+        return self.norm(q)
+
+
+class _TokenLayout:
+    """Where each packed token (egos, then valid agents, then valid polylines, in row-major
+    slot order) sits in a padded (B, S) layout: observation b's ego at 0, its valid agents
+    from 1, its valid polylines after them; S the longest observation."""
+
+    def __init__(self, agent_mask: torch.Tensor, map_mask: torch.Tensor) -> None:
+        b = agent_mask.shape[0]
+        na, nl = agent_mask.sum(1), map_mask.sum(1)  # (B,)
+        length = 1 + na + nl  # (B,)
+        self.batch, self.width = b, int(length.max())
+        rows = torch.arange(b, device=agent_mask.device)
+        agent_pos = (agent_mask.cumsum(1) - 1)[agent_mask]  # (Na,) rank within its row
+        line_pos = (map_mask.cumsum(1) - 1)[map_mask]
+        agent_row = rows[:, None].expand_as(agent_mask)[agent_mask]
+        line_row = rows[:, None].expand_as(map_mask)[map_mask]
+        w = self.width
+        self.index = torch.cat([rows * w, agent_row * w + 1 + agent_pos,
+                                line_row * w + 1 + na[line_row] + line_pos])  # (T,)
+        self.valid = torch.arange(w, device=agent_mask.device)[None, :] < length[:, None]
+
+    def scatter(self, x: torch.Tensor) -> torch.Tensor:
+        """Packed (T, C) -> padded (B, S, C), zeros in the padding."""
+        out = x.new_zeros(self.batch * self.width, x.shape[-1])
+        return out.index_copy(0, self.index, x).view(self.batch, self.width, -1)
+
+    def gather(self, x: torch.Tensor) -> torch.Tensor:
+        """Padded (B, S, C) -> packed (T, C)."""
+        return x.reshape(self.batch * self.width, -1).index_select(0, self.index)
+
+
+def _heads_first(x: torch.Tensor, heads: int) -> torch.Tensor:
+    """(B, S, C) -> (B, heads, S, C / heads)."""
+    b, s, c = x.shape
+    return x.view(b, s, heads, c // heads).transpose(1, 2)
+
+
+def _packed_self_attention(mha: nn.MultiheadAttention, x: torch.Tensor,
+                           layout: _TokenLayout) -> torch.Tensor:
+    """`mha(x, x, x, key_padding_mask)` on packed tokens x (T, D) -> (T, D)."""
+    d, h = mha.embed_dim, mha.num_heads
+    qkv = layout.scatter(nn.functional.linear(x, mha.in_proj_weight, mha.in_proj_bias))
+    q, k, v = (_heads_first(t, h) for t in qkv.split(d, dim=-1))  # (B, h, S, D / h)
+    mask = layout.valid[:, None, None, :]  # (B, 1, 1, S): True = attend
+    a = nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+    a = layout.gather(a.transpose(1, 2))  # (T, D)
+    return nn.functional.linear(a, mha.out_proj.weight, mha.out_proj.bias)
+
+
+def _packed_cross_attention(mha: nn.MultiheadAttention, q: torch.Tensor, memory: torch.Tensor,
+                            layout: _TokenLayout) -> torch.Tensor:
+    """`mha(q, memory, memory, key_padding_mask)` with q (B, Q, D) and the packed memory
+    (T, D) -> (B, Q, D)."""
+    d, h = mha.embed_dim, mha.num_heads
+    w, bias = mha.in_proj_weight, mha.in_proj_bias
+    query = _heads_first(nn.functional.linear(q, w[:d], bias[:d]), h)  # (B, h, Q, D / h)
+    kv = layout.scatter(nn.functional.linear(memory, w[d:], bias[d:]))  # (B, S, 2D)
+    k, v = (_heads_first(t, h) for t in kv.split(d, dim=-1))
+    mask = layout.valid[:, None, None, :]
+    a = nn.functional.scaled_dot_product_attention(query, k, v, attn_mask=mask)
+    b, _, n, _ = a.shape
+    a = a.transpose(1, 2).reshape(b, n, d)
+    return nn.functional.linear(a, mha.out_proj.weight, mha.out_proj.bias)
 
 
 def build_encoder(cfg: ModelConfig) -> SceneEncoder:

@@ -11,7 +11,7 @@ M_t). L_FM uses one eps ~ U(0, 1) per sample on the path from X0 = phi(tau0) to 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING
 
 import torch
@@ -186,8 +186,14 @@ class MomWorld(nn.Module):
     def forward(self, batch: Batch | PlannerInputs) -> MomWorldOutput:
         inputs = batch.inputs if isinstance(batch, Batch) else batch
         check_inputs(inputs, self.config)
-        queries = self.encode(inputs.current)
-        prev = self.encode(inputs.history)
+        if self.training and self.encoder.skips_padding:  # both frames in one call, padding
+            # skipped (equal to two `encode` calls up to rounding)
+            b = inputs.current.lead_shape[0]
+            both = self.encoder.forward_packed(_concat(inputs.current, inputs.history))
+            queries, prev = both[:b], both[b:]
+        else:
+            queries = self.encode(inputs.current)
+            prev = self.encode(inputs.history)
         return self.plan(inputs.current, queries, prev, inputs.history_valid)
 
     def loss(self, batch: Batch, output: MomWorldOutput) -> tuple[torch.Tensor, dict]:
@@ -308,3 +314,8 @@ class MomWorld(nn.Module):
 
         return load_model(path, config, map_location)
 
+
+def _concat(a: Observation, b: Observation) -> Observation:
+    """Two observations with leading dims (B,) -> one with (2B,), a's rows first."""
+    return type(a)(**{f.name: torch.cat([getattr(a, f.name), getattr(b, f.name)])
+                      for f in fields(a)})

@@ -1,11 +1,14 @@
 """The stop-gradient future targets Q*_{t+k} = sg(Encoder(O_{t+k})) (Eq. future_targets),
 computed without needless work: no autograd graph (inference mode), the encoder in eval mode
 (it has no dropout or batch statistics, so eval computes the same function, with torch's fused
-inference kernels), and padding skipped: each observation's valid agent and polyline slots
-are moved to the front (the encoder has no slot positions: its tokens form a set), the B*H
-observations are sorted by their number of valid tokens and encoded in chunks, and in each
-chunk the slots that are padding in all of its observations are cut off. Padded slots are
-masked out of every attention and never pooled, so all this changes the result only by
+inference kernels), and padding skipped. An encoder that can leave the padding slots out
+itself (`SceneEncoder.skips_padding`: the vector encoder's `forward_packed` embeds only valid
+agents and polylines and runs its transformer on the valid tokens alone) encodes the B*H
+observations in chunks that way. For other encoders, each observation's valid agent and
+polyline slots are moved to the front (the encoder has no slot positions: its tokens form a
+set), the observations are sorted by their number of valid tokens and encoded in chunks, and
+in each chunk the slots that are padding in all of its observations are cut off. Padded slots
+are masked out of every attention and never pooled, so all this changes the result only by
 rounding.
 """
 
@@ -56,26 +59,38 @@ def compact_slots(obs: Observation) -> Observation:
 
 def encode_targets(encoder: torch.nn.Module, obs: Observation, chunk: int = 32) -> torch.Tensor:
     """sg(Encoder(obs)) for obs with leading dims (n,) -> (n, Q, D), a plain tensor (no graph,
-    usable in autograd as a constant)."""
+    usable in autograd as a constant); `chunk` observations per encoder call."""
     n = obs.lead_shape[0]
     was_training = encoder.training
     encoder.eval()
     try:
         with torch.inference_mode():
-            obs = compact_slots(obs)
-            tokens = obs.agent_mask.sum(1) + obs.map_mask.sum(1)  # (n,)
-            order = torch.argsort(tokens, stable=True)
-            out = None
-            for s in range(0, n, chunk):
-                rows = order[s:s + chunk]
-                q = encoder(trim_padding(_rows(obs, rows)))  # (rows, Q, D)
-                if out is None:
-                    out = q.new_empty(n, *q.shape[1:])
-                out[rows] = q
+            if getattr(encoder, "skips_padding", False):
+                out = torch.cat([encoder.forward_packed(_rows(obs, slice(s, s + chunk)))
+                                 for s in range(0, n, chunk)])
+            else:
+                out = _encode_compacted(encoder, obs, chunk)
     finally:
         encoder.train(was_training)
     return out.clone()  # an ordinary tensor: inference tensors cannot enter autograd
 
 
-def _rows(obs: Observation, rows: torch.Tensor) -> Observation:
+def _encode_compacted(encoder: torch.nn.Module, obs: Observation, chunk: int) -> torch.Tensor:
+    """encoder(obs) (n, Q, D) with the slots compacted, the rows sorted by their number of
+    valid tokens and the common padding of each chunk cut off."""
+    n = obs.lead_shape[0]
+    obs = compact_slots(obs)
+    tokens = obs.agent_mask.sum(1) + obs.map_mask.sum(1)  # (n,)
+    order = torch.argsort(tokens, stable=True)
+    out = None
+    for s in range(0, n, chunk):
+        rows = order[s:s + chunk]
+        q = encoder(trim_padding(_rows(obs, rows)))  # (rows, Q, D)
+        if out is None:
+            out = q.new_empty(n, *q.shape[1:])
+        out[rows] = q
+    return out
+
+
+def _rows(obs: Observation, rows: torch.Tensor | slice) -> Observation:
     return type(obs)(**{f.name: getattr(obs, f.name)[rows] for f in fields(obs)})
