@@ -9,6 +9,7 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
+from momworld.model.cache import InferenceCache
 from momworld.model.config import FlowConditioning, ModelConfig
 from momworld.model.encoder import mlp
 
@@ -44,6 +45,8 @@ def euler_midpoint(field: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     x = x0
     for j in range(steps):
         eps = torch.full((x.shape[0],), (j + 0.5) / steps, dtype=x.dtype, device=x.device)
+        eps.uniform = (j + 0.5) / steps  # every row's value (`VectorField.time_term` caches
+        # its time features for inference)
         x = x + field(x, eps) / steps
     return x
 
@@ -91,9 +94,19 @@ class VectorField(nn.Module):
                                     for _ in range(cfg.flow.layers))
         self.out_norm = nn.LayerNorm(d)
         self.out = nn.Linear(d, 4)
+        self._time_cache = InferenceCache()
         if cfg.flow.zero_init_output:  # v = 0 at the start: the flow begins as the identity
             nn.init.zeros_(self.out.weight)
             nn.init.zeros_(self.out.bias)
+
+    def time_term(self, eps: torch.Tensor, dim: int) -> torch.Tensor:
+        """time_mlp(time_features(eps)) (B, D). For inference, an eps the solver passes (one
+        value for every row: `euler_midpoint`) is computed once per value and batch size."""
+        compute = lambda: self.time_mlp(time_features(eps, dim))  # noqa: E731
+        if torch.is_grad_enabled() or getattr(eps, "uniform", None) is None:
+            return compute()
+        return self._time_cache.get((eps.uniform, eps.shape[0], eps.dtype),
+                                    list(self.time_mlp.parameters()), compute)
 
     def context(self, p0: torch.Tensor | None, memory: torch.Tensor | None):
         """(B, 1 + H, D), (B, 1, D), (B, H, D) or None for the chosen conditioning."""
@@ -107,7 +120,7 @@ class VectorField(nn.Module):
     def forward(self, x: torch.Tensor, eps: torch.Tensor,
                 context: torch.Tensor | None) -> torch.Tensor:
         h = self.in_proj(x) + self.waypoint_embed  # (B, T, D)
-        h = h + self.time_mlp(time_features(eps, h.shape[-1])).unsqueeze(1)
+        h = h + self.time_term(eps, h.shape[-1]).unsqueeze(1)
         for block in self.blocks:
             h = block(h, context)
         return self.out(self.out_norm(h))

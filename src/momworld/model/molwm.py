@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from momworld.model.cache import InferenceCache
 from momworld.model.config import ModelConfig, QueryLoss
 from momworld.model.encoder import mlp
 
@@ -71,8 +72,13 @@ class HorizonEmbedding(nn.Module):
         freqs = torch.exp(torch.linspace(0.0, math.log(100.0), half)) * (2 * math.pi / max_seconds)
         self.register_buffer("freqs", freqs, persistent=False)
         self.proj = nn.Linear(2 * half, dim)
+        self._cache = InferenceCache()  # scene-independent: computed once for inference
 
     def forward(self, horizon: int, dt: float) -> torch.Tensor:
+        return self._cache.get((horizon, dt), (self.freqs, self.proj.weight, self.proj.bias),
+                               lambda: self._compute(horizon, dt))
+
+    def _compute(self, horizon: int, dt: float) -> torch.Tensor:
         t = torch.arange(1, horizon + 1, device=self.freqs.device, dtype=self.freqs.dtype) * dt
         ang = t[:, None] * self.freqs[None]  # (H, D/2)
         return self.proj(torch.cat([torch.sin(ang), torch.cos(ang)], dim=-1))  # (H, D)

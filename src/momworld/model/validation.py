@@ -39,10 +39,21 @@ def _dim(name: str, got: int, key: str, want: int) -> None:
 
 
 def check_inputs(inputs: PlannerInputs, config) -> None:
-    """Shapes, finiteness and slot counts of the planner's inputs."""
-    inputs.validate()
+    """Shapes, finiteness and slot counts of the planner's inputs (a history that is the
+    current observation itself, as the streaming planner passes it, is checked once)."""
+    same = inputs.history is inputs.current
+    if same:
+        inputs.current.validate("inputs.current")
+        if tuple(inputs.history_valid.shape) != (inputs.current.lead_shape[0],):
+            raise ModelInputError("inputs.history_valid: expected shape "
+                                  f"{(inputs.current.lead_shape[0],)}, got "
+                                  f"{tuple(inputs.history_valid.shape)}")
+    else:
+        inputs.validate()
     d = config.data
-    for name, obs in (("inputs.current", inputs.current), ("inputs.history", inputs.history)):
+    pairs = [("inputs.current", inputs.current)] + ([] if same else
+                                                    [("inputs.history", inputs.history)])
+    for name, obs in pairs:
         if len(obs.lead_shape) != 1:
             raise ModelInputError(f"{name}: expected leading dims (B,), got {obs.lead_shape}")
         _dim(f"{name}.agents (slots)", obs.agents.shape[1], "data.max_agents", d.max_agents)
