@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from momworld.data.synthetic import straight_road_scene
-from momworld.metrics.pdm import comfort
+from momworld.metrics.pdm import collision, comfort
 from momworld.metrics.pdm.closed import closed_reference
 from momworld.metrics.pdm.conventions import DEFAULT_CONVENTION, Convention
 from momworld.metrics.pdm.reference import reference_score_plans
@@ -16,6 +16,9 @@ from momworld.metrics.pdm.scene import build_pdm_scene
 from momworld.metrics.pdm.scorer import score_plans
 
 __all__ = ["random_candidates", "run_scorer_benchmark"]
+
+FIELDS = ("nc", "dac", "ttc", "c", "ep", "ep_v1", "ddc", "tlc", "lk", "hc", "ec", "pdms",
+          "epdms")
 
 
 def random_candidates(n: int, steps: int = 40, dt: float = 0.1, seed: int = 0) -> np.ndarray:
@@ -49,14 +52,25 @@ def _scene_current(scene, plans: np.ndarray, convention: Convention):
 
 def _scene_previous(scene, plans: np.ndarray, convention: Convention):
     """The same scene as scored before: the map rebuilt in the ego frame, PDM-Closed scored in
-    its own batch first, the momworld convention's comfort filters by scipy per call."""
+    its own batch first, the momworld convention's comfort filters by scipy per call, the
+    collision pairs swept as before (step by step, every window pair gathered)."""
     comfort.LINEAR_FILTERS = False
     try:
         pdm_scene = build_pdm_scene(scene, 30, shared_map=False)
         closed_reference(pdm_scene, convention)
-        return score_plans(pdm_scene, plans, 0.1, convention=convention)
+        return _candidates_previous(pdm_scene, plans, convention)
     finally:
         comfort.LINEAR_FILTERS = True
+
+
+def _candidates_previous(pdm_scene, plans: np.ndarray, convention: Convention):
+    """The candidates scored with the collision pairs swept as before (step by step, every
+    window pair gathered: `collision.FAST_SWEEP = False`)."""
+    collision.FAST_SWEEP = False
+    try:
+        return score_plans(pdm_scene, plans, 0.1, convention=convention)
+    finally:
+        collision.FAST_SWEEP = True
 
 
 def run_scorer_benchmark(candidates: int, agents: int = 30, reference_subset: int = 16,
@@ -67,7 +81,8 @@ def run_scorer_benchmark(candidates: int, agents: int = 30, reference_subset: in
     with the per-candidate speed ratio and the largest sub-score difference between the two on
     that subset. `scene_*`: the whole scene (PDM scene built, PDM-Closed, candidates scored) now
     and by the previous path, alternated in the same run, with their ratio (`scene_speedup_cpu`)
-    and whether their results are identical."""
+    and whether their results are identical (`scene_results_identical`: the candidates alone
+    against the previous collision sweep as well)."""
     convention = Convention.parse(convention)
     scene = straight_road_scene(num_steps=120, num_agents=agents, num_lanes=3, seed=seed)
     t0 = time.perf_counter()
@@ -75,22 +90,23 @@ def run_scorer_benchmark(candidates: int, agents: int = 30, reference_subset: in
     closed_reference(pdm_scene, convention)
     setup = time.perf_counter() - t0
     plans = random_candidates(candidates, seed=seed)
-    times, cpu = [], []
-    for _ in range(repeats):
+    times, cpu, cpu_previous = [], [], []
+    same = True
+    for _ in range(repeats):  # alternated with the previous collision sweep
         result, wall, used = _timed(score_plans, pdm_scene, plans, 0.1, convention=convention)
         times.append(wall)
         cpu.append(used)
+        before, _, used = _timed(_candidates_previous, pdm_scene, plans, convention)
+        cpu_previous.append(used)
+        same &= all(np.array_equal(getattr(result, k), getattr(before, k)) for k in FIELDS)
     fast = float(np.median(times))
     whole = {"current": [], "previous": []}
-    same = True
     for _ in range(repeats):
         now, _, c_now = _timed(_scene_current, scene, plans, convention)
         before, _, c_before = _timed(_scene_previous, scene, plans, convention)
         whole["current"].append(c_now)
         whole["previous"].append(c_before)
-        same &= all(np.array_equal(getattr(now, k), getattr(before, k))
-                    for k in ("nc", "dac", "ttc", "c", "ep", "ep_v1", "ddc", "tlc", "lk", "hc",
-                              "ec", "pdms", "epdms"))
+        same &= all(np.array_equal(getattr(now, k), getattr(before, k)) for k in FIELDS)
     scene_cpu = {k: float(np.median(v)) for k, v in whole.items()}
     subset = min(reference_subset, candidates)
     t0 = time.perf_counter()
@@ -103,6 +119,8 @@ def run_scorer_benchmark(candidates: int, agents: int = 30, reference_subset: in
         "convention": convention.value,
         "seconds_per_scene": round(fast, 4), "cpu_seconds_per_scene": round(float(np.median(cpu)),
                                                                              4),
+        "cpu_seconds_per_scene_previous_sweep": round(float(np.median(cpu_previous)), 4),
+        "candidates_speedup_cpu": round(float(np.median(cpu_previous) / np.median(cpu)), 3),
         "candidates_per_second": round(candidates / fast, 1),
         "scene_setup_seconds": round(setup, 4),
         "scene_cpu_seconds": {k: round(v, 4) for k, v in scene_cpu.items()},
