@@ -6,8 +6,11 @@ process CPU time and wall time). One JSON line.
 
 current: `target_build.pdm_subscores` (the scene's map geometry built once in the world frame
 and moved rigidly per step; PDM-Closed's proposals simulated and scored in the vocabulary's
-batch). previous: the map rebuilt in the ego frame per (scene, t) (`shared_map=False`) and
-PDM-Closed scored in its own batch first. The sub-scores of both must be identical (checked).
+batch; NC's and TTC's collision pairs of a few hundred candidates swept over all steps at
+once). previous: the map rebuilt in the ego frame per (scene, t) (`shared_map=False`),
+PDM-Closed scored in its own batch first and the collision pairs swept as before (step by
+step, every window pair gathered: `collision.FAST_SWEEP = False`). The sub-scores of both
+must be identical (checked).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from momworld.config import preset_config
 from momworld.data.dataset import MomWorldDataset
 from momworld.data.target_build import pdm_subscores
 from momworld.data.target_cache import TARGET_CONVENTION
+from momworld.metrics.pdm import collision
 from momworld.metrics.pdm import scene as pdm_scene_module
 from momworld.metrics.pdm.closed import closed_reference
 from momworld.metrics.pdm.scene import build_pdm_scene
@@ -30,11 +34,16 @@ from momworld.metrics.pdm.scorer import score_plans
 
 
 def previous_subscores(scene, t: int, vocab: np.ndarray, interval: float) -> np.ndarray:
-    """The sub-scores as computed before: map per (scene, t), PDM-Closed in its own batch."""
-    pscene = build_pdm_scene(scene, t, shared_map=False)
-    closed_reference(pscene, TARGET_CONVENTION)
-    return np.asarray(score_plans(pscene, vocab, interval,
-                                  convention=TARGET_CONVENTION).subscores())
+    """The sub-scores as computed before: map per (scene, t), PDM-Closed in its own batch, the
+    collision pairs swept as before (step by step, every window pair gathered)."""
+    collision.FAST_SWEEP = False
+    try:
+        pscene = build_pdm_scene(scene, t, shared_map=False)
+        closed_reference(pscene, TARGET_CONVENTION)
+        return np.asarray(score_plans(pscene, vocab, interval,
+                                      convention=TARGET_CONVENTION).subscores())
+    finally:
+        collision.FAST_SWEEP = True
 
 
 def _timed(fn, *args):
