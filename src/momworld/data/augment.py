@@ -1,4 +1,6 @@
-"""Left-right mirroring of a training sample together with its map (`data.augment.mirror`).
+"""Training-sample augmentation: left-right mirroring of a sample together with its map
+(`data.augment.mirror`) and ego-pose perturbation with a return to the logged path
+(`data.augment.perturb`).
 
 A sample is mirrored about the x axis of its ego frame: every y coordinate, heading, lateral
 velocity / acceleration and the yaw rate change sign, lane polylines keep their direction of
@@ -15,11 +17,28 @@ scene: candidate k of the mirrored sample takes the scores of the entry nearest 
 image (`mirror_index`; exact for a mirror-symmetric vocabulary, `mirror_residual` says how far
 from it a vocabulary is).
 
+Perturbation (ChauffeurNet-style recovery samples, Bansal et al. 2018): the expert of the
+logs stays on its lane centre, so plain imitation never shows how to come back to it.
+`perturbed_scene` moves the logged ego at step t by `lateral` metres across its heading and
+turns it by `heading` radians (velocity and acceleration turn with it: the same motion state
+at another pose); over the next `return_time` seconds the offset e(tau) decays to 0 as a cubic
+Hermite blend with e(0) = lateral, de/dtau(0) = v(0) tan(heading) and e = de/dtau = 0 at
+`return_time`, each future pose is the logged one moved by e(tau) across the logged heading
+and turned by atan2(de/dtau, v(tau)) (the direction of the blended path; v the logged speed),
+so the future rejoins the logged one smoothly and equals it from `return_time` on. Steps
+before t (the history frame) stay as logged: the ego drifted during the last interval. The
+sample is then built from this scene by the dataset's own code (`MomWorldDataset.perturbed`),
+so every input (agents, map, lights, route, ego status) and every target is in the perturbed
+ego frame. The yaw rate stays as logged. The cached candidate sub-scores belong to the
+unperturbed start: a perturbed sample marks them invalid (`SampleTargets.
+candidate_scores_valid`) and the sub-score loss leaves it out.
+
 Glossary: N vocabulary entries, T waypoints.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import replace
 
 import numpy as np
@@ -27,9 +46,11 @@ import numpy as np
 from momworld.data.batch import EgoStatusIndex, FutureAgentIndex, FutureEgoIndex, TrajIndex
 from momworld.data.collate import Sample, SampleInputs, SampleMetaArrays, SampleTargets
 from momworld.data.features import ObservationArrays
-from momworld.data.schema import AgentIndex, Command
+from momworld.data.geometry import rotate, wrap_angle
+from momworld.data.schema import AgentIndex, Command, EgoIndex, Scene
 
-__all__ = ["mirror_index", "mirror_observation", "mirror_residual", "mirror_sample"]
+__all__ = ["mirror_index", "mirror_observation", "mirror_residual", "mirror_sample",
+           "perturbation_offsets", "perturbed_scene"]
 
 _SWAP_COMMAND = np.array([int(Command.RIGHT), int(Command.STRAIGHT), int(Command.LEFT),
                           int(Command.UNKNOWN)], np.int64)
@@ -92,8 +113,55 @@ def mirror_sample(sample: Sample, index: np.ndarray | None = None) -> Sample:
         future_presence=t.future_presence.copy(),
         eval_boxes=_negate(t.eval_boxes, (1, 2)),  # x, y, heading, length, width
         eval_boxes_mask=t.eval_boxes_mask.copy(),
-        candidate_scores=scores)
+        candidate_scores=scores,
+        candidate_scores_valid=t.candidate_scores_valid)
     inputs = SampleInputs(mirror_observation(sample.inputs.current),
                           mirror_observation(sample.inputs.history), sample.inputs.history_valid)
     meta: SampleMetaArrays = replace(sample.meta, ego_pose=_negate(sample.meta.ego_pose, (1, 2)))
     return Sample(inputs, targets, meta)
+
+
+def perturbation_offsets(tau: np.ndarray, lateral: float, slope: float, return_time: float
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """The lateral offset e(tau) (m) and its rate de/dtau (m/s) at times `tau` (s) after the
+    perturbed step: the cubic Hermite blend from (lateral, slope) at 0 to (0, 0) at
+    `return_time`, 0 after it."""
+    s = np.clip(np.asarray(tau, np.float64) / return_time, 0.0, 1.0)
+    e = lateral * (2 * s**3 - 3 * s**2 + 1) + slope * return_time * (s**3 - 2 * s**2 + s)
+    rate = lateral * (6 * s**2 - 6 * s) / return_time + slope * (3 * s**2 - 4 * s + 1)
+    inside = np.asarray(tau) < return_time
+    return np.where(inside, e, 0.0), np.where(inside, rate, 0.0)
+
+
+def perturbed_scene(scene: Scene, t: int, lateral: float, heading: float, return_time: float,
+                    min_speed: float) -> Scene | None:
+    """A copy of `scene` whose ego at log step t is moved `lateral` metres to the left of its
+    heading and turned by `heading` radians, returning to the logged path over `return_time`
+    seconds (module docstring); None when the logged speed over [t, t + return_time] falls
+    below `min_speed` m/s or the log ends before the return."""
+    dt = scene.metadata.dt
+    last = t + int(np.ceil(return_time / dt - 1e-9))
+    if last >= scene.num_steps:
+        return None
+    states = scene.ego.states
+    steps = np.arange(t, last + 1)
+    speed = np.hypot(states[steps, EgoIndex.VX], states[steps, EgoIndex.VY])
+    if speed.min() < min_speed:
+        return None
+    tau = (steps - t) * dt
+    e, rate = perturbation_offsets(tau, lateral, speed[0] * np.tan(heading), return_time)
+    turn = np.arctan2(rate, speed)  # (S,) heading change along the blended path
+    turn[0] = heading  # exactly the drawn one (atan2(v tan h, v) = h up to rounding)
+    logged = states[steps]
+    normal = np.stack([-np.sin(logged[:, EgoIndex.HEADING]),
+                       np.cos(logged[:, EgoIndex.HEADING])], -1)
+    moved = logged.copy()
+    moved[:, EgoIndex.X: EgoIndex.Y + 1] += e[:, None] * normal
+    moved[:, EgoIndex.HEADING] = wrap_angle(moved[:, EgoIndex.HEADING] + turn)
+    for a, b in ((EgoIndex.VX, EgoIndex.VY), (EgoIndex.AX, EgoIndex.AY)):
+        moved[:, a: b + 1] = rotate(logged[:, a: b + 1], turn)
+    out = copy.copy(scene)
+    out.ego = copy.copy(scene.ego)
+    out.ego.states = states.copy()
+    out.ego.states[steps] = moved
+    return out

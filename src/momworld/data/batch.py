@@ -204,6 +204,8 @@ class PlanningTargets:
     candidate_scores:    (B, N, 7) float or None: cached PDM sub-score targets of every
                          vocabulary entry in `SubScore` order (NC, DAC, TTC, EP, DDC, LK, TLC),
                          present when the data folder has a target cache for the vocabulary.
+    candidate_scores_valid: (B,) bool or None (all valid): False where a sample's scores are
+                         not its own (a perturbed ego start); the sub-score loss skips it.
     """
 
     trajectory: torch.Tensor
@@ -214,6 +216,7 @@ class PlanningTargets:
     eval_boxes: torch.Tensor
     eval_boxes_mask: torch.Tensor
     candidate_scores: torch.Tensor | None = None
+    candidate_scores_valid: torch.Tensor | None = None
 
     def validate(self) -> None:
         b, t = self.trajectory.shape[:2]
@@ -234,6 +237,10 @@ class PlanningTargets:
                 raise BatchError(f"targets.candidate_scores: expected (B, N, {len(SubScore)}), "
                                  f"got {tuple(self.candidate_scores.shape)}")
             _finite("targets.candidate_scores", self.candidate_scores)
+        if self.candidate_scores_valid is not None:
+            if self.candidate_scores is None:
+                raise BatchError("targets.candidate_scores_valid without candidate_scores")
+            _shape("targets.candidate_scores_valid", self.candidate_scores_valid, (b,))
 
     def to(self, device) -> PlanningTargets:
         return _to(self, device)

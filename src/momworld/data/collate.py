@@ -43,7 +43,9 @@ class SampleTargets:
 
     trajectory (T, 3); future_observations (leading dim H); future_ego (H, 4);
     future_agents (H, A, 5); future_presence (H, A); eval_boxes (T, E, 5);
-    eval_boxes_mask (T, E); candidate_scores (N, 7) or None.
+    eval_boxes_mask (T, E); candidate_scores (N, 7) or None; candidate_scores_valid False
+    when the scores do not belong to this sample (a perturbed ego start,
+    `momworld.data.augment`): the sub-score loss leaves it out.
     """
 
     trajectory: np.ndarray
@@ -54,6 +56,7 @@ class SampleTargets:
     eval_boxes: np.ndarray
     eval_boxes_mask: np.ndarray
     candidate_scores: np.ndarray | None = None
+    candidate_scores_valid: bool = True
 
 
 @dataclass
@@ -97,6 +100,12 @@ def _candidate_scores(targets: list[SampleTargets]) -> torch.Tensor | None:
         raise ValueError("collate: some samples have candidate_scores and some do not; "
                          "build all samples of a batch with the same target cache")
     return _tensor([t.candidate_scores for t in targets])
+
+
+def _candidate_scores_valid(targets: list[SampleTargets]) -> torch.Tensor | None:
+    """(B,) bool when some sample's scores are not its own, else None (all valid)."""
+    valid = [bool(t.candidate_scores_valid) for t in targets]
+    return None if all(valid) else torch.tensor(valid, dtype=torch.bool)
 
 
 def _inputs_and_meta(samples: list[Sample]) -> tuple[PlannerInputs, SampleMeta]:
@@ -147,5 +156,6 @@ def collate(samples: list[Sample]) -> Batch:
         future_presence=_tensor([t.future_presence for t in targets]),
         eval_boxes=_tensor([t.eval_boxes for t in targets]),
         eval_boxes_mask=_tensor([t.eval_boxes_mask for t in targets]),
-        candidate_scores=_candidate_scores(targets))
+        candidate_scores=_candidate_scores(targets),
+        candidate_scores_valid=_candidate_scores_valid(targets))
     return Batch(planner_inputs, planning_targets, sample_meta)

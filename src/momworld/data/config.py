@@ -14,14 +14,38 @@ class AugmentConfig:
     mirror: probability that a training sample is mirrored left-right with its map
     (`momworld.data.augment.mirror_sample`: y, headings, lateral velocities, yaw rate, the
     left / right route commands; right-hand traffic becomes left-hand traffic).
+    perturb: probability that a training sample's ego pose at t is moved sideways and turned
+    (`momworld.data.augment.perturbed_scene`, ChauffeurNet-style recovery samples): the
+    offset is uniform in +-perturb_lateral metres across the heading, the turn uniform in
+    +-perturb_heading degrees; the target future returns to the logged one over
+    perturb_return seconds. Samples whose logged ego speed falls below perturb_min_speed
+    (m/s) during the return are left as logged (a standing ego cannot steer back).
     """
 
     mirror: float = 0.0
+    perturb: float = 0.0
+    perturb_lateral: float = 1.5
+    perturb_heading: float = 8.0
+    perturb_return: float = 3.0
+    perturb_min_speed: float = 2.0
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.mirror <= 1.0:
-            raise ValueError(f"data.augment.mirror must be a probability in [0, 1], "
-                             f"got {self.mirror}")
+        for name in ("mirror", "perturb"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"data.augment.{name} must be a probability in [0, 1], "
+                                 f"got {getattr(self, name)}")
+        if not 0.0 <= self.perturb_lateral <= 5.0:
+            raise ValueError(f"data.augment.perturb_lateral must be in [0, 5] m, "
+                             f"got {self.perturb_lateral}")
+        if not 0.0 <= self.perturb_heading <= 30.0:
+            raise ValueError(f"data.augment.perturb_heading must be in [0, 30] deg, "
+                             f"got {self.perturb_heading}")
+        if not self.perturb_return > 0.0:
+            raise ValueError(f"data.augment.perturb_return must be positive (s), "
+                             f"got {self.perturb_return}")
+        if not self.perturb_min_speed > 0.0:
+            raise ValueError(f"data.augment.perturb_min_speed must be positive (m/s), "
+                             f"got {self.perturb_min_speed}")
 
 
 @dataclass(frozen=True)

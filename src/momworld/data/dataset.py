@@ -324,10 +324,36 @@ class MomWorldDataset(Dataset):
                 self._memo[index] = sample
         return sample
 
-    def _build(self, index: int) -> Sample:
+    def perturbed(self, index: int, lateral: float, heading: float, return_time: float,
+                  min_speed: float) -> Sample | None:
+        """Sample `index` built, by the same code as `dataset[index]`, from its scene with the
+        ego at t moved `lateral` m to the left and turned `heading` rad, the future returning
+        to the logged one over `return_time` s (`momworld.data.augment.perturbed_scene`); its
+        candidate sub-scores are marked invalid. None (nothing perturbed) for a target-free
+        sample or where the perturbation does not apply (ego below `min_speed` m/s)."""
+        from momworld.data.augment import perturbed_scene
+
+        index = int(index) % len(self)
+        if self._target_free[index]:
+            return None
         scene_index, t = self.sample_key(index)
         loaded = self._load(scene_index)
-        scene, steps, cfg = loaded.scene, self._steps[scene_index], self.config
+        moved = perturbed_scene(loaded.scene, t, lateral, heading, return_time, min_speed)
+        if moved is None:
+            return None
+        sample = self._build(index, moved)
+        if sample.targets.candidate_scores is not None:  # they belong to the logged start
+            sample.targets.candidate_scores = np.zeros_like(sample.targets.candidate_scores)
+            sample.targets.candidate_scores_valid = False
+        return sample
+
+    def _build(self, index: int, scene: Scene | None = None) -> Sample:
+        """Sample `index`, from its logged scene or from `scene` (the same scene with the ego
+        moved: `perturbed`; map, agents and lights are the logged ones)."""
+        scene_index, t = self.sample_key(index)
+        loaded = self._load(scene_index)
+        scene = loaded.scene if scene is None else scene
+        steps, cfg = self._steps[scene_index], self.config
         valid = history_valid(t, steps.history, steps.dt, loaded.step_times)
         meta = SampleMetaArrays(scene_index, t, scene.ego.states[t, : EgoIndex.HEADING + 1].copy(),
                                 scene.metadata.scene_id)

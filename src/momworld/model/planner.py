@@ -230,7 +230,7 @@ class MomWorld(nn.Module):
         stride = max(1, round(m.scorer.imitation_interval / self.config.data.waypoint_interval))
         plan_terms = plan_loss(output.score, self.vocab[output.score.candidate_index],
                                tg.trajectory, tg.candidate_scores, m.scorer.subscore_weights,
-                               m.scorer.imitation_sigma, stride)
+                               m.scorer.imitation_sigma, stride, tg.candidate_scores_valid)
         terms.update(plan_terms)
         terms["plan"] = sum(plan_terms.values())
         if self.training:  # the imitation prior over the whole vocabulary (no gradient)

@@ -70,21 +70,29 @@ def imitation_target(candidates: torch.Tensor, expert: torch.Tensor, sigma: floa
 
 def plan_loss(out: ScoreOutput, candidates: torch.Tensor, expert: torch.Tensor,
               candidate_scores: torch.Tensor | None, weights: tuple[float, ...], sigma: float,
-              stride: int) -> dict[str, torch.Tensor]:
+              stride: int, scores_valid: torch.Tensor | None = None
+              ) -> dict[str, torch.Tensor]:
     """L_plan terms: CE for imitation, weighted BCE per sub-score (NC, DDC targets binarised
     0.5 -> 0). candidates (N', T, 3) the scored rows; candidate_scores (B, N, 7) over the whole
-    vocabulary or None (then the BCE terms are absent)."""
+    vocabulary or None (then the BCE terms are absent); scores_valid (B,) bool or None (all):
+    the BCE terms average over the valid samples only (0 when none is)."""
     target = imitation_target(candidates, expert, sigma, stride)
     log_pi = torch.log_softmax(out.imitation_logits, dim=-1)
     terms = {"imitation": -(target * log_pi).sum(-1).mean()}
     if candidate_scores is None:
         return terms
     scores = candidate_scores[:, out.candidate_index]  # (B, N', 7)
+    logits = out.subscore_logits
+    if scores_valid is not None and not bool(scores_valid.all()):
+        scores, logits = scores[scores_valid], logits[scores_valid]
     for sub in SubScore:
         t = scores[..., sub]
         if sub in (SubScore.NC, SubScore.DDC):
             t = (t > 0.75).to(t.dtype)
-        bce = nn.functional.binary_cross_entropy_with_logits(out.subscore_logits[..., sub], t)
+        if t.numel() == 0:  # no sample of the batch has its own scores
+            bce = out.subscore_logits[..., sub].sum() * 0.0
+        else:
+            bce = nn.functional.binary_cross_entropy_with_logits(logits[..., sub], t)
         terms[f"bce_{sub.name.lower()}"] = weights[sub] * bce
     return terms
 

@@ -99,6 +99,9 @@ class NetworkSubset(Dataset):
     def sample_key(self, index: int) -> tuple[int, int]:
         return self.base.sample_key(self.indices[index])
 
+    def perturbed(self, index: int, *args: Any) -> Any:
+        return self.base.perturbed(self.indices[index], *args)
+
     @property
     def networks(self) -> list[str]:
         return self.subset_networks
@@ -110,15 +113,19 @@ class NetworkSubset(Dataset):
 
 
 class AugmentedDataset(Dataset):
-    """Training samples mirrored left-right with probability `data.augment.mirror`
-    (`momworld.data.augment`). Indexed by (index, epoch) pairs (`ShardedEpochSampler(...,
-    with_epoch=True)`): whether a sample is mirrored is a pure function of (seed, epoch,
-    index), so a resumed run and every loader worker draw alike."""
+    """Training samples with the ego start perturbed with probability `data.augment.perturb`
+    and mirrored left-right with probability `data.augment.mirror` (in that order;
+    `momworld.data.augment`). Indexed by (index, epoch) pairs (`ShardedEpochSampler(...,
+    with_epoch=True)`): each draw is a pure function of (seed, epoch, index), with its own
+    stream per augmentation, so a resumed run and every loader worker draw alike.
+    `augment`: the `AugmentConfig` (perturbation parameters; None: no perturbation)."""
 
-    def __init__(self, base: Any, mirror: float, seed: int, vocab: np.ndarray | None) -> None:
+    def __init__(self, base: Any, mirror: float, seed: int, vocab: np.ndarray | None,
+                 augment: Any = None) -> None:
         from momworld.data.augment import mirror_index
 
         self.base, self.mirror, self.seed = base, float(mirror), int(seed)
+        self.augment = augment
         self.index = None if vocab is None else mirror_index(vocab)
 
     def __len__(self) -> int:
@@ -128,15 +135,32 @@ class AugmentedDataset(Dataset):
         draw = np.random.default_rng([self.seed, 1_000_003, int(epoch), int(index)]).random()
         return bool(draw < self.mirror)
 
+    def perturbation(self, index: int, epoch: int) -> tuple[float, float] | None:
+        """(lateral m, heading rad) drawn for (index, epoch), or None (not perturbed)."""
+        a = self.augment
+        if a is None or a.perturb <= 0:
+            return None
+        u, lat, head = np.random.default_rng(
+            [self.seed, 2_000_003, int(epoch), int(index)]).random(3)
+        if u >= a.perturb:
+            return None
+        return ((2 * lat - 1) * a.perturb_lateral,
+                float(np.deg2rad((2 * head - 1) * a.perturb_heading)))
+
     def __getitem__(self, key: Any) -> Any:
         from momworld.data.augment import mirror_sample
 
         index, epoch = key if isinstance(key, tuple) else (key, 0)
-        sample = self.base[index]
+        move, sample = self.perturbation(index, epoch), None
+        if move is not None:
+            a = self.augment
+            sample = self.base.perturbed(index, *move, a.perturb_return, a.perturb_min_speed)
+        if sample is None:
+            sample = self.base[index]
         return mirror_sample(sample, self.index) if self.mirrored(index, epoch) else sample
 
     def __getattr__(self, name: str) -> Any:
-        if name in ("base", "mirror", "seed", "index"):  # during unpickling
+        if name in ("base", "mirror", "seed", "index", "augment"):  # during unpickling
             raise AttributeError(name)
         return getattr(self.base, name)
 
@@ -180,7 +204,8 @@ class MomWorldDataModule(L.LightningDataModule):
     (`has_targets` False). Validation samples carry no sub-score targets.
     With `train.select_networks` = N, N training networks are taken out of training and the
     validation loop runs on them (so `best` and early stopping never see the val split); with
-    `data.augment.mirror` > 0 training samples are mirrored (`AugmentedDataset`).
+    `data.augment.mirror` / `data.augment.perturb` > 0 training samples are mirrored / get a
+    perturbed ego start (`AugmentedDataset`); validation samples never are.
     """
 
     def __init__(self, folder: str | Path, config: Any, vocab: np.ndarray) -> None:
@@ -219,10 +244,10 @@ class MomWorldDataModule(L.LightningDataModule):
             self.val_set = NetworkSubset(self._dataset("train", config=full), chosen)
         if chosen or len(nets) < len(train.train_networks):
             train = NetworkSubset(train, sorted(set(nets) - set(chosen)))
-        mirror = self.config.data.augment.mirror
-        if mirror > 0:
-            train = AugmentedDataset(train, mirror, self.config.train.seed,
-                                     self.vocab if self.has_targets else None)
+        augment = self.config.data.augment
+        if augment.mirror > 0 or augment.perturb > 0:
+            train = AugmentedDataset(train, augment.mirror, self.config.train.seed,
+                                     self.vocab if self.has_targets else None, augment)
         self.train_set = train
         if count:
             return
