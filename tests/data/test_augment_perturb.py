@@ -218,6 +218,17 @@ def test_perturbation_is_drawn_per_seed_epoch_index_and_only_in_training(data):
     assert batch.targets.trajectory.shape[0] == dm.config.train.batch_size
 
 
+def test_the_loader_draws_with_perturbation_draw(data):
+    from momworld.data.augment import perturbation_draw
+
+    ds = _module(data, "data.augment.perturb=0.4", "data.augment.perturb_heading=5",
+                 "train.seed=11").train_set
+    for e in range(2):
+        assert [ds.perturbation(i, e) for i in range(len(ds))] == [
+            perturbation_draw(11, e, i, 0.4, 1.5, 5.0) for i in range(len(ds))]
+    assert perturbation_draw(11, 0, 3, 0.0, 1.5, 5.0) is None
+
+
 def test_off_by_default_and_p0_is_the_current_path(data):
     cfg = preset_config("tiny")
     assert cfg.data.augment.perturb == 0.0

@@ -57,39 +57,47 @@ def vocab_command(
     preset: str = typer.Option(None, "--preset", help="config preset for the waypoints"),
     seed: int = typer.Option(0, "--seed", help="k-means seed"),
     n_init: int = typer.Option(3, "--n-init", help="k-means++ restarts"),
+    perturb: float = typer.Option(
+        0.0, "--perturb",
+        help="probability that a sample also adds the future of its perturbed start "
+             "(data.augment.perturb's draw at --seed, the preset's ranges) to the k-means: "
+             "recovery entries that return to the lane; 0 = logged futures only"),
 ) -> None:
     """Cluster the training split's ego futures into a trajectory vocabulary."""
-    from momworld.data.vocab import VocabError, ego_futures, fit_vocabulary, save_vocabulary
+    from momworld.data.vocab import (VocabError, ego_futures, fit_vocabulary, nearest_ade,
+                                     perturbed_futures, save_vocabulary, sideways_entries)
 
     from momworld.cli.paths import check_output_file
     from momworld.cli.progress import cli_console
 
     if size < 1:
         raise UsageError(f"--size {size}: a vocabulary needs at least 1 entry")
+    if not 0.0 <= perturb <= 1.0:
+        raise UsageError(f"--perturb {perturb}: must be a probability in [0, 1]")
     check_output_file(out)  # before k-means, not after it
     console = cli_console(stderr=True)
     start = time.perf_counter()
     dataset = open_dataset(data, preset, "train")
     futures = ego_futures(dataset)
+    moved = perturbed_futures(dataset, perturb, seed=seed)[0] if perturb > 0 else futures[:0]
     try:
-        vocab = fit_vocabulary(futures, size, seed=seed, n_init=n_init)
+        vocab = fit_vocabulary(np.concatenate([futures, moved]), size, seed=seed,
+                               n_init=n_init)
     except VocabError as exc:
         raise UsageError(f"{data}: {exc}") from exc
     save_vocabulary(out, vocab)
-    nearest = _coverage(futures, vocab)
+    added = f" + {len(moved)} perturbed starts" if perturb > 0 else ""
+    recovery = (f", {len(moved)} perturbed {float(nearest_ade(moved, vocab).mean()):.3f} m"
+                if len(moved) else "")
+    try:
+        sideways = f"; {int(sideways_entries(vocab, dataset.config.waypoint_interval).sum())} "
+        sideways += "entries move sideways at 3 s"
+    except VocabError:  # a horizon shorter than 3 s
+        sideways = ""
     console.print(f"vocab: {size} entries x {vocab.shape[1]} waypoints from {len(futures)} "
-                  f"training samples; mean ADE to the nearest entry {nearest:.3f} m; "
+                  f"training samples{added}; mean ADE to the nearest entry: logged "
+                  f"{float(nearest_ade(futures, vocab).mean()):.3f} m{recovery}{sideways}; "
                   f"{time.perf_counter() - start:.1f} s -> {out}")
-
-
-def _coverage(futures: np.ndarray, vocab: np.ndarray) -> float:
-    """Mean over samples of the smallest average displacement to any entry (m)."""
-    chunk = max(1, 4_000_000 // (vocab.shape[0] * vocab.shape[1]))  # ~64 MB per pass
-    best = []
-    for s in range(0, len(futures), chunk):
-        d = np.linalg.norm(futures[s:s + chunk, None, :, :2] - vocab[None, :, :, :2], axis=-1)
-        best.append(d.mean(-1).min(-1))  # (chunk,)
-    return float(np.concatenate(best).mean())
 
 
 def register(app: typer.Typer) -> None:

@@ -50,7 +50,7 @@ from momworld.data.geometry import rotate, wrap_angle
 from momworld.data.schema import AgentIndex, Command, EgoIndex, Scene
 
 __all__ = ["mirror_index", "mirror_observation", "mirror_residual", "mirror_sample",
-           "perturbation_offsets", "perturbed_scene"]
+           "perturbation_draw", "perturbation_offsets", "perturbed_scene"]
 
 _SWAP_COMMAND = np.array([int(Command.RIGHT), int(Command.STRAIGHT), int(Command.LEFT),
                           int(Command.UNKNOWN)], np.int64)
@@ -119,6 +119,20 @@ def mirror_sample(sample: Sample, index: np.ndarray | None = None) -> Sample:
                           mirror_observation(sample.inputs.history), sample.inputs.history_valid)
     meta: SampleMetaArrays = replace(sample.meta, ego_pose=_negate(sample.meta.ego_pose, (1, 2)))
     return Sample(inputs, targets, meta)
+
+
+def perturbation_draw(seed: int, epoch: int, index: int, probability: float, lateral: float,
+                      heading_deg: float) -> tuple[float, float] | None:
+    """(lateral m, heading rad) of sample `index` in `epoch`, or None (not perturbed): with
+    `probability` an offset uniform in +-`lateral` m and a turn uniform in +-`heading_deg`
+    degrees, a pure function of (seed, epoch, index) (the training loader's stream, so a
+    vocabulary built with the same seed sees the starts training draws)."""
+    if probability <= 0:
+        return None
+    u, lat, head = np.random.default_rng([int(seed), 2_000_003, int(epoch), int(index)]).random(3)
+    if u >= probability:
+        return None
+    return (2 * lat - 1) * lateral, float(np.deg2rad((2 * head - 1) * heading_deg))
 
 
 def perturbation_offsets(tau: np.ndarray, lateral: float, slope: float, return_time: float

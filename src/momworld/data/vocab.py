@@ -6,6 +6,13 @@ preset's waypoints. Clustering uses, per waypoint, (x, y, cos heading, sin headi
 unit-circle coordinates, unweighted), so that headings are compared without a wrap; a centroid's
 (x, y) is the mean of its members' and its heading the angle of their mean (cos, sin).
 
+Recovery entries (`perturbed_futures`, `momworld vocab --perturb P`): the expert of the logs
+keeps its lane centre, so a vocabulary of its futures alone has hardly an entry that returns to
+the lane from beside it. With probability P a training sample adds the future of its perturbed
+start (`momworld.data.augment.perturbed_scene`, the draw of `perturbation_draw` with the
+preset's `data.augment` ranges), in the moved ego frame, to the clustered futures, next to its
+logged one: the targets `data.augment.perturb` trains on get entries near them.
+
 Glossary: S training samples, N vocabulary entries, T waypoints.
 """
 
@@ -27,7 +34,10 @@ __all__ = [
     "ego_futures",
     "fit_vocabulary",
     "load_vocabulary",
+    "nearest_ade",
+    "perturbed_futures",
     "save_vocabulary",
+    "sideways_entries",
     "validate_vocabulary",
     "vocabulary_digest",
 ]
@@ -45,6 +55,63 @@ def ego_futures(dataset) -> np.ndarray:
         scene_index, t = dataset.sample_key(i)
         out[i] = trajectory(dataset.scene(scene_index), t, dataset.waypoint_steps(i))
     return out
+
+
+def perturbed_futures(dataset, probability: float, seed: int = 0, epoch: int = 0,
+                      augment=None) -> tuple[np.ndarray, np.ndarray]:
+    """The futures (P, T, 3) of the perturbed starts of a `MomWorldDataset`'s samples, each in
+    its moved ego frame, and their sample indices (P,). Sample i is perturbed when
+    `perturbation_draw(seed, epoch, i, probability, ...)` draws a move (the training loader's
+    draw at the same seed and epoch); samples whose ego is too slow for the return
+    (`perturbed_scene` gives None) add nothing. `augment`: the `AugmentConfig` with the
+    ranges (default: the dataset config's `augment`)."""
+    from momworld.data.augment import perturbation_draw, perturbed_scene
+
+    if not 0.0 <= probability <= 1.0:
+        raise VocabError(f"--perturb must be a probability in [0, 1], got {probability}")
+    a = dataset.config.augment if augment is None else augment
+    futures, indices = [], []
+    for i in range(len(dataset)):
+        move = perturbation_draw(seed, epoch, i, probability, a.perturb_lateral,
+                                 a.perturb_heading)
+        if move is None:
+            continue
+        scene_index, t = dataset.sample_key(i)
+        moved = perturbed_scene(dataset.scene(scene_index), t, *move, a.perturb_return,
+                                a.perturb_min_speed)
+        if moved is None:
+            continue
+        futures.append(trajectory(moved, t, dataset.waypoint_steps(i)))
+        indices.append(i)
+    if not futures:
+        return np.zeros((0, dataset.config.num_waypoints, 3)), np.zeros(0, np.int64)
+    return np.stack(futures), np.asarray(indices, np.int64)
+
+
+def nearest_ade(futures: np.ndarray, vocab: np.ndarray) -> np.ndarray:
+    """(S,) for each future the smallest mean waypoint distance (m, x-y) to any entry: the
+    oracle displacement of the vocabulary."""
+    futures, vocab = np.asarray(futures, np.float64), np.asarray(vocab, np.float64)
+    chunk = max(1, 4_000_000 // (vocab.shape[0] * vocab.shape[1]))  # ~64 MB per pass
+    best = [np.linalg.norm(futures[s:s + chunk, None, :, :2] - vocab[None, :, :, :2],
+                           axis=-1).mean(-1).min(-1) for s in range(0, len(futures), chunk)]
+    return np.concatenate(best) if best else np.zeros(0)
+
+
+def sideways_entries(vocab: np.ndarray, waypoint_interval: float, at: float = 3.0,
+                     min_shift: float = 0.3, max_shift: float = 2.5,
+                     max_heading_deg: float = 15.0) -> np.ndarray:
+    """(N,) bool: entries that move sideways (a lane correction or change) rather than turn:
+    lateral position at `at` s between `min_shift` and `max_shift` m either side and the final
+    heading within +-`max_heading_deg` of the start."""
+    vocab = np.asarray(vocab, np.float64)
+    k = int(round(at / waypoint_interval)) - 1
+    if not 0 <= k < vocab.shape[1]:
+        raise VocabError(f"sideways_entries: {at} s is not a waypoint of a "
+                         f"{vocab.shape[1]} x {waypoint_interval} s vocabulary")
+    y = np.abs(vocab[:, k, 1])
+    return ((y > min_shift) & (y < max_shift)
+            & (np.abs(np.degrees(vocab[:, -1, 2])) < max_heading_deg))
 
 
 def _features(futures: np.ndarray) -> np.ndarray:
