@@ -117,7 +117,7 @@ def test_step_checks_inputs_against_the_config(cfg, model):
 
 
 def test_load_planner_from_a_run_folder(cfg, model, tmp_path):
-    with pytest.raises(CheckpointError, match="no checkpoints/best"):
+    with pytest.raises(CheckpointError, match="no checkpoints/last"):
         load_planner(tmp_path)
     (tmp_path / "checkpoints").mkdir()
     model.save(tmp_path / "checkpoints" / "last.safetensors")

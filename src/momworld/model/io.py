@@ -28,19 +28,36 @@ def config_path(path: str | Path) -> Path:
 
 
 def checkpoint_of(path: str | Path) -> Path:
-    """The checkpoint file of `path`: a `.safetensors` file itself, or for a run folder its
-    `checkpoints/best.safetensors`, else `checkpoints/last.safetensors`."""
+    """The checkpoint file of `path`: a `.safetensors` file itself, or for a run folder the
+    checkpoint its validation may honestly pick. `checkpoints/best.safetensors` is chosen by
+    validation loss; when that validation ran on held-out networks (the default val split, i.e.
+    the networks every evaluator then reports on) picking it would be selection on the test set,
+    so such a folder resolves to `checkpoints/last.safetensors`. Only a run that validated on a
+    selection split of its training networks (`train.select_networks > 0`) resolves to `best`.
+    Name the file itself to load another one."""
     path = Path(path)
     if path.is_dir():
-        for name in ("best", "last"):
+        names = ("best", "last") if _selects_on_training_networks(path) else ("last",)
+        for name in names:
             candidate = path / "checkpoints" / f"{name}.safetensors"
             if candidate.is_file():
                 return candidate
-        raise CheckpointError(f"{path}: no checkpoints/best.safetensors or last.safetensors "
+        raise CheckpointError(f"{path}: no " + " or ".join(f"checkpoints/{n}.safetensors"
+                                                            for n in names) + " "
                               "(train one with `momworld train`)")
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     return path
+
+
+def _selects_on_training_networks(run: Path) -> bool:
+    """Whether the run folder's validation (hence its `best` checkpoint) used a selection split
+    of training networks, from the `run.json` written at the start of training."""
+    try:
+        config = json.loads((run / "run.json").read_text())["config"]
+        return int(config["train"]["select_networks"]) > 0
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
 
 
 def load_weights(path: str | Path, map_location: str | torch.device = "cpu"):
