@@ -88,3 +88,31 @@ def test_shards_are_disjoint_and_merge(made, tmp_path):
         assert [e.scene_id for e in part.scenes] == [f"scene-00000{index}"]
     merged = json.loads((folder / "manifest.json").read_text())
     assert {s["scene_id"]: s["sha256"] for s in merged["scenes"]} == hashes
+
+
+def test_standing_starts_stand_then_pull_away(tmp_path):
+    from momworld.data.sumo.generate import GenerateError, standing_hold
+
+    folder = tmp_path / "standing"
+    generate(GenerateConfig(out=folder, seed=3, **{**TINY, "scenes": 2, "standing": 1.0,
+                                                   "standing_max_hold": 3.0}))
+    manifest = read_manifest(folder)
+    assert manifest.arguments["standing"] == 1.0 and manifest.arguments["standing_hold"] == 3.0
+    for entry in manifest.scenes:
+        scene = load_scene(folder / entry.file)
+        hold = scene.metadata.extra["standing_hold"]
+        speed = np.hypot(scene.ego.states[:, EgoIndex.VX], scene.ego.states[:, EgoIndex.VY])
+        held = int(round(hold / scene.dt))
+        assert 0.0 <= hold <= 3.0 and speed[0] < 0.1  # departs standing
+        assert speed[:held].max() < 0.1  # held stopped for its hold
+        assert speed[held:].max() > 2.0  # then SUMO's driver pulls away
+    # off by default: no standing keys (folders made before the option resume as they were)
+    config = GenerateConfig(out=tmp_path / "x", **TINY)
+    assert "standing" not in config.arguments([])
+    assert all(standing_hold(config, s) is None for s in range(20))
+    some = GenerateConfig(out=tmp_path / "x", **{**TINY, "standing": 0.3})
+    share = np.mean([standing_hold(some, s) is not None for s in range(400)])
+    assert 0.22 < share < 0.38
+    for bad in ({"standing": 1.5}, {"standing": 0.5, "standing_max_hold": 20.0}):
+        with pytest.raises(GenerateError, match="--standing"):
+            GenerateConfig(out=tmp_path / "x", **{**TINY, **bad})

@@ -73,6 +73,12 @@ def generate_command(
     pedestrians: bool = typer.Option(False, "--pedestrians",
                                      help="Sidewalks, crossings and pedestrians."),
     warmup: float = typer.Option(20.0, "--warmup", help="Seconds of traffic before the ego."),
+    standing: float = typer.Option(
+        0.0, "--standing",
+        help="Share of scenes whose ego departs at 0 m/s and stands for a random 0 to "
+             "--standing-hold s before SUMO drives it (samples of pulling away)."),
+    standing_hold: float = typer.Option(6.0, "--standing-hold",
+                                        help="Longest standing time of --standing (s)."),
     sumo_arg: list[str] = typer.Option([], "--sumo-arg",
                                        help="Extra SUMO option, e.g. --sumo-arg=--scale=2."),
     executor: str = executor_option(),
@@ -87,7 +93,8 @@ def generate_command(
     """Simulate driving scenes with SUMO (the ego is SUMO's expert driver), logged at 10 Hz."""
     from momworld.data.sumo.generate import GenerateConfig, GenerateError, generate
 
-    for value, option in ((seconds, "--seconds"), (density, "--density"), (warmup, "--warmup")):
+    for value, option in ((seconds, "--seconds"), (density, "--density"), (warmup, "--warmup"),
+                          (standing, "--standing"), (standing_hold, "--standing-hold")):
         check_finite(value, option)
     check_output_dir(out)
     hashes = _check_nets(net)
@@ -98,6 +105,7 @@ def generate_command(
             networks=(0 if net else 4) if networks < 0 else networks,
             kinds=tuple(k.strip() for k in kinds.split(",") if k.strip()), density=density,
             pedestrians=pedestrians, warmup=warmup, sumo_args=tuple(sumo_arg),
+            standing=standing, standing_max_hold=standing_hold,
             executor=executor_spec(executor, ray_address))
     except GenerateError as exc:
         raise UsageError(str(exc)) from None

@@ -59,6 +59,8 @@ class GenerateConfig:
     pedestrians: bool = False
     warmup: float = 20.0
     sumo_args: tuple[str, ...] = ()
+    standing: float = 0.0  # share of scenes whose ego starts standing (`standing_hold`)
+    standing_max_hold: float = 6.0  # such an ego stands uniform [0, this] s, then pulls away
     executor: ExecutorSpec = ExecutorSpec()  # where the scenes run (not in the arguments)
 
     def __post_init__(self) -> None:
@@ -79,6 +81,11 @@ class GenerateConfig:
                                 f"choose from {','.join(KINDS)}")
         if self.density <= 0:
             raise GenerateError(f"--density must be positive, got {self.density}")
+        if not 0.0 <= self.standing <= 1.0:
+            raise GenerateError(f"--standing must be a share in [0, 1], got {self.standing}")
+        if not 0.0 <= self.standing_max_hold < self.seconds:
+            raise GenerateError(f"--standing-hold must be in [0, --seconds), got "
+                                f"{self.standing_max_hold}")
 
     def arguments(self, net_hashes: list[str]) -> dict:
         """What determines the folder's content (not workers or shard)."""
@@ -86,7 +93,10 @@ class GenerateConfig:
                 "nets": [f"{Path(n).name}:{h[:16]}" for n, h in zip(self.nets, net_hashes)],
                 "networks": self.networks, "kinds": list(self.kinds), "density": self.density,
                 "pedestrians": self.pedestrians, "warmup": self.warmup,
-                "sumo_args": list(self.sumo_args)}
+                "sumo_args": list(self.sumo_args),
+                # only when used, so folders made before the option keep their arguments
+                **({"standing": self.standing, "standing_hold": self.standing_max_hold}
+                   if self.standing > 0 else {})}
 
 
 @dataclass
@@ -111,6 +121,15 @@ class GenerateSummary:
 def scene_seed(seed: int, index: int) -> int:
     """The seed of scene `index` of a run with `seed` (independent of sharding)."""
     return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+def standing_hold(config: GenerateConfig, seed: int) -> float | None:
+    """Seconds the ego of the scene with `seed` stands at its start (uniform in [0,
+    `standing_max_hold`]) for a share `standing` of the scenes; None: it departs at speed."""
+    if config.standing <= 0:
+        return None
+    pick, hold = np.random.default_rng([seed, 7_919]).random(2)
+    return float(hold * config.standing_max_hold) if pick < config.standing else None
 
 
 def _sha256(path: Path) -> str:
@@ -202,9 +221,12 @@ def _tasks(config: GenerateConfig, specs: list[NetworkSpec], files: list[Path],
         if scene_id in done:
             continue
         k = i % len(specs)
-        request = SceneRequest(scene_id, specs[k].name, str(files[k].resolve()),
-                               scene_seed(config.seed, i), config.seconds, config.warmup,
-                               traffic, sumo_args=config.sumo_args, extra={"index": i})
+        seed = scene_seed(config.seed, i)
+        hold = standing_hold(config, seed)
+        extra = {"index": i} if hold is None else {"index": i, "standing_hold": hold}
+        request = SceneRequest(scene_id, specs[k].name, str(files[k].resolve()), seed,
+                               config.seconds, config.warmup, traffic,
+                               sumo_args=config.sumo_args, extra=extra, standing_hold=hold)
         tasks.append(SceneTask(request, str(config.out), f"scenes/{scene_id}.npz"))
     return tasks
 

@@ -5,6 +5,11 @@ background traffic; SUMO drives it (the expert). The log starts when the ego ent
 and ends when it arrives, starts to teleport (a jam), or after the requested duration. Nothing
 is ever moved by hand, so no vehicle can be put off the network (which crashes libsumo).
 
+Standing starts (`SceneRequest.standing_hold`): the ego departs at 0 m/s and is held stopped
+(`vehicle.setSpeed(ego, 0)`) for the first `standing_hold` logged seconds, then released to
+SUMO's own driver, so the log holds samples of an ego that stands and then pulls away (without
+them, SUMO inserts the ego at the lane's maximum speed and no log starts from standing).
+
 libsumo runs one simulation per process: call `log_scene` from a worker process.
 """
 
@@ -53,6 +58,7 @@ class SceneRequest:
     lanechange_duration: float = 3.0
     sumo_args: tuple[str, ...] = ()
     extra: dict = field(default_factory=dict, compare=False, hash=False)
+    standing_hold: float | None = None  # seconds stopped at the start; None: depart at max speed
 
 
 def sumo_arguments(request: SceneRequest, route_files: list[Path]) -> list[str]:
@@ -104,8 +110,10 @@ def _insert_ego(sumo_map: SumoMap, rng: np.random.Generator, request: SceneReque
         route_id = f"ego_route_{attempt}"
         try:
             libsumo.route.add(route_id, edges)
-            libsumo.vehicle.add(EGO_ID, route_id,
-                                typeID=car_type, departLane="best", departSpeed="max")
+            libsumo.vehicle.add(EGO_ID, route_id, typeID=car_type, departLane="best",
+                                departSpeed="max" if request.standing_hold is None else "0")
+            if request.standing_hold is not None:
+                libsumo.vehicle.setSpeed(EGO_ID, 0.0)  # applies from its insertion on
         except libsumo.TraCIException:
             continue
         for _ in range(int(30.0 / STEP_LENGTH)):
@@ -145,7 +153,11 @@ def log_scene(sumo_map: SumoMap, request: SceneRequest):
             edges = _insert_ego(sumo_map, rng, request)
             recorder = Recorder(sumo_map, request.agent_radius, EGO_ID)
             recorder.subscribe()
-            for _ in range(max(1, int(round(request.seconds / STEP_LENGTH)))):
+            release = (None if request.standing_hold is None
+                       else int(round(request.standing_hold / STEP_LENGTH)))
+            for k in range(max(1, int(round(request.seconds / STEP_LENGTH)))):
+                if k == release:
+                    libsumo.vehicle.setSpeed(EGO_ID, -1.0)  # back to SUMO's driver
                 if not recorder.record():
                     break
                 libsumo.simulationStep()
