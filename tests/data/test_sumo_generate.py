@@ -107,7 +107,7 @@ def test_standing_starts_stand_then_pull_away(tmp_path):
         assert speed[:held].max() < 0.1  # held stopped for its hold
         assert speed[held:].max() > 2.0  # then SUMO's driver pulls away
     # off by default: no standing keys (folders made before the option resume as they were)
-    config = GenerateConfig(out=tmp_path / "x", **TINY)
+    config = GenerateConfig(out=tmp_path / "x", **{**TINY, "seconds": 3.0})  # hold unchecked
     assert "standing" not in config.arguments([])
     assert all(standing_hold(config, s) is None for s in range(20))
     some = GenerateConfig(out=tmp_path / "x", **{**TINY, "standing": 0.3})

@@ -83,7 +83,7 @@ class GenerateConfig:
             raise GenerateError(f"--density must be positive, got {self.density}")
         if not 0.0 <= self.standing <= 1.0:
             raise GenerateError(f"--standing must be a share in [0, 1], got {self.standing}")
-        if not 0.0 <= self.standing_max_hold < self.seconds:
+        if self.standing > 0 and not 0.0 <= self.standing_max_hold < self.seconds:
             raise GenerateError(f"--standing-hold must be in [0, --seconds), got "
                                 f"{self.standing_max_hold}")
 
