@@ -23,7 +23,8 @@ score on imitation and the report gives the share of plans that are imitation's 
 Results are written after every trained model (temp file + rename); a re-run with the same
 setup and `--out` keeps the runs already there. Seeds can run in parallel processes, one
 `--seeds S --out sS.json` each, and be summarised together by
-`--seeds 0,1,2 --also s0.json s1.json s2.json --out all.json` (nothing is trained again).
+`--seeds 0,1,2 --also s0.json s1.json s2.json --out all.json` (nothing is trained again;
+`--no-train` summarises whatever runs are there).
 """
 
 from __future__ import annotations
@@ -234,6 +235,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--out", default="", help="results JSON (kept runs are reused)")
     parser.add_argument("--also", nargs="*", default=[],
                         help="results JSONs of other processes (same setup) whose runs count")
+    parser.add_argument("--no-train", action="store_true",
+                        help="summarise the kept runs only (a partial result)")
     args = parser.parse_args(argv)
     try:
         args.seeds = [int(s) for s in args.seeds.split(",")]
@@ -268,6 +271,8 @@ def main(argv: list[str] | None = None) -> dict:
     for seed in args.seeds:
         for name in MODELS:
             key = f"{name}-s{seed}"
+            if key not in results["runs"] and args.no_train:
+                continue
             if key not in results["runs"]:
                 results["runs"][key] = run_one(name, args.data, vocab, args.steps, args.lr, seed)
                 results["runs"][key]["wall_s"] = time.perf_counter() - wall
