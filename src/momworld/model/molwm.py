@@ -87,6 +87,8 @@ class HorizonEmbedding(nn.Module):
 class MoLWM(nn.Module):
     """f_temp, f_gate (three heads), pi_p; and the training heads f_Q, f_Delta, l_aux."""
 
+    factored_query_head = True  # f_Q's first layer split by its input (`predict_queries`)
+
     def __init__(self, cfg: ModelConfig, num_queries: int, max_agents: int) -> None:
         super().__init__()
         d = cfg.dim
@@ -178,11 +180,8 @@ class MoLWM(nn.Module):
         (B, H, A, 5); future_presence (B, H, A).
         """
         z, p = rollout.latent, rollout.momentum  # (B, H, D)
-        b, h, d = z.shape
-        q = self.query_slots.shape[0]
         zp = torch.cat([z, p], dim=-1)  # (B, H, 2D)
-        slots = self.query_slots.expand(b, h, q, d)  # (B, H, Q, D)
-        pred_q = self.query_head(torch.cat([zp.unsqueeze(2).expand(b, h, q, 2 * d), slots], -1))
+        pred_q = self.predict_queries(zp)  # (B, H, Q, D)
         if self.cfg.query_loss == QueryLoss.COSINE:
             future = (1 - nn.functional.cosine_similarity(pred_q, future_queries, dim=-1)).mean()
         else:
@@ -193,6 +192,27 @@ class MoLWM(nn.Module):
         momentum = (self.delta_head(p) - (pooled[:, 1:] - pooled[:, :-1])).abs().sum(-1).mean()
         return {"future": future, "momentum": momentum,
                 "aux": self._aux_loss(zp, future_ego, future_agents, future_presence)}
+
+    def predict_queries(self, zp: torch.Tensor) -> torch.Tensor:
+        """f_Q([z_k, p_k, s_q]) for every step and query slot s_q: zp (B, H, 2D) -> (B, H, Q, D).
+
+        The first layer of f_Q is linear in its concatenated input, W [zp; s] + b = W_zp zp +
+        (W_s s + b): the zp part is computed once per step and the slot part once per slot,
+        then added for every (step, slot) pair, instead of multiplying each of the B H Q
+        concatenated rows (4x fewer products in that layer, forward and backward). The same
+        function up to float rounding (two partial sums instead of one);
+        `factored_query_head = False` multiplies the concatenated rows."""
+        b, h, d2 = zp.shape
+        q, d = self.query_slots.shape
+        first, activation, last = self.query_head
+        if not self.factored_query_head:
+            slots = self.query_slots.expand(b, h, q, d)  # (B, H, Q, D)
+            return self.query_head(torch.cat([zp.unsqueeze(2).expand(b, h, q, d2), slots], -1))
+        w_zp, w_slot = first.weight[:, :d2], first.weight[:, d2:]  # (F, 2D), (F, D)
+        per_step = nn.functional.linear(zp, w_zp)  # (B, H, F)
+        per_slot = nn.functional.linear(self.query_slots, w_slot, first.bias)  # (Q, F)
+        hidden = per_step.unsqueeze(2) + per_slot  # (B, H, Q, F)
+        return last(activation(hidden))  # (B, H, Q, D)
 
     def _aux_loss(self, zp, future_ego, future_agents, future_presence) -> torch.Tensor:
         """l_ego + l_agent + l_pres per step, averaged over H (Eq. app_auxiliary_loss)."""
