@@ -9,14 +9,18 @@ JSON line.
     python benchmarks/bench_training.py --data DATA --preset sumo-6s --threads 2 --steps 6
 
 `--trainer` compares the step as `momworld train` runs it on CPU (Lightning's deterministic
-mode without torch's NaN fill, the batch collated from memoized samples): before = the scene
-encoder over every slot (current and history frames in two calls, the future targets with
-the slots compacted and each chunk's common padding cut off); now = the encoder on the valid
-tokens only (`VectorSceneEncoder.forward_packed`: both frames in one call, and the future
-targets). Same batches, interleaved (the order alternating step by step); the loss and
-gradients of the first batch compared (equal up to float rounding: the largest relative
-difference is printed); the CPU time of each part of the step (collate, forward, target
-encoding, the rest of the loss, backward, optimiser) for both variants.
+mode without torch's NaN fill, the batch collated from memoized samples) in the variants
+`--variants` names (default `packed,now`; the first is the baseline of every ratio):
+padded = the scene encoder over every slot (current and history frames in two calls, the
+future targets with the slots compacted and each chunk's common padding cut off) and f_Q on
+the concatenated rows; packed = the encoder on the valid tokens only
+(`VectorSceneEncoder.forward_packed`: both frames in one call, and the future targets); now =
+packed with f_Q's first layer factored by its input (`MoLWM.predict_queries`) and the targets'
+polylines that repeat the previous frame's slot embedded once (a standing ego). Same batches,
+interleaved (the order rotating step by step); the loss and gradients of the first batch
+compared with the baseline's (equal up to float rounding: the largest relative difference is
+printed); the CPU time of each part of the step (collate, forward, target encoding, the rest
+of the loss, backward, optimiser) for every variant.
 
     python benchmarks/bench_training.py --data DATA --trainer --threads 1 --steps 6
 
@@ -32,6 +36,7 @@ pay.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import time
 from contextlib import nullcontext
@@ -42,6 +47,12 @@ from momworld.config import preset_config
 from momworld.model import planner as planner_module
 from momworld.model.example_inputs import arc_vocabulary, example_batch
 from momworld.model.precision import cpu_capability, cpu_has_fast_bf16
+
+
+# --trainer variants: (the encoder skips the padding slots, f_Q's first layer factored, the
+# targets embed a polyline repeating the previous frame's slot once)
+TRAINER_VARIANTS = {"padded": (False, False, False), "packed": (True, False, False),
+                    "now": (True, True, True)}
 
 
 def _old_targets(encoder, obs, chunk=64):
@@ -98,6 +109,9 @@ def main() -> None:
     parser.add_argument("--vocab", default="", help="with --trainer: the world's vocabulary "
                         "(.npy; its size must be model.scorer.num_candidates)")
     parser.add_argument("--set", action="append", default=[], help="config override")
+    parser.add_argument("--variants", default="packed,now", help="with --trainer: "
+                        f"comma-separated, of {', '.join(TRAINER_VARIANTS)}; the first is the "
+                        "baseline")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     cfg = preset_config(args.preset, [f"train.batch_size={args.batch_size}", *args.set])
@@ -189,6 +203,7 @@ def _trainer(args, cfg) -> None:
 
     import torch.utils.deterministic as det
 
+    from momworld.model.molwm import MoLWM
     from momworld.model.planner import MomWorld
 
     collate_module = importlib.import_module("momworld.data.collate")  # (the package exports
@@ -197,88 +212,116 @@ def _trainer(args, cfg) -> None:
     if not args.data:
         raise SystemExit("--trainer needs --data (a generated world: the step collates its "
                          "samples)")
+    names = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [v for v in names if v not in TRAINER_VARIANTS]
+    if unknown or len(set(names)) != len(names) or len(names) < 2:
+        raise SystemExit(f"--variants {args.variants!r}: name two or more distinct variants "
+                         f"of {', '.join(TRAINER_VARIANTS)}")
     b = cfg.train.batch_size
     samples, vocab, has_targets = _samples(args, cfg, b * args.steps)
     groups = [samples[i:i + b] for i in range(0, len(samples) - b + 1, b)]
     encode = planner_module.encode_targets
-    variants = {"before": False, "now": True}  # the encoder skips the padding slots
     models = {}
-    for name, packed in variants.items():  # same initial weights
+    for name in names:  # same initial weights
         torch.manual_seed(0)
         model = MomWorld(cfg, vocab).train()
-        model.encoder.skips_padding = packed
+        model.encoder.skips_padding = TRAINER_VARIANTS[name][0]
         models[name] = (model, torch.optim.Adam(model.optimizer_groups(cfg.train.lr)))
     part_names = ("collate", "forward", "targets", "loss_rest", "backward", "optimiser")
-    parts = {k: dict.fromkeys(part_names, 0.0) for k in variants}
-    times = {k: [] for k in variants}
+    parts = {k: dict.fromkeys(part_names, 0.0) for k in names}
+    times = {k: [] for k in names}
     first = {}
     fill_before = det.fill_uninitialized_memory
+    factored_before = MoLWM.factored_query_head
     torch.use_deterministic_algorithms(True)  # as the CPU Trainer runs (deterministic=True)
     det.fill_uninitialized_memory = False  # as `momworld.training.run` sets it
     try:
         for i, group in enumerate(groups):
-            names = list(variants) if i % 2 == 0 else list(variants)[::-1]  # ABBA order
-            for name in names:
+            shift = i % len(names)  # the order rotates step by step
+            for name in names[shift:] + names[:shift]:
                 model, optim = models[name]
-                clock = [time.process_time()]
-                start = clock[0]
-
-                def tick(part, name=name, clock=clock):
-                    now = time.process_time()
-                    if i > 0:  # the first step warms up
-                        parts[name][part] += now - clock[0]
-                    clock[0] = now
-
-                def timed_targets(*a, tick=tick, **kw):
-                    tick("loss_rest")
-                    q = encode(*a, **kw)
-                    tick("targets")
-                    return q
-
-                torch.manual_seed(100 + i)  # the same vocabulary dropout and flow noise
-                batch = collate_module.collate(group)
-                tick("collate")
-                out = model(batch)
-                tick("forward")
-                planner_module.encode_targets = timed_targets
-                try:
-                    total, _ = model.loss(batch, out)
-                finally:
-                    planner_module.encode_targets = encode
-                tick("loss_rest")
-                optim.zero_grad(set_to_none=True)
-                total.backward()
-                tick("backward")
-                if i == 0:
-                    first[name] = (total.detach().clone(), [
-                        p.grad.clone() for p in model.parameters() if p.grad is not None])
-                optim.step()
-                tick("optimiser")
-                times[name].append((clock[0] - start) * 1e3)
+                MoLWM.factored_query_head = TRAINER_VARIANTS[name][1]
+                targets = functools.partial(encode, reuse_repeats=TRAINER_VARIANTS[name][2])
+                result = _timed_step(model, optim, collate_module.collate, group, targets, i,
+                                     parts[name], times[name])
+                if result is not None:
+                    first[name] = result
     finally:
         torch.use_deterministic_algorithms(False)
         det.fill_uninitialized_memory = fill_before
-    (la, ga), (lb, gb) = first["before"], first["now"]
+        MoLWM.factored_query_head = factored_before
+        planner_module.encode_targets = encode
+    base = names[0]
+    la, ga = first[base]
     steps = {k: v[1:] or v for k, v in times.items()}
     total_ms = {k: sum(v) for k, v in steps.items()}
     med = {k: float(torch.tensor(v).median()) for k, v in steps.items()}
-    grad_rel = max(float((x - y).abs().max() / x.abs().max().clamp(min=1e-30))
+
+    def grad_rel(gb):
+        return max(float((x - y).abs().max() / x.abs().max().clamp(min=1e-30))
                    for x, y in zip(ga, gb))
+
     print(json.dumps({
         "preset": args.preset, "batch_size": b, "threads": torch.get_num_threads(),
         "steps": len(groups), "cpu": cpu_capability(), "clock": "process CPU time",
-        "subscore_targets": has_targets, "deterministic": True,
+        "subscore_targets": has_targets, "deterministic": True, "baseline": base,
         "step_ms_median": {k: round(v, 1) for k, v in med.items()},
         "samples_per_s": {k: round(b * len(steps[k]) / total_ms[k] * 1e3, 2) for k in steps},
-        "speedup_now_vs_before": round(total_ms["before"] / total_ms["now"], 3),
-        "per_step_ratio": [round(x / y, 3) for x, y in zip(steps["before"], steps["now"])],
-        "first_batch_loss": [float(la), float(lb)],
-        "first_batch_loss_rel_diff": float((la - lb).abs() / la.abs()),
-        "first_batch_grads_same_set": len(ga) == len(gb),
-        "first_batch_grads_max_rel_diff": grad_rel,
+        "speedup_vs_baseline": {k: round(total_ms[base] / total_ms[k], 3) for k in names[1:]},
+        "per_step_ratio": {k: [round(x / y, 3) for x, y in zip(steps[base], steps[k])]
+                           for k in names[1:]},
+        "first_batch_loss": {k: float(v[0]) for k, v in first.items()},
+        "first_batch_loss_rel_diff": {k: float((la - first[k][0]).abs() / la.abs())
+                                      for k in names[1:]},
+        "first_batch_grads_same_set": {k: len(ga) == len(first[k][1]) for k in names[1:]},
+        "first_batch_grads_max_rel_diff": {k: grad_rel(first[k][1]) for k in names[1:]},
         "parts_ms_per_step": {k: {p: round(t / max(1, len(steps[k])) * 1e3, 1)
                                   for p, t in v.items()} for k, v in parts.items()},
     }))
+
+
+def _timed_step(model, optim, collate, group, encode, i, parts, times):
+    """One training step on `group` (step i), its CPU time per part added to `parts` (from
+    the second step on) and its total appended to `times`; returns (loss, gradients) on the
+    first step, else None."""
+    clock = [time.process_time()]
+    start = clock[0]
+
+    def tick(part):
+        now = time.process_time()
+        if i > 0:  # the first step warms up
+            parts[part] += now - clock[0]
+        clock[0] = now
+
+    def timed_targets(*a, **kw):
+        tick("loss_rest")
+        q = encode(*a, **kw)
+        tick("targets")
+        return q
+
+    torch.manual_seed(100 + i)  # the same vocabulary dropout and flow noise
+    batch = collate(group)
+    tick("collate")
+    out = model(batch)
+    tick("forward")
+    before = planner_module.encode_targets
+    planner_module.encode_targets = timed_targets
+    try:
+        total, _ = model.loss(batch, out)
+    finally:
+        planner_module.encode_targets = before
+    tick("loss_rest")
+    optim.zero_grad(set_to_none=True)
+    total.backward()
+    tick("backward")
+    result = None
+    if i == 0:
+        result = (total.detach().clone(),
+                  [p.grad.clone() for p in model.parameters() if p.grad is not None])
+    optim.step()
+    tick("optimiser")
+    times.append((clock[0] - start) * 1e3)
+    return result
 
 
 if __name__ == "__main__":

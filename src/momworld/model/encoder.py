@@ -46,9 +46,11 @@ class SceneEncoder(nn.Module, abc.ABC):
     @abc.abstractmethod
     def forward(self, obs: Observation) -> torch.Tensor: ...
 
-    def forward_packed(self, obs: Observation) -> torch.Tensor:
+    def forward_packed(self, obs: Observation, reuse_repeats: bool = False) -> torch.Tensor:
         """`forward` computed for many observations at once, as cheaply as the encoder can
-        (the training step's path); equal to `forward` up to float rounding."""
+        (the training step's path); equal to `forward` up to float rounding. reuse_repeats:
+        the observations are a sequence whose neighbours often repeat content (the future
+        frames of a standing ego), which the encoder may compute once."""
         return self(obs)
 
     def perception_loss(self, obs: Observation, queries: torch.Tensor) -> torch.Tensor:
@@ -104,6 +106,32 @@ class VectorSceneEncoder(SceneEncoder):
         attrs[..., MapAttrIndex.WIDTH] = attrs[..., MapAttrIndex.WIDTH] / 5.0
         return self.polyline_embed(torch.cat([pooled, attrs], dim=-1)) + self.kind_embed[1]
 
+    def _valid_polyline_tokens(self, obs: Observation, reuse_repeats: bool) -> torch.Tensor:
+        """The tokens of obs's valid polylines (Nl, D), in row-major (observation, slot) order.
+
+        reuse_repeats: where slot l of observation i holds the same polyline (points and
+        attributes bitwise) as slot l of observation i - 1, its token is that one's, so each
+        run of repeats is embedded once: the future frames of a standing ego repeat their
+        map (a quarter of the stop-gradient targets' polylines in the SUMO world). The token
+        is a function of its polyline alone, so this changes nothing but which rows the
+        matrix products see (equal up to float rounding)."""
+        mm = obs.map_mask  # (B, L)
+        points, attrs = obs.map_points, obs.map_attrs  # (B, L, P, 2), (B, L, 7)
+        if not reuse_repeats or mm.shape[0] < 2:
+            return self._polyline_tokens(points[mm], attrs[mm])
+        repeat = torch.zeros_like(mm)  # (B, L): the same polyline as the slot above
+        repeat[1:] = (mm[1:] & mm[:-1] & (points[1:] == points[:-1]).flatten(2).all(-1)
+                      & (attrs[1:] == attrs[:-1]).all(-1))
+        first = mm & ~repeat  # (B, L): the first of each run of repeats
+        tokens = self._polyline_tokens(points[first], attrs[first])  # (N_first, D)
+        # each valid slot's run starts at the last observation at or above it whose slot is a
+        # first (a run is contiguous: a repeat needs a valid slot above it)
+        rows = torch.arange(mm.shape[0], device=mm.device)[:, None].expand_as(mm)  # (B, L)
+        start = torch.where(first, rows, torch.full_like(rows, -1)).cummax(dim=0).values
+        token_id = first.flatten().cumsum(0).view_as(rows) - 1  # (B, L), valid at firsts
+        source = token_id.gather(0, start.clamp(min=0))  # (B, L)
+        return tokens.index_select(0, source[mm])  # (Nl, D)
+
     def forward(self, obs: Observation) -> torch.Tensor:
         """obs with leading dims (B,) -> Q_t (B, Q, D)."""
         ego = self.ego_embed(ego_status_features(obs)).unsqueeze(1) + self.kind_embed[2]
@@ -118,7 +146,7 @@ class VectorSceneEncoder(SceneEncoder):
         return self.norm(queries)
 
 
-    def forward_packed(self, obs: Observation) -> torch.Tensor:
+    def forward_packed(self, obs: Observation, reuse_repeats: bool = False) -> torch.Tensor:
         """`forward` without the padding slots: only valid agents and polylines are embedded,
         and every row-wise step of the transformer (norms, projections, FFNs) runs on the
         valid tokens alone, packed into one (T, D) matrix; they are laid out per observation
@@ -127,12 +155,14 @@ class VectorSceneEncoder(SceneEncoder):
         a valid token in `forward` either (masked out of every attention, their outputs
         unused), so this computes the same function: equal to `forward` up to float rounding
         (other matrix shapes), with far less work on sparsely filled observations. Parameters
-        and their names are `forward`'s."""
+        and their names are `forward`'s. reuse_repeats: a polyline identical to the same slot
+        of the previous observation (points and attributes) takes that one's token instead of
+        being embedded again (`_valid_polyline_tokens`)."""
         b = obs.lead_shape[0]
         am, mm = obs.agent_mask, obs.map_mask  # (B, A), (B, L)
         ego = self.ego_embed(ego_status_features(obs)) + self.kind_embed[2]  # (B, D)
         agents = self._agent_tokens(obs.agents[am], obs.agent_types[am])  # (Na, D)
-        lines = self._polyline_tokens(obs.map_points[mm], obs.map_attrs[mm])  # (Nl, D)
+        lines = self._valid_polyline_tokens(obs, reuse_repeats)  # (Nl, D)
         x = torch.cat([ego, agents, lines], dim=0)  # (T, D) packed tokens
         layout = _TokenLayout(am, mm)
         for layer in self.tokens.layers:

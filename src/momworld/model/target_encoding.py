@@ -4,7 +4,8 @@ computed without needless work: no autograd graph (inference mode), the encoder 
 inference kernels), and padding skipped. An encoder that can leave the padding slots out
 itself (`SceneEncoder.skips_padding`: the vector encoder's `forward_packed` embeds only valid
 agents and polylines and runs its transformer on the valid tokens alone) encodes the B*H
-observations in chunks that way. For other encoders, each observation's valid agent and
+observations in chunks that way, embedding a polyline that repeats the same slot of the
+previous observation (a standing ego's future frames) only once. For other encoders, each observation's valid agent and
 polyline slots are moved to the front (the encoder has no slot positions: its tokens form a
 set), the observations are sorted by their number of valid tokens and encoded in chunks, and
 in each chunk the slots that are padding in all of its observations are cut off. Padded slots
@@ -57,16 +58,20 @@ def compact_slots(obs: Observation) -> Observation:
     return type(obs)(**{f.name: take(f.name, getattr(obs, f.name)) for f in fields(obs)})
 
 
-def encode_targets(encoder: torch.nn.Module, obs: Observation, chunk: int = 32) -> torch.Tensor:
+def encode_targets(encoder: torch.nn.Module, obs: Observation, chunk: int = 32,
+                   reuse_repeats: bool = True) -> torch.Tensor:
     """sg(Encoder(obs)) for obs with leading dims (n,) -> (n, Q, D), a plain tensor (no graph,
-    usable in autograd as a constant); `chunk` observations per encoder call."""
+    usable in autograd as a constant); `chunk` observations per encoder call. reuse_repeats:
+    content an observation repeats from the one before it (the future frames of a standing
+    ego) may be encoded once (`SceneEncoder.forward_packed`)."""
     n = obs.lead_shape[0]
     was_training = encoder.training
     encoder.eval()
     try:
         with torch.inference_mode():
             if getattr(encoder, "skips_padding", False):
-                out = torch.cat([encoder.forward_packed(_rows(obs, slice(s, s + chunk)))
+                out = torch.cat([encoder.forward_packed(_rows(obs, slice(s, s + chunk)),
+                                                        reuse_repeats=reuse_repeats)
                                  for s in range(0, n, chunk)])
             else:
                 out = _encode_compacted(encoder, obs, chunk)
