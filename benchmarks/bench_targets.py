@@ -9,8 +9,9 @@ and moved rigidly per step; PDM-Closed's proposals simulated and scored in the v
 batch; NC's and TTC's collision pairs of a few hundred candidates swept over all steps at
 once). previous: the map rebuilt in the ego frame per (scene, t) (`shared_map=False`),
 PDM-Closed scored in its own batch first and the collision pairs swept as before (step by
-step, every window pair gathered: `collision.FAST_SWEEP = False`). The sub-scores of both
-must be identical (checked).
+step, every window pair gathered: `collision.FAST_SWEEP = False`; every map point query asked
+of shapely: `mapquery.GRID_PREFILTER = False`). The sub-scores of both must be identical
+(checked).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from momworld.config import preset_config
 from momworld.data.dataset import MomWorldDataset
 from momworld.data.target_build import pdm_subscores
 from momworld.data.target_cache import TARGET_CONVENTION
-from momworld.metrics.pdm import collision
+from momworld.metrics.pdm import collision, mapquery
 from momworld.metrics.pdm import scene as pdm_scene_module
 from momworld.metrics.pdm.closed import closed_reference
 from momworld.metrics.pdm.scene import build_pdm_scene
@@ -36,14 +37,14 @@ from momworld.metrics.pdm.scorer import score_plans
 def previous_subscores(scene, t: int, vocab: np.ndarray, interval: float) -> np.ndarray:
     """The sub-scores as computed before: map per (scene, t), PDM-Closed in its own batch, the
     collision pairs swept as before (step by step, every window pair gathered)."""
-    collision.FAST_SWEEP = False
+    collision.FAST_SWEEP = mapquery.GRID_PREFILTER = False
     try:
         pscene = build_pdm_scene(scene, t, shared_map=False)
         closed_reference(pscene, TARGET_CONVENTION)
         return np.asarray(score_plans(pscene, vocab, interval,
                                       convention=TARGET_CONVENTION).subscores())
     finally:
-        collision.FAST_SWEEP = True
+        collision.FAST_SWEEP = mapquery.GRID_PREFILTER = True
 
 
 def _timed(fn, *args):

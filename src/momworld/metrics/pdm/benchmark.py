@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from momworld.data.synthetic import straight_road_scene
-from momworld.metrics.pdm import collision, comfort
+from momworld.metrics.pdm import collision, comfort, mapquery
 from momworld.metrics.pdm.closed import closed_reference
 from momworld.metrics.pdm.conventions import DEFAULT_CONVENTION, Convention
 from momworld.metrics.pdm.reference import reference_score_plans
@@ -65,12 +65,13 @@ def _scene_previous(scene, plans: np.ndarray, convention: Convention):
 
 def _candidates_previous(pdm_scene, plans: np.ndarray, convention: Convention):
     """The candidates scored with the collision pairs swept as before (step by step, every
-    window pair gathered: `collision.FAST_SWEEP = False`)."""
-    collision.FAST_SWEEP = False
+    window pair gathered: `collision.FAST_SWEEP = False`) and every map point query asked of
+    shapely (`mapquery.GRID_PREFILTER = False`)."""
+    collision.FAST_SWEEP = mapquery.GRID_PREFILTER = False
     try:
         return score_plans(pdm_scene, plans, 0.1, convention=convention)
     finally:
-        collision.FAST_SWEEP = True
+        collision.FAST_SWEEP = mapquery.GRID_PREFILTER = True
 
 
 def run_scorer_benchmark(candidates: int, agents: int = 30, reference_subset: int = 16,
@@ -82,7 +83,8 @@ def run_scorer_benchmark(candidates: int, agents: int = 30, reference_subset: in
     that subset. `scene_*`: the whole scene (PDM scene built, PDM-Closed, candidates scored) now
     and by the previous path, alternated in the same run, with their ratio (`scene_speedup_cpu`)
     and whether their results are identical (`scene_results_identical`: the candidates alone
-    against the previous collision sweep as well)."""
+    against the previous collision sweep and shapely's point queries as well:
+    `cpu_seconds_per_scene_previous`, `candidates_speedup_cpu`)."""
     convention = Convention.parse(convention)
     scene = straight_road_scene(num_steps=120, num_agents=agents, num_lanes=3, seed=seed)
     t0 = time.perf_counter()
@@ -92,7 +94,7 @@ def run_scorer_benchmark(candidates: int, agents: int = 30, reference_subset: in
     plans = random_candidates(candidates, seed=seed)
     times, cpu, cpu_previous = [], [], []
     same = True
-    for _ in range(repeats):  # alternated with the previous collision sweep
+    for _ in range(repeats):  # alternated with the previous sweep and point queries
         result, wall, used = _timed(score_plans, pdm_scene, plans, 0.1, convention=convention)
         times.append(wall)
         cpu.append(used)
@@ -119,7 +121,7 @@ def run_scorer_benchmark(candidates: int, agents: int = 30, reference_subset: in
         "convention": convention.value,
         "seconds_per_scene": round(fast, 4), "cpu_seconds_per_scene": round(float(np.median(cpu)),
                                                                              4),
-        "cpu_seconds_per_scene_previous_sweep": round(float(np.median(cpu_previous)), 4),
+        "cpu_seconds_per_scene_previous": round(float(np.median(cpu_previous)), 4),
         "candidates_speedup_cpu": round(float(np.median(cpu_previous) / np.median(cpu)), 3),
         "candidates_per_second": round(candidates / fast, 1),
         "scene_setup_seconds": round(setup, 4),

@@ -48,13 +48,20 @@ def ego_centre(poses: np.ndarray, vehicle: EgoVehicle = PACIFICA) -> np.ndarray:
 
 
 def ego_corners(poses: np.ndarray, vehicle: EgoVehicle = PACIFICA) -> np.ndarray:
-    """Box corners (..., 4, 2) from box-centre poses (..., 3), in `box_corners` order."""
+    """Box corners (..., 4, 2) from box-centre poses (..., 3), in `box_corners` order: corner
+    i is (x + c dx_i - s dy_i, y + s dx_i + c dy_i) with (dx, dy) = (+-l/2, +-w/2). The four
+    products c l/2, s w/2, s l/2, c w/2 are formed once (a product with -l/2 is the negated
+    product with l/2, and adding a negated value is subtracting it: the same floats)."""
     hl, hw = vehicle.length / 2.0, vehicle.width / 2.0
-    dx, dy = np.array([hl, hl, -hl, -hl]), np.array([hw, -hw, -hw, hw])  # (4,)
-    c, s = np.cos(poses[..., 2:3]), np.sin(poses[..., 2:3])  # (..., 1)
+    c, s = np.cos(poses[..., 2]), np.sin(poses[..., 2])  # (...)
+    x, y = poses[..., 0], poses[..., 1]
+    cl, sw, sl, cw = c * hl, s * hw, s * hl, c * hw
+    front_x, rear_x, front_y, rear_y = x + cl, x - cl, y + sl, y - sl
     out = np.empty(poses.shape[:-1] + (4, 2))
-    out[..., 0] = poses[..., 0:1] + c * dx - s * dy
-    out[..., 1] = poses[..., 1:2] + s * dx + c * dy
+    out[..., 0, 0], out[..., 0, 1] = front_x - sw, front_y + cw  # front left
+    out[..., 1, 0], out[..., 1, 1] = front_x + sw, front_y - cw  # front right
+    out[..., 2, 0], out[..., 2, 1] = rear_x + sw, rear_y - cw  # rear right
+    out[..., 3, 0], out[..., 3, 1] = rear_x - sw, rear_y + cw  # rear left
     return out
 
 

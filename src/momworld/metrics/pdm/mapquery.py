@@ -1,7 +1,8 @@
 """Vectorised map queries of a `PDMScene`: shapely 2 predicates on prepared geometries over all
-query points at once, with numpy bounding-box prefilters. The results are exactly those of the
-same shapely predicates asked one point or one polygon at a time (see `reference.py`).
-Points on a polygon's boundary count as inside (`intersects`).
+query points at once, with numpy bounding-box prefilters; large point queries go through a
+grid of cells classified once (`areagrid`). The results are exactly those of the same shapely
+predicates asked one point or one polygon at a time (see `reference.py`). Points on a polygon's
+boundary count as inside (`intersects`).
 """
 
 from __future__ import annotations
@@ -9,16 +10,22 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
+from momworld.metrics.pdm import areagrid
 from momworld.metrics.pdm.scene import PDMScene
 
 __all__ = ["corners_on_drivable", "in_area", "near_centreline", "route_progress",
            "straddles_lanes", "touches_red_connector"]
 
+GRID_PREFILTER = True  # False: every point query asks shapely (the earlier path, for comparison)
+
 
 def in_area(geom, xy: np.ndarray) -> np.ndarray:
-    """(...) bool: points (..., 2) in (or on) the geometry."""
+    """(...) bool: points (..., 2) in (or on) the geometry; from `areagrid.GRID_MIN_POINTS`
+    points on, through the cell grid (the same answers)."""
     if geom.is_empty:
         return np.zeros(xy.shape[:-1], bool)
+    if GRID_PREFILTER and xy.size >= 2 * areagrid.GRID_MIN_POINTS:
+        return areagrid.grid_intersects_xy(geom, xy[..., 0], xy[..., 1])
     return shapely.intersects_xy(geom, xy[..., 0], xy[..., 1])
 
 
@@ -27,8 +34,11 @@ def corners_on_drivable(scene: PDMScene, corners: np.ndarray) -> np.ndarray:
     return in_area(scene.drivable, corners).all(-1)
 
 
-def _box_in_bounds(corners: np.ndarray, bounds: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    lo, hi = corners.min(-2), corners.max(-2)  # (M, 2)
+def _box_in_bounds(corners: np.ndarray, bounds: np.ndarray, margin: float = 0.0,
+                   extent: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """(M,) bool: the boxes' corners (M, 4, 2) span a range meeting `bounds` (4,) grown by
+    `margin`; extent: their (min, max) over the corners (M, 2) when already known."""
+    lo, hi = extent if extent is not None else (corners.min(-2), corners.max(-2))  # (M, 2)
     return ((hi[:, 0] >= bounds[0] - margin) & (lo[:, 0] <= bounds[2] + margin)
             & (hi[:, 1] >= bounds[1] - margin) & (lo[:, 1] <= bounds[3] + margin))
 
@@ -36,8 +46,9 @@ def _box_in_bounds(corners: np.ndarray, bounds: np.ndarray, margin: float = 0.0)
 def straddles_lanes(scene: PDMScene, corners: np.ndarray) -> np.ndarray:
     """(M,) bool: the corners (M, 4, 2) of a box lie in more than one (non-connector) lane."""
     count = np.zeros(corners.shape[0], np.int64)
+    extent = corners.min(-2), corners.max(-2)  # (M, 2) each, shared by every lane
     for poly, bounds in zip(scene.lane_polygons, scene.lane_bounds):
-        idx = np.nonzero(_box_in_bounds(corners, bounds))[0]
+        idx = np.nonzero(_box_in_bounds(corners, bounds, extent=extent))[0]
         if idx.size:
             count[idx] += in_area(poly, corners[idx]).any(-1)
     return count > 1
@@ -103,11 +114,14 @@ def touches_red_connector(scene: PDMScene, corners: np.ndarray) -> np.ndarray:
     n, s = corners.shape[:2]
     hit = np.zeros(n, bool)
     flat = corners.reshape(n * s, 4, 2)  # (N*S, 4, 2)
+    extent = None
     for c, poly in enumerate(scene.route_connectors):
         red = np.repeat(scene.route_connector_red[:s, c][None], n, 0).reshape(-1)  # (N*S,)
         if not red.any():
             continue
-        idx = np.nonzero(red & _box_in_bounds(flat, np.asarray(poly.bounds)))[0]
+        if extent is None:
+            extent = flat.min(-2), flat.max(-2)  # (N*S, 2) each
+        idx = np.nonzero(red & _box_in_bounds(flat, np.asarray(poly.bounds), extent=extent))[0]
         if idx.size:
             boxes = shapely.polygons(flat[idx])
             touched = shapely.intersects(poly, boxes)

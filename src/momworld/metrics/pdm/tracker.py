@@ -88,12 +88,22 @@ def interpolate_plans(plans: np.ndarray, interval: float, steps: int, dt: float 
     first = np.zeros((n, 1, 3)) if start_pose is None else np.tile(np.asarray(start_pose, float),
                                                                    (n, 1, 1))
     full = np.concatenate([first, plans.astype(np.float64)], 1)  # (N, T+1, 3)
-    full[..., 2] = np.unwrap(full[..., 2], axis=1)
+    full[..., 2] = _unwrap(full[..., 2])
     f = np.arange(steps + 1) * dt / interval
     i0 = np.minimum(np.floor(f + 1e-9).astype(int), t_len - 1)
     w = (f - i0)[None, :, None]
     out = full[:, i0] * (1.0 - w) + full[:, i0 + 1] * w  # (N, steps+1, 3)
     return out
+
+
+def _unwrap(heading: np.ndarray) -> np.ndarray:
+    """`np.unwrap(heading, axis=1)` (N, T): without a step of pi or more, its correction is 0
+    everywhere and it returns heading[:, 0] and heading[:, 1:] + 0.0 (the same floats)."""
+    if (np.abs(np.diff(heading, axis=1)) < np.pi).all():
+        out = heading.copy()
+        out[:, 1:] += 0.0  # as np.unwrap's added cumulative correction of zeros
+        return out
+    return np.unwrap(heading, axis=1)
 
 
 def _integration_matrix(n: int, dt: float) -> np.ndarray:

@@ -39,7 +39,9 @@ def navsim_banded_matrix(rows: int) -> np.ndarray:
     return out
 
 
-def navsim_fit_profiles(ref: np.ndarray, cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
+def navsim_fit_profiles(ref: np.ndarray, cfg: TrackerConfig,
+                        trig: tuple[np.ndarray, np.ndarray] | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
     """Fitted speed and curvature (N, S-1) of reference poses (N, S, 3), as navsim's
     `get_velocity_curvature_profiles_with_derivatives_from_poses`.
 
@@ -47,11 +49,12 @@ def navsim_fit_profiles(ref: np.ndarray, cfg: TrackerConfig) -> tuple[np.ndarray
     banded matrix above; its normal matrix does not depend on the headings, so one solve serves
     every candidate. Curvature: kappa minimises |v dt kappa - dtheta|^2 + lambda_k |D kappa / dt|^2
     + 1e-10 kappa_0^2 (navsim's least squares in curvature rates, written in curvatures).
+    trig: cos and sin (N, S) of the reference headings when already computed.
     """
     dt, n = cfg.dt, ref.shape[1] - 1
     d = np.diff(ref[..., :2], axis=1)  # (N, n, 2)
-    h = ref[:, :-1, 2]
-    v_fd = (d[..., 0] * np.cos(h) + d[..., 1] * np.sin(h)) / dt  # (N, n)
+    cos_h, sin_h = trig if trig is not None else (np.cos(ref[..., 2]), np.sin(ref[..., 2]))
+    v_fd = (d[..., 0] * cos_h[:, :-1] + d[..., 1] * sin_h[:, :-1]) / dt  # (N, n)
     a = _integration_matrix(n, dt)
     band = np.concatenate([np.zeros((n - 2, 1)), navsim_banded_matrix(n - 2)], 1)  # (n-2, n)
     normal = dt ** 2 * (a.T @ a) + cfg.jerk_penalty * (band.T @ band)
@@ -94,8 +97,9 @@ def _lateral_rate(e: tuple[np.ndarray, ...], v: np.ndarray, accel_cmd: np.ndarra
     for j in range(cfg.tracking_horizon):
         vd = (v + gain) * dt
         gain = gain + step
-        f_lat, f_head = f_lat + vd * f_head, f_head + vd / wb * f_steer - vd * kappa_rows[j]
-        b_lat, b_head = b_lat + vd * b_head, b_head + vd / wb * b_steer
+        vd_wb = vd / wb  # one quotient for both heading rows
+        f_lat, f_head = f_lat + vd * f_head, f_head + vd_wb * f_steer - vd * kappa_rows[j]
+        b_lat, b_head = b_lat + vd * b_head, b_head + vd_wb * b_steer
         b_steer = b_steer + dt
     f_head, f_steer = _wrap(f_head), _wrap(f_steer)
     q = cfg.q_lateral
@@ -113,15 +117,17 @@ def navsim_simulate(ref: np.ndarray, start, cfg: TrackerConfig,
     """Track reference poses (N, S, 3) from `start` (an `EgoStart`) at `start_pose` (3,)
     (default the origin), navsim's tracker and bicycle step by step, vectorised over N."""
     n_cand, s_len, _ = ref.shape
-    v_prof, k_prof = navsim_fit_profiles(ref, cfg)  # (N, S-1)
+    trig = np.cos(ref[..., 2]), np.sin(ref[..., 2])  # (N, S) each, shared with the fit
+    v_prof, k_prof = navsim_fit_profiles(ref, cfg, trig)  # (N, S-1)
     last, horizon, dt = v_prof.shape[1] - 1, cfg.tracking_horizon, cfg.dt
     v_rows, k_rows = np.ascontiguousarray(v_prof.T), np.ascontiguousarray(k_prof.T)  # (S-1, N)
     ref_t = np.ascontiguousarray(ref.transpose(2, 1, 0))  # (3, S, N)
-    cos_ref, sin_ref = np.cos(ref_t[2]), np.sin(ref_t[2])  # (S, N)
+    cos_ref, sin_ref = (np.ascontiguousarray(t.T) for t in trig)  # (S, N)
     x0, y0, h0 = (0.0, 0.0, 0.0) if start_pose is None else map(float, start_pose)
     x, y, h = np.full(n_cand, x0), np.full(n_cand, y0), np.full(n_cand, h0)
     v, acc = np.full(n_cand, float(start.speed)), np.full(n_cand, float(start.accel))
     steer, yaw = np.zeros(n_cand), np.zeros(n_cand)
+    heading_rate = v * np.tan(steer) / cfg.wheelbase
     out = np.zeros((8, s_len, n_cand))  # x, y, heading, speed, accel, steering, yaw, yaw_accel
     out[:, 0] = x, y, h, v, acc, steer, yaw, np.zeros(n_cand)
     alpha_a = dt / (dt + cfg.accel_time_constant)
@@ -131,8 +137,9 @@ def navsim_simulate(ref: np.ndarray, start, cfg: TrackerConfig,
     for k in range(s_len - 1):
         target = v_rows[min(k + horizon, last)]
         stopping = (target <= cfg.stopping_speed) & (v <= cfg.stopping_speed)
-        accel_cmd = np.where(stopping, -cfg.stopping_gain * (v - target),
-                             gain_lqr * span * cfg.q_longitudinal * (v - target))
+        gap = v - target
+        accel_cmd = np.where(stopping, -cfg.stopping_gain * gap,
+                             gain_lqr * span * cfg.q_longitudinal * gap)
         dx, dy = x - ref_t[0, k], y - ref_t[1, k]
         e_lat = -dx * sin_ref[k] + dy * cos_ref[k]
         kappa = [k_rows[min(k + j, last)] for j in range(horizon)]
@@ -141,14 +148,13 @@ def navsim_simulate(ref: np.ndarray, start, cfg: TrackerConfig,
         acc = alpha_a * (accel_cmd - acc) + acc
         new_steer = alpha_s * (dt * rate + steer - steer) + steer
         steer_rate = (new_steer - steer) / dt
-        heading_rate = v * np.tan(steer) / cfg.wheelbase
         x, y = x + v * np.cos(h) * dt, y + v * np.sin(h) * dt
         h = _principal_value(h + heading_rate * dt)
         v = v + acc * dt
         steer = np.clip(steer + steer_rate * dt, -cfg.max_steering, cfg.max_steering)
         new_yaw = v * np.tan(steer) / cfg.wheelbase
         out[:, k + 1] = x, y, h, v, acc, steer, new_yaw, (new_yaw - yaw) / dt
-        yaw = new_yaw
+        yaw = heading_rate = new_yaw  # the next step's v tan(steer) / wheelbase
     out = out.transpose(0, 2, 1)  # (8, N, S)
     lat = np.zeros((n_cand, s_len))
     lat[:, 0] = getattr(start, "lat_accel", 0.0)
