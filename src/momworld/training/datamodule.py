@@ -136,16 +136,16 @@ class AugmentedDataset(Dataset):
         return bool(draw < self.mirror)
 
     def perturbation(self, index: int, epoch: int) -> tuple[float, float] | None:
-        """(lateral m, heading rad) drawn for (index, epoch), or None (not perturbed)."""
+        """(lateral m, heading rad) drawn for (index, epoch), or None (not perturbed): the
+        draw of `momworld.data.augment.perturbation_draw`, which `momworld vocab --perturb`
+        shares."""
+        from momworld.data.augment import perturbation_draw
+
         a = self.augment
-        if a is None or a.perturb <= 0:
+        if a is None:
             return None
-        u, lat, head = np.random.default_rng(
-            [self.seed, 2_000_003, int(epoch), int(index)]).random(3)
-        if u >= a.perturb:
-            return None
-        return ((2 * lat - 1) * a.perturb_lateral,
-                float(np.deg2rad((2 * head - 1) * a.perturb_heading)))
+        return perturbation_draw(self.seed, epoch, index, a.perturb, a.perturb_lateral,
+                                 a.perturb_heading)
 
     def __getitem__(self, key: Any) -> Any:
         from momworld.data.augment import mirror_sample
