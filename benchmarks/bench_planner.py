@@ -55,7 +55,7 @@ def _scorer_variants(model: MomWorld, inputs):
         q, prev = model.encode(inputs.current), model.encode(inputs.history)
         _, memory = model.imagine(q, prev, inputs.history_valid)
     context = torch.cat([q, memory], dim=1)
-    status = ego_status_features(inputs.current)
+    status = ego_status_features(inputs.current, model.config.model.encoder.lane_features)
     sc = model.scorer
     index = torch.arange(model.vocab.shape[0])
 

@@ -128,10 +128,18 @@ class EncoderConfig:
     num_queries: int = 16  # Q learnable scene queries
     layers: int = 2  # token transformer layers
     camera: CameraConfig = field(default_factory=CameraConfig)  # used where kind=camera
+    # the ego's place in its lane (signed lateral offset and heading error to the nearest
+    # on-route lane centre line, read from the observation's own polylines) appended to the
+    # ego status s_t that the encoder and the scorer see; vector encoder only (the camera
+    # path has no map input). Off by default: checkpoints trained without it keep loading.
+    lane_features: bool = False
 
     def __post_init__(self) -> None:
         if self.num_queries < 1 or self.layers < 0:
             raise ValueError("model.encoder.num_queries must be >= 1 and layers >= 0")
+        if self.lane_features and self.kind != EncoderKind.VECTOR:
+            raise ValueError("model.encoder.lane_features=true needs model.encoder.kind=vector "
+                             "(the lane features are read from the map polylines)")
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,8 @@ from momworld.data.batch import EgoStatusIndex, MapAttrIndex, Observation
 from momworld.data.schema import AgentType, Command
 from momworld.model.config import EncoderKind, ModelConfig
 
-__all__ = ["SceneEncoder", "VectorSceneEncoder", "build_encoder", "ego_status_features", "mlp"]
+__all__ = ["SceneEncoder", "VectorSceneEncoder", "build_encoder", "ego_feature_count", "ego_lane_features",
+           "ego_status_features", "mlp"]
 
 POS_SCALE = 50.0  # m
 SPEED_SCALE = 10.0  # m/s
@@ -28,14 +29,62 @@ def mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(d_in, d_hidden), nn.GELU(), nn.Linear(d_hidden, d_out))
 
 
-def ego_status_features(obs: Observation) -> torch.Tensor:
-    """s_t: ego velocity/acceleration/yaw rate (scaled) and the command one-hot, (B, 5 + 4)."""
+LANE_SEARCH = 6.0  # m: a route lane centre line farther from the ego than this is not "its lane"
+LANE_OFFSET_SCALE = 2.0  # m
+
+
+def ego_lane_features(obs: Observation) -> torch.Tensor:
+    """Where the ego sits in its lane, read from the observation's polylines, (*S, 3):
+    signed lateral offset of the ego from the nearest on-route lane centre line (m / 2, + =
+    ego left of the centre line), the ego's heading relative to that segment (rad, + = turned
+    left of the lane direction) and 1 where such a line lies within `LANE_SEARCH` m (else all
+    three are 0). Frames as `Observation`: ego at the origin facing +x, y left.
+
+    The observation holds this only implicitly (a lane polyline shifted by the offset); the
+    planners of short training runs do not learn to read it from the polyline tokens (the pick
+    of a 500-step planner moves by < 2 cm when its ego is moved 1 m sideways in its lane), so
+    it is handed to them. Computed from the observation itself, it follows every augmentation
+    (mirroring, perturbed starts) and the live loop with no second feature path."""
+    pts = obs.map_points  # (*S, L, P, 2)
+    a, d = pts[..., :-1, :], torch.diff(pts, dim=-2)  # segment starts and steps (*S, L, P-1, 2)
+    length2 = (d * d).sum(-1)  # (*S, L, P-1)
+    usable = (obs.map_mask & (obs.map_attrs[..., MapAttrIndex.ON_ROUTE] > 0.5))[..., None] \
+        & (length2 > 1e-6)
+    t = (-(a * d).sum(-1) / length2.clamp(min=1e-6)).clamp(0.0, 1.0)  # origin's projection
+    foot = a + t[..., None] * d  # (*S, L, P-1, 2)
+    dist = torch.where(usable, foot.norm(dim=-1), torch.full_like(length2, float("inf")))
+    best = dist.flatten(-2).argmin(dim=-1, keepdim=True)  # (*S, 1)
+    near = dist.flatten(-2).gather(-1, best)[..., 0]  # (*S,)
+    foot = foot.flatten(-3, -2).gather(-2, best[..., None].expand(*best.shape, 2))[..., 0, :]
+    step = d.flatten(-3, -2).gather(-2, best[..., None].expand(*best.shape, 2))[..., 0, :]
+    u = step / step.norm(dim=-1, keepdim=True).clamp(min=1e-6)  # lane direction (*S, 2)
+    # ego (origin) minus the foot, across the lane direction: + when the ego is left of it
+    offset = u[..., 1] * foot[..., 0] - u[..., 0] * foot[..., 1]
+    heading = -torch.atan2(u[..., 1], u[..., 0])
+    found = near <= LANE_SEARCH
+    zero = torch.zeros_like(offset)
+    return torch.stack([torch.where(found, offset / LANE_OFFSET_SCALE, zero),
+                        torch.where(found, heading, zero), found.to(offset.dtype)], dim=-1)
+
+
+def ego_status_features(obs: Observation, lane_features: bool = False) -> torch.Tensor:
+    """s_t: ego velocity/acceleration/yaw rate (scaled) and the command one-hot, (B, 5 + 4);
+    with `lane_features`, `ego_lane_features` after them (B, 5 + 4 + 3)."""
     status = obs.ego_status / SPEED_SCALE
     command = nn.functional.one_hot(obs.command.clamp(0, len(Command) - 1), len(Command))
-    return torch.cat([status, command.to(status.dtype)], dim=-1)
+    parts = [status, command.to(status.dtype)]
+    if lane_features:
+        parts.append(ego_lane_features(obs).to(status.dtype))
+    return torch.cat(parts, dim=-1)
 
 
 EGO_FEATURES = len(EgoStatusIndex) + len(Command)
+LANE_FEATURES = 3
+
+
+def ego_feature_count(cfg: ModelConfig) -> int:
+    """Columns of `ego_status_features` under `cfg`."""
+    return EGO_FEATURES + (LANE_FEATURES if cfg.encoder.lane_features else 0)
 
 
 class SceneEncoder(nn.Module, abc.ABC):
@@ -70,7 +119,8 @@ class VectorSceneEncoder(SceneEncoder):
         self.agent_embed = mlp(8 + len(AgentType), d, d)
         self.point_embed = mlp(4, d, d)  # per polyline point: xy and its step to the next
         self.polyline_embed = mlp(d + len(MapAttrIndex), d, d)
-        self.ego_embed = mlp(EGO_FEATURES, d, d)
+        self.lane_features = cfg.encoder.lane_features
+        self.ego_embed = mlp(ego_feature_count(cfg), d, d)
         self.kind_embed = nn.Parameter(torch.randn(3, d) * 0.02)  # agent, polyline, ego
         layer = nn.TransformerEncoderLayer(d, cfg.heads, cfg.ffn, dropout=0.0,
                                            batch_first=True, norm_first=True)
@@ -134,7 +184,8 @@ class VectorSceneEncoder(SceneEncoder):
 
     def forward(self, obs: Observation) -> torch.Tensor:
         """obs with leading dims (B,) -> Q_t (B, Q, D)."""
-        ego = self.ego_embed(ego_status_features(obs)).unsqueeze(1) + self.kind_embed[2]
+        status = ego_status_features(obs, self.lane_features)
+        ego = self.ego_embed(status).unsqueeze(1) + self.kind_embed[2]
         tokens = torch.cat([ego, self._agent_tokens(obs.agents, obs.agent_types),
                             self._polyline_tokens(obs.map_points, obs.map_attrs)], dim=1)
         ones = torch.ones_like(obs.agent_mask[:, :1])
@@ -160,7 +211,8 @@ class VectorSceneEncoder(SceneEncoder):
         being embedded again (`_valid_polyline_tokens`)."""
         b = obs.lead_shape[0]
         am, mm = obs.agent_mask, obs.map_mask  # (B, A), (B, L)
-        ego = self.ego_embed(ego_status_features(obs)) + self.kind_embed[2]  # (B, D)
+        status = ego_status_features(obs, self.lane_features)
+        ego = self.ego_embed(status) + self.kind_embed[2]  # (B, D)
         agents = self._agent_tokens(obs.agents[am], obs.agent_types[am])  # (Na, D)
         lines = self._valid_polyline_tokens(obs, reuse_repeats)  # (Nl, D)
         x = torch.cat([ego, agents, lines], dim=0)  # (T, D) packed tokens

@@ -22,7 +22,7 @@ from momworld.data.batch import SubScore
 from momworld.model.config import CandidateInteraction, ModelConfig, Precision
 from momworld.model.decoder_inference import (decode_candidates, decode_shortlisted,
                                                first_layer_queries)
-from momworld.model.encoder import EGO_FEATURES, mlp
+from momworld.model.encoder import ego_feature_count, mlp
 from momworld.model.moflow import phi
 
 __all__ = ["CandidateScorer", "ScoreOutput", "aggregate_score", "imitation_target",
@@ -145,7 +145,7 @@ class CandidateScorer(nn.Module):
         self.interaction = _InducedInteraction(d, cfg.heads, cfg.ffn, cfg.scorer.inducing_points)
         self.decoder = nn.ModuleList(_DecoderLayer(d, cfg.heads, cfg.ffn)
                                      for _ in range(cfg.scorer.decoder_layers))
-        self.status = nn.Linear(EGO_FEATURES, d)  # W_s
+        self.status = nn.Linear(ego_feature_count(cfg), d)  # W_s
         self.out_norm = nn.LayerNorm(d)
         # g_r for r in R: one hidden layer shared by the eight heads, then one output each. A
         # purely linear head would add the same W_s s_t term to every candidate's logit, so the
