@@ -33,15 +33,27 @@ def targets_command(
     shard_size: int = typer.Option(32, "--shard-size", help="samples per cache shard"),
     executor: str = executor_option(),
     ray_address: str = ray_address_option(),
+    recovery: bool = typer.Option(
+        False, "--recovery",
+        help="score each sample's fixed perturbed start instead (the recovery cache that "
+             "training with data.augment.perturb_targets=true reads)"),
+    overrides: list[str] = typer.Option(
+        [], "--set", help="with --recovery: data.augment.perturb_* ranges, as in training "
+                          "(key=value, repeatable)"),
 ) -> None:
     """Score every vocabulary entry in every training sample (PDM sub-scores + imitation)."""
     from momworld.data.target_build import build_target_cache
-    from momworld.data.target_cache import TargetCacheError
+    from momworld.data.target_cache import TargetCacheError, recovery_spec
     from momworld.data.vocab import VocabError, load_vocabulary
 
     part = parse_shard(shard)
     if workers < 1 or shard_size < 1:
         raise UsageError("--workers and --shard-size must be >= 1")
+    ranges = None
+    if overrides and not recovery:
+        raise UsageError("--set: only with --recovery (the perturbation ranges)")
+    if recovery:
+        ranges = recovery_spec(_augment_config(preset, overrides))
     dataset = open_dataset(data, preset, "train")
     from momworld.cli.paths import check_output_dir
 
@@ -56,10 +68,27 @@ def targets_command(
         try:
             report = build_target_cache(dataset, table, workers=workers, shard=part,
                                         shard_size=shard_size, progress=update,
-                                        executor=where)
+                                        executor=where, recovery=ranges)
         except TargetCacheError as exc:
             raise UsageError(str(exc)) from exc
     console.print(report.summary())
+
+
+def _augment_config(preset: str | None, overrides: list[str]):
+    """The preset's `data.augment` with `overrides` (data.augment.perturb_* keys) applied."""
+    from momworld.cli.vocab import data_config_for
+    from momworld.config import ConfigError, apply_overrides
+
+    for item in overrides:
+        if not item.strip().startswith("data.augment.perturb_"):
+            raise UsageError(f"--set {item!r}: only data.augment.perturb_* keys set the "
+                             "recovery ranges")
+    try:
+        return apply_overrides(data_config_for(preset),
+                               [o.strip()[len("data."):] for o in overrides]
+                               ).augment
+    except ConfigError as exc:
+        raise UsageError(f"--set: {exc}") from exc
 
 
 def register(app: typer.Typer) -> None:

@@ -50,7 +50,7 @@ from momworld.data.geometry import rotate, wrap_angle
 from momworld.data.schema import AgentIndex, Command, EgoIndex, Scene
 
 __all__ = ["mirror_index", "mirror_observation", "mirror_residual", "mirror_sample",
-           "perturbation_draw", "perturbation_offsets", "perturbed_scene"]
+           "perturbation_draw", "perturbation_offsets", "perturbed_scene", "recovery_draw"]
 
 _SWAP_COMMAND = np.array([int(Command.RIGHT), int(Command.STRAIGHT), int(Command.LEFT),
                           int(Command.UNKNOWN)], np.int64)
@@ -132,6 +132,19 @@ def perturbation_draw(seed: int, epoch: int, index: int, probability: float, lat
     u, lat, head = np.random.default_rng([int(seed), 2_000_003, int(epoch), int(index)]).random(3)
     if u >= probability:
         return None
+    return (2 * lat - 1) * lateral, float(np.deg2rad((2 * head - 1) * heading_deg))
+
+
+RECOVERY_STREAM = 3_000_017  # the recovery cache's draw stream (`recovery_draw`)
+
+
+def recovery_draw(seed: int, index: int, lateral: float, heading_deg: float
+                  ) -> tuple[float, float]:
+    """(lateral m, heading rad) of sample `index`'s fixed recovery start: the start the
+    recovery target cache scores (`momworld targets --recovery`) and training with
+    `data.augment.perturb_targets` uses whenever it perturbs that sample; uniform in
+    +-`lateral` m and +-`heading_deg` degrees, a pure function of (seed, index)."""
+    lat, head = np.random.default_rng([int(seed), RECOVERY_STREAM, int(index)]).random(2)
     return (2 * lat - 1) * lateral, float(np.deg2rad((2 * head - 1) * heading_deg))
 
 

@@ -20,6 +20,12 @@ class AugmentConfig:
     +-perturb_heading degrees; the target future returns to the logged one over
     perturb_return seconds. Samples whose logged ego speed falls below perturb_min_speed
     (m/s) during the return are left as logged (a standing ego cannot steer back).
+    perturb_targets: a perturbed sample is the sample's fixed recovery start
+    (`momworld.data.augment.recovery_draw`) with the PDM sub-scores of every vocabulary entry
+    simulated from that start, read from the recovery target cache (`momworld targets
+    --recovery`), instead of a fresh draw whose sub-scores are unknown (masked out of L_bce).
+    The sub-score heads then see what an offset start does to each candidate (lane keeping,
+    drivable area); without it they are trained at logged, centred starts only.
     """
 
     mirror: float = 0.0
@@ -28,6 +34,7 @@ class AugmentConfig:
     perturb_heading: float = 8.0
     perturb_return: float = 3.0
     perturb_min_speed: float = 2.0
+    perturb_targets: bool = False
 
     def __post_init__(self) -> None:
         for name in ("mirror", "perturb"):

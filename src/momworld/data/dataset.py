@@ -27,7 +27,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from torch.utils.data import Dataset
@@ -98,6 +98,8 @@ class MomWorldDataset(Dataset):
     networks of the kinds in `DataConfig.heldout_kinds`, in neither train nor val) or "all".
     vocab: (N, T, 3) trajectory vocabulary, or None. candidate_scores: sample index -> (N, 7)
     cached sub-score targets (`SubScore` order) of the vocabulary, or None.
+    recovery_scores: the recovery target cache (`TargetCache(..., recovery=...)`: the same
+    targets for each sample's fixed perturbed start), read by `recovery`; or None.
     cache_size: scenes kept loaded (per DataLoader worker).
     memoize: built samples kept in memory (per worker), for training over several epochs;
     0 builds every sample each time it is asked for.
@@ -110,7 +112,7 @@ class MomWorldDataset(Dataset):
                  vocab: np.ndarray | None = None,
                  candidate_scores: Callable[[int], np.ndarray] | None = None,
                  cache_size: int = 16, memoize: int = 0,
-                 targets: TargetMode = "required") -> None:
+                 targets: TargetMode = "required", recovery_scores: Any = None) -> None:
         if targets not in ("required", "optional"):
             raise DatasetError(f"targets must be 'required' or 'optional', got {targets!r}")
         self.targets = targets
@@ -122,6 +124,7 @@ class MomWorldDataset(Dataset):
         self.split = split
         self.vocab = vocab
         self._candidate_scores = candidate_scores
+        self._recovery_scores = recovery_scores
         self._cache_size = max(1, cache_size)
         self._cache: OrderedDict[int, _LoadedScene] = OrderedDict()
         self._memo_size = max(0, memoize)
@@ -345,6 +348,31 @@ class MomWorldDataset(Dataset):
         if sample.targets.candidate_scores is not None:  # they belong to the logged start
             sample.targets.candidate_scores = np.zeros_like(sample.targets.candidate_scores)
             sample.targets.candidate_scores_valid = False
+        return sample
+
+    def recovery(self, index: int) -> Sample | None:
+        """Sample `index` from its fixed recovery start (`momworld.data.augment.recovery_draw`
+        with the recovery cache's ranges), with that start's cached sub-scores: `perturbed` at
+        the cache's draw, scored. None where the cache has no start for it (the ego too slow
+        to steer back) or for a target-free sample. Needs `recovery_scores`."""
+        from momworld.data.augment import recovery_draw
+
+        cache = self._recovery_scores
+        if cache is None:
+            raise DatasetError("recovery(): this dataset has no recovery target cache "
+                               "(recovery_scores)")
+        index = int(index) % len(self)
+        if self._target_free[index] or not cache.available(index):
+            return None
+        spec = cache.spec.recovery
+        move = recovery_draw(spec["seed"], index, spec["lateral"], spec["heading_deg"])
+        sample = self.perturbed(index, *move, spec["return_time"], spec["min_speed"])
+        if sample is None:  # the cache and the scene disagree: never train on a mismatch
+            raise DatasetError(f"sample {index}: the recovery cache {cache.folder} scored a "
+                               "perturbed start that the scene does not allow; rebuild it")
+        if sample.targets.candidate_scores is not None:
+            sample.targets.candidate_scores = np.asarray(cache(index), np.float64)
+            sample.targets.candidate_scores_valid = True
         return sample
 
     def _build(self, index: int, scene: Scene | None = None) -> Sample:

@@ -26,6 +26,7 @@ from momworld.data.integrity import restore_verified_state, verified_state
 from momworld.data.scene_io import atomic_write_bytes, remove_orphaned_temporaries
 from momworld.data.schema import Scene
 from momworld.data.target_cache import (
+    NO_RECOVERY,
     SAMPLE_FIELDS,
     SCORE_SCALE,
     SPEC_NAME,
@@ -127,6 +128,11 @@ def _compute_shard(out: Path, spec: CacheSpec, shard: int) -> tuple[int, int, fl
     for row, index in enumerate(range(start, stop)):
         scene_index, t = dataset.sample_key(index)
         scene = dataset.scene(scene_index)
+        if spec.recovery is not None:  # the sample's fixed perturbed start
+            scene = _recovery_scene(scene, t, index, spec.recovery)
+            if scene is None:
+                scores[row], imitation[row] = NO_RECOVERY, 65000.0
+                continue
         sub = np.asarray(scorer(scene, t, vocab, interval), np.float64)
         if sub.shape != (len(vocab), 7) or not np.isfinite(sub).all():
             raise TargetCacheError(f"scorer returned {sub.shape} (finite: "
@@ -144,12 +150,24 @@ def _compute_shard(out: Path, spec: CacheSpec, shard: int) -> tuple[int, int, fl
     return shard, stop - start, seconds
 
 
-def _prepare(dataset, vocab: np.ndarray, shard_size: int) -> tuple[Path, CacheSpec]:
+def _recovery_scene(scene: Scene, t: int, index: int, recovery: dict) -> Scene | None:
+    """`scene` with sample `index`'s fixed recovery start at log step t (`recovery_draw`), or
+    None where the perturbation does not apply (`perturbed_scene`)."""
+    from momworld.data.augment import perturbed_scene, recovery_draw
+
+    lateral, heading = recovery_draw(recovery["seed"], index, recovery["lateral"],
+                                     recovery["heading_deg"])
+    return perturbed_scene(scene, t, lateral, heading, recovery["return_time"],
+                           recovery["min_speed"])
+
+
+def _prepare(dataset, vocab: np.ndarray, shard_size: int, recovery: dict | None = None
+             ) -> tuple[Path, CacheSpec]:
     """The cache folder and its description, (re)written when the samples changed (a cache of
     an older format is rebuilt); the shards that no longer exist are removed."""
     vocab = validate_vocabulary(vocab, dataset.config.num_waypoints)
-    out = cache_folder(dataset.folder, vocab)
-    spec = CacheSpec.for_dataset(dataset, vocab, shard_size)
+    out = cache_folder(dataset.folder, vocab, recovery)
+    spec = CacheSpec.for_dataset(dataset, vocab, shard_size, recovery)
     old = None
     if (out / SPEC_NAME).is_file():
         try:
@@ -195,12 +213,15 @@ def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
                        shard: tuple[int, int] = (0, 1), shard_size: int = 32,
                        scorer: Scorer = pdm_subscores,
                        progress: Callable[[int, int], None] | None = None,
-                       executor: ExecutorSpec | str | None = None) -> BuildReport:
+                       executor: ExecutorSpec | str | None = None,
+                       recovery: dict | None = None) -> BuildReport:
     """Fill `DATA/targets/<vocab hash>/` for the samples of `dataset` (a `MomWorldDataset`).
 
     shard (i, n): this run takes the cache shards k with k % n == i. Finished shards are
     skipped. `progress(samples_done_now, samples_this_run)` is called after each shard.
     executor: 'local' (default), 'ray', 'auto' or an `ExecutorSpec` (`momworld.executor`).
+    recovery: score each sample's fixed perturbed start instead (`recovery_spec`; the cache
+    `DATA/targets/<vocab hash>-recovery-<hash>/`).
     """
     executor = ExecutorSpec.of(executor)
     part, parts = shard
@@ -211,7 +232,7 @@ def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
         raise TargetCacheError(f"the vocabulary's {vocab.shape[1]} waypoints at "
                                f"{dataset.config.waypoint_interval} s cover {covered:g} s; PDM "
                                f"scoring needs {PDM_HORIZON:g} s (use a 4 s or longer preset)")
-    out, spec = _prepare(dataset, vocab, shard_size)
+    out, spec = _prepare(dataset, vocab, shard_size, recovery)
     mine = [k for k in range(spec.num_shards) if k % parts == part]
     problems = {k: shard_problem(out, spec, k) for k in mine}
     todo = [k for k in mine if problems[k] is not None]

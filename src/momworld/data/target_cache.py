@@ -13,6 +13,13 @@ Layout, beside the data: `DATA/targets/<vocabulary sha256[:12]>/`
   and refused by the reader.
 Every file is written to a temporary name and renamed.
 
+A recovery cache (`momworld targets --recovery`, folder `<vocabulary sha256[:12]>-recovery-<hash
+of the perturbation>`) holds the same arrays for each sample's fixed perturbed start
+(`momworld.data.augment.recovery_draw`, the ranges of `data.augment`): the sub-scores of every
+entry simulated from the moved ego, the imitation distance to the future that returns to the
+logged one. A sample whose start cannot be perturbed (the ego too slow during the return) has
+every score byte set to `NO_RECOVERY`.
+
 Glossary: S samples, N vocabulary entries, T waypoints.
 """
 
@@ -37,8 +44,10 @@ __all__ = [
     "CacheSpec",
     "TargetCache",
     "TargetCacheError",
+    "NO_RECOVERY",
     "cache_folder",
     "finished_shards",
+    "recovery_spec",
     "sample_keys_digest",
     "shard_paths",
     "write_array",
@@ -52,6 +61,7 @@ TARGET_CONVENTION = "navsim"
 ROUTE_LINE = "lane-change-across"
 CACHE_FORMAT_VERSION = 2  # 2: a key per shard
 SCORE_SCALE = 254
+NO_RECOVERY = 255  # every score byte of a recovery-cache sample whose start is not perturbed
 SPEC_NAME = "cache.json"
 _CONFIG_FIELDS = ("num_waypoints", "waypoint_interval", "rollout_steps", "rollout_interval",
                   "sample_interval", "val_fraction")
@@ -64,9 +74,23 @@ class TargetCacheError(DataError):
     """A target cache is missing, unfinished, or does not match the vocabulary or samples."""
 
 
-def cache_folder(data_folder: str | Path, vocab: np.ndarray) -> Path:
-    """`DATA/targets/<vocabulary sha256[:12]>`."""
-    return Path(data_folder) / "targets" / vocabulary_digest(vocab)[:12]
+def recovery_spec(augment, seed: int = 0) -> dict:
+    """The perturbation a recovery cache is built for: `data.augment`'s ranges and the seed of
+    `recovery_draw`."""
+    return {"seed": int(seed), "lateral": float(augment.perturb_lateral),
+            "heading_deg": float(augment.perturb_heading),
+            "return_time": float(augment.perturb_return),
+            "min_speed": float(augment.perturb_min_speed)}
+
+
+def cache_folder(data_folder: str | Path, vocab: np.ndarray, recovery: dict | None = None
+                 ) -> Path:
+    """`DATA/targets/<vocabulary sha256[:12]>`, with `-recovery-<hash>` for a recovery cache."""
+    name = vocabulary_digest(vocab)[:12]
+    if recovery is not None:
+        digest = hashlib.sha256(json.dumps(recovery, sort_keys=True).encode()).hexdigest()
+        name += f"-recovery-{digest[:8]}"
+    return Path(data_folder) / "targets" / name
 
 
 def _sample_key(dataset, index: int) -> bytes:
@@ -106,6 +130,7 @@ class CacheSpec:
     shard_size: int
     shard_keys: tuple[str, ...] = ()
     format_version: int = CACHE_FORMAT_VERSION
+    recovery: dict | None = None  # the perturbed starts (`recovery_spec`); None: logged ones
 
     @property
     def num_shards(self) -> int:
@@ -116,16 +141,19 @@ class CacheSpec:
         return start, min(start + self.shard_size, self.num_samples)
 
     @classmethod
-    def for_dataset(cls, dataset, vocab: np.ndarray, shard_size: int) -> CacheSpec:
+    def for_dataset(cls, dataset, vocab: np.ndarray, shard_size: int,
+                    recovery: dict | None = None) -> CacheSpec:
         if shard_size < 1:
             raise TargetCacheError(f"shard size must be >= 1, got {shard_size}")
         cfg = {name: getattr(dataset.config, name) for name in _CONFIG_FIELDS}
         digest = vocabulary_digest(vocab)
-        context = json.dumps([digest, cfg, dataset.split, TARGET_CONVENTION, ROUTE_LINE],
-                             sort_keys=True)
+        parts = [digest, cfg, dataset.split, TARGET_CONVENTION, ROUTE_LINE]
+        if recovery is not None:
+            parts.append(recovery)
+        context = json.dumps(parts, sort_keys=True)
         return cls(digest, tuple(int(x) for x in vocab.shape), cfg, dataset.split, len(dataset),
                    sample_keys_digest(dataset), shard_size,
-                   shard_keys(dataset, shard_size, context))
+                   shard_keys(dataset, shard_size, context), recovery=recovery)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1, sort_keys=True) + "\n"
@@ -174,25 +202,34 @@ class TargetCache:
 
     folder: the data folder (the cache is found under `targets/` by the vocabulary's hash) or a
     cache folder itself. With `dataset`, its samples must be the ones the cache was built for.
+    recovery: read the recovery cache of these perturbed starts (`recovery_spec`) instead.
     """
 
-    def __init__(self, folder: str | Path, vocab: np.ndarray, dataset=None) -> None:
+    def __init__(self, folder: str | Path, vocab: np.ndarray, dataset=None,
+                 recovery: dict | None = None) -> None:
         vocab = validate_vocabulary(vocab)
         folder = Path(folder)
-        self.folder = folder if (folder / SPEC_NAME).is_file() else cache_folder(folder, vocab)
+        self.folder = folder if (folder / SPEC_NAME).is_file() else \
+            cache_folder(folder, vocab, recovery)
         digest = vocabulary_digest(vocab)
         if not (self.folder / SPEC_NAME).is_file():
             others = sorted(p.name for p in (folder / "targets").glob("*") if p.is_dir()) \
                 if (folder / "targets").is_dir() else []
+            kind = "recovery target cache for these perturbed starts" if recovery else \
+                "target cache"
+            flag = " --recovery" if recovery else ""
             raise TargetCacheError(
-                f"{folder}: no target cache for this vocabulary ({digest[:12]}; caches here: "
+                f"{folder}: no {kind} for this vocabulary ({digest[:12]}; caches here: "
                 f"{', '.join(others) or 'none'}); build it with `momworld targets {folder} "
-                "--vocab VOCAB.npy`")
+                f"--vocab VOCAB.npy{flag}`")
         self.spec = CacheSpec.read(self.folder)
         if self.spec.vocab_sha256 != digest:
             raise TargetCacheError(f"{self.folder}: built for vocabulary "
                                    f"{self.spec.vocab_sha256[:12]}, not {digest[:12]} "
                                    f"(shape {tuple(vocab.shape)}); rebuild the target cache")
+        if self.spec.recovery != recovery:
+            raise TargetCacheError(f"{self.folder}: built for perturbed starts "
+                                   f"{self.spec.recovery}, not {recovery}")
         self._check_shards()
         if dataset is not None:
             self.check_dataset(dataset)
@@ -250,6 +287,11 @@ class TargetCache:
 
     def imitation_distance(self, index: int) -> np.ndarray:
         return self._row(index, "imitation").astype(np.float32)  # (N,)
+
+    def available(self, index: int) -> bool:
+        """Whether sample `index` has scores (False: a recovery-cache sample whose start is
+        not perturbed, `NO_RECOVERY`)."""
+        return bool(self._row(index, "scores")[0, 0] != NO_RECOVERY)
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()

@@ -102,6 +102,9 @@ class NetworkSubset(Dataset):
     def perturbed(self, index: int, *args: Any) -> Any:
         return self.base.perturbed(self.indices[index], *args)
 
+    def recovery(self, index: int) -> Any:
+        return self.base.recovery(self.indices[index])
+
     @property
     def networks(self) -> list[str]:
         return self.subset_networks
@@ -118,7 +121,9 @@ class AugmentedDataset(Dataset):
     `momworld.data.augment`). Indexed by (index, epoch) pairs (`ShardedEpochSampler(...,
     with_epoch=True)`): each draw is a pure function of (seed, epoch, index), with its own
     stream per augmentation, so a resumed run and every loader worker draw alike.
-    `augment`: the `AugmentConfig` (perturbation parameters; None: no perturbation)."""
+    `augment`: the `AugmentConfig` (perturbation parameters; None: no perturbation). With
+    `augment.perturb_targets`, a perturbed draw takes the sample's fixed recovery start with
+    its cached sub-scores (`base.recovery`) instead of a fresh offset."""
 
     def __init__(self, base: Any, mirror: float, seed: int, vocab: np.ndarray | None,
                  augment: Any = None) -> None:
@@ -154,7 +159,11 @@ class AugmentedDataset(Dataset):
         move, sample = self.perturbation(index, epoch), None
         if move is not None:
             a = self.augment
-            sample = self.base.perturbed(index, *move, a.perturb_return, a.perturb_min_speed)
+            if a.perturb_targets:
+                sample = self.base.recovery(index)
+            else:
+                sample = self.base.perturbed(index, *move, a.perturb_return,
+                                             a.perturb_min_speed)
         if sample is None:
             sample = self.base[index]
         return mirror_sample(sample, self.index) if self.mirrored(index, epoch) else sample
@@ -216,26 +225,45 @@ class MomWorldDataModule(L.LightningDataModule):
         self.has_targets = False
         self.select_networks: list[str] = []  # `train.select_networks` picks, when set
 
-    def _dataset(self, split: str, candidate_scores: Any = None, config: Any = None) -> Dataset:
+    def _dataset(self, split: str, candidate_scores: Any = None, config: Any = None,
+                 recovery_scores: Any = None) -> Dataset:
         from momworld.data.dataset import MomWorldDataset
 
         return MomWorldDataset(self.folder, config or self.config.data, split=split,
                                vocab=self.vocab, candidate_scores=candidate_scores,
-                               memoize=self.config.train.sample_cache)
+                               memoize=self.config.train.sample_cache,
+                               recovery_scores=recovery_scores)
 
     def setup(self, stage: str | None = None) -> None:
         """Build the splits; raises ValueError (DatasetError, TargetCacheError) on bad data."""
         if self.train_set is not None:
             return
-        from momworld.data.target_cache import SPEC_NAME, TargetCache, cache_folder
+        from momworld.data.target_cache import (
+            SPEC_NAME,
+            TargetCache,
+            TargetCacheError,
+            cache_folder,
+            recovery_spec,
+        )
 
         # the split the target cache is built for (`momworld targets`): without held-out
         # kinds; held-out and selection networks are taken out of it by `NetworkSubset`
         full = replace(self.config.data, heldout_kinds=())
         train = self._dataset("train", config=full)
+        augment = self.config.data.augment
         if (cache_folder(self.folder, self.vocab) / SPEC_NAME).is_file():
             cache = TargetCache(self.folder, self.vocab, dataset=train)  # checks the samples
-            train, self.has_targets = self._dataset("train", cache, full), True
+            recovery = None
+            if augment.perturb_targets and augment.perturb > 0:
+                recovery = TargetCache(self.folder, self.vocab, dataset=train,
+                                       recovery=recovery_spec(augment))
+            train = self._dataset("train", cache, full, recovery)
+            self.has_targets = True
+        elif augment.perturb_targets and augment.perturb > 0:
+            raise TargetCacheError(f"data.augment.perturb_targets=true needs the target cache "
+                                   f"of {self.folder} and its recovery cache (`momworld "
+                                   "targets DATA --vocab VOCAB.npy` and the same with "
+                                   "--recovery)")
         nets = self._dataset("train").train_networks  # without the held-out kinds
         count = self.config.train.select_networks
         chosen = select_networks(nets, count) if count else []
@@ -244,7 +272,6 @@ class MomWorldDataModule(L.LightningDataModule):
             self.val_set = NetworkSubset(self._dataset("train", config=full), chosen)
         if chosen or len(nets) < len(train.train_networks):
             train = NetworkSubset(train, sorted(set(nets) - set(chosen)))
-        augment = self.config.data.augment
         if augment.mirror > 0 or augment.perturb > 0:
             train = AugmentedDataset(train, augment.mirror, self.config.train.seed,
                                      self.vocab if self.has_targets else None, augment)
