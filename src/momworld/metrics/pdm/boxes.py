@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 
-__all__ = ["PACIFICA", "EgoVehicle", "box_overlap", "ego_centre", "ego_corners",
-           "ego_half_extents", "front_edge"]
+__all__ = ["PACIFICA", "EgoVehicle", "box_overlap", "box_overlap_cs", "ego_centre",
+           "ego_corners", "ego_half_extents", "front_edge"]
 
 
 @dataclass(frozen=True)
@@ -47,13 +47,15 @@ def ego_centre(poses: np.ndarray, vehicle: EgoVehicle = PACIFICA) -> np.ndarray:
     return poses[..., :2]
 
 
-def ego_corners(poses: np.ndarray, vehicle: EgoVehicle = PACIFICA) -> np.ndarray:
+def ego_corners(poses: np.ndarray, vehicle: EgoVehicle = PACIFICA,
+                cos_sin: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Box corners (..., 4, 2) from box-centre poses (..., 3), in `box_corners` order: corner
     i is (x + c dx_i - s dy_i, y + s dx_i + c dy_i) with (dx, dy) = (+-l/2, +-w/2). The four
     products c l/2, s w/2, s l/2, c w/2 are formed once (a product with -l/2 is the negated
-    product with l/2, and adding a negated value is subtracting it: the same floats)."""
+    product with l/2, and adding a negated value is subtracting it: the same floats).
+    cos_sin: cos and sin of the headings (...) when known."""
     hl, hw = vehicle.length / 2.0, vehicle.width / 2.0
-    c, s = np.cos(poses[..., 2]), np.sin(poses[..., 2])  # (...)
+    c, s = cos_sin if cos_sin is not None else (np.cos(poses[..., 2]), np.sin(poses[..., 2]))
     x, y = poses[..., 0], poses[..., 1]
     cl, sw, sl, cw = c * hl, s * hw, s * hl, c * hw
     front_x, rear_x, front_y, rear_y = x + cl, x - cl, y + sl, y - sl
@@ -75,16 +77,24 @@ def box_overlap(centre_a: np.ndarray, heading_a: np.ndarray, half_a: np.ndarray,
     |d . u| > sum over both boxes of |half_l (e_l . u)| + |half_w (e_w . u)|.
     """
     d = centre_b - centre_a
-    ca, sa, cb, sb = np.cos(heading_a), np.sin(heading_a), np.cos(heading_b), np.sin(heading_b)
+    return box_overlap_cs(d[..., 0], d[..., 1], np.cos(heading_a), np.sin(heading_a), half_a,
+                          np.cos(heading_b), np.sin(heading_b), half_b)
+
+
+def box_overlap_cs(dx: np.ndarray, dy: np.ndarray, ca: np.ndarray, sa: np.ndarray,
+                   half_a: np.ndarray, cb: np.ndarray, sb: np.ndarray, half_b: np.ndarray
+                   ) -> np.ndarray:
+    """`box_overlap` from the centre offset b - a (dx, dy (M,)) and the headings' cosines and
+    sines (ca, sa, cb, sb (M,)), when those are known already (the same floats)."""
     half_a, half_b = np.asarray(half_a, float), np.asarray(half_b, float)
     la, wa, lb, wb = half_a[..., 0], half_a[..., 1], half_b[..., 0], half_b[..., 1]
     cos_ab = ca * cb + sa * sb  # e_la . e_lb = e_wa . e_wb
     sin_ab = ca * sb - sa * cb  # e_la . e_wb' etc. (up to sign, absolute values only)
     ac, as_ = np.abs(cos_ab), np.abs(sin_ab)
-    overlap = np.abs(d[..., 0] * ca + d[..., 1] * sa) <= la + lb * ac + wb * as_
-    overlap &= np.abs(-d[..., 0] * sa + d[..., 1] * ca) <= wa + lb * as_ + wb * ac
-    overlap &= np.abs(d[..., 0] * cb + d[..., 1] * sb) <= lb + la * ac + wa * as_
-    overlap &= np.abs(-d[..., 0] * sb + d[..., 1] * cb) <= wb + la * as_ + wa * ac
+    overlap = np.abs(dx * ca + dy * sa) <= la + lb * ac + wb * as_
+    overlap &= np.abs(-dx * sa + dy * ca) <= wa + lb * as_ + wb * ac
+    overlap &= np.abs(dx * cb + dy * sb) <= lb + la * ac + wa * as_
+    overlap &= np.abs(-dx * sb + dy * cb) <= wb + la * as_ + wa * ac
     return overlap
 
 

@@ -14,12 +14,14 @@ import numpy as np
 
 from momworld.data.geometry import box_corners, wrap_angle
 from momworld.data.schema import AgentType
-from momworld.metrics.pdm.boxes import PACIFICA, box_overlap, ego_half_extents, front_edge
+from momworld.metrics.pdm.boxes import (PACIFICA, box_overlap, box_overlap_cs, ego_half_extents,
+                                        front_edge)
+from momworld.metrics.pdm.broadphase import AgentCells
 from momworld.metrics.pdm.context import MetricValue, ScoringContext
 from momworld.metrics.pdm.scene import SIM_DT, PDMScene
 
-__all__ = ["STOPPED_SPEED", "TTC_TIMES", "agent_corners", "bearing", "collision_pairs",
-           "no_collision", "time_to_collision"]
+__all__ = ["CHUNK_POINTS", "STOPPED_SPEED", "TTC_TIMES", "agent_corners", "bearing",
+           "collision_pairs", "no_collision", "time_to_collision"]
 
 STOPPED_SPEED = 0.05
 BEHIND_ANGLE = np.deg2rad(150.0)
@@ -27,7 +29,7 @@ AHEAD_ANGLE = np.deg2rad(30.0)
 TTC_TIMES = (0.3, 0.6, 0.9)
 TTC_MIN_SPEED = 5e-3
 FAST_SWEEP = True  # False: the earlier sweep (step by step, window pairs gathered in full)
-AT_ONCE_POINTS = 100_000  # `collision_pairs` sweeps all steps at once up to this many points
+CHUNK_POINTS = 32_768  # `collision_pairs` takes chunks of steps of about this many points
 
 
 def agent_corners(scene: PDMScene) -> np.ndarray:
@@ -36,37 +38,11 @@ def agent_corners(scene: PDMScene) -> np.ndarray:
     return box_corners(b[..., 0], b[..., 1], b[..., 2], b[..., 3], b[..., 4])
 
 
-def _close_pairs(xy: np.ndarray, agent_xy: np.ndarray, reach: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs (i, a) with |xy_i - agent_xy_a| <= reach_a, by a sweep over x: points xy (M, 2),
-    agents (A, 2), reach (A,) (negative: never). Cost grows with the pairs close in x, not M A.
-    The window's pairs are read from the x-sorted coordinates by position (only the kept
-    pairs go back through the sort order), the squared distance summed as dx dx + dy dy (the
-    same rounding as a sum over the two axes): the pairs of `_close_pairs_gathered`, in its
-    order."""
-    order = np.argsort(xy[:, 0])
-    sx = xy[order, 0]
-    lo = np.searchsorted(sx, agent_xy[:, 0] - reach, "left")
-    hi = np.searchsorted(sx, agent_xy[:, 0] + reach, "right")
-    counts = np.maximum(hi - lo, 0)
-    total = int(counts.sum())
-    if total == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    sy = xy[order, 1]
-    start = np.cumsum(counts) - counts
-    pos = np.arange(total) + np.repeat(lo - start, counts)  # positions in the sorted points
-    dx = sx[pos] - np.repeat(agent_xy[:, 0], counts)
-    dy = sy[pos] - np.repeat(agent_xy[:, 1], counts)
-    r = np.repeat(reach, counts)
-    keep = np.nonzero(dx * dx + dy * dy <= r * r)[0]
-    a = np.repeat(np.arange(agent_xy.shape[0]), counts)[keep]
-    return order[pos[keep]], a
-
-
 def _close_pairs_gathered(xy: np.ndarray, agent_xy: np.ndarray, reach: np.ndarray
                           ) -> tuple[np.ndarray, np.ndarray]:
-    """`_close_pairs` as it was (`FAST_SWEEP = False`): every pair of the x window gathered
-    through the sort order."""
+    """Pairs (i, a) with |xy_i - agent_xy_a| <= reach_a of points xy (M, 2) and agents
+    agent_xy (A, 2), reach (A,) (negative: never), by an x-sweep: every pair of the x window
+    gathered through the sort order (the earlier broad phase, `FAST_SWEEP = False`)."""
     order = np.argsort(xy[:, 0])
     sx = xy[order, 0]
     lo = np.searchsorted(sx, agent_xy[:, 0] - reach, "left")
@@ -83,23 +59,100 @@ def _close_pairs_gathered(xy: np.ndarray, agent_xy: np.ndarray, reach: np.ndarra
     return i[keep], a[keep]
 
 
-def collision_pairs(centre: np.ndarray, heading: np.ndarray, scene: PDMScene, shift: int,
-                    active: np.ndarray, first_hit: np.ndarray, record: bool = False
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Indices (n, k, a) where the ego box (centre (N, K, 2), heading (N, K)) of candidate n at
-    step k overlaps agent a at step k + shift; only where `active` (N, K) and k < first_hit
-    (N, A). record: write each pair's first contact step into `first_hit` as it is found, so
-    only first contacts are returned.
+def collision_pairs(x: np.ndarray, y: np.ndarray, cos: np.ndarray, sin: np.ndarray,
+                    scene: PDMScene, shift: int, active: np.ndarray, first_hit: np.ndarray,
+                    record: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Indices (n, k, a) where the ego box of candidate n at step k (centre x, y (K, N),
+    step-major; heading cosine and sine cos, sin (S >= K, N), of which the first K steps are
+    used) overlaps agent a at step k + shift; only where `active` (K, N) and
+    k < first_hit (N, A). record: write each pair's first contact step into `first_hit` as it
+    is found, so only first contacts are returned. The pairs of the step-by-step sweep
+    (`FAST_SWEEP = False`), in another order.
 
-    Broad phase: per step, an x-sweep keeps the pairs whose centres are within the sum of the
-    two half diagonals (no box pair farther apart can touch); narrow phase: separating axes.
-    Up to `AT_ONCE_POINTS` points, every step in one sweep and one narrow-phase call
-    (`_steps_at_once`: the same pairs in another order; fewer Python steps for a few hundred
-    candidates); more, step by step (per-step arrays stay small)."""
-    k_len = centre.shape[1]
-    if FAST_SWEEP and centre.shape[0] * k_len <= AT_ONCE_POINTS:
-        return _steps_at_once(centre, heading, scene, shift, active, first_hit, record)
-    close = _close_pairs if FAST_SWEEP else _close_pairs_gathered
+    Broad phase: the pairs whose centres are within the sum of the two half diagonals (no box
+    pair farther apart can touch), looked up in a hash grid of the agents over (step, cell)
+    (`broadphase`); narrow phase: separating axes. Steps go in chunks of about
+    `CHUNK_POINTS` points (arrays that stay in cache), in order: an agent hit is skipped at
+    later steps, as step by step (without `record`, pairs at or after `first_hit` are
+    dropped; with it, each (candidate, agent)'s first contact is recorded before the next
+    chunk)."""
+    if not FAST_SWEEP:
+        return _collision_pairs_stepwise(x, y, cos, sin, scene, shift, active, first_hit,
+                                         record)
+    k_len, n_cand = x.shape
+    empty = (np.zeros(0, np.int64),) * 3
+    valid = scene.agent_valid[shift:shift + k_len]  # (K, A)
+    ak, aa = np.nonzero(valid)  # the agents (G,)
+    if ak.size == 0 or n_cand == 0:
+        return empty
+    agents = _Agents(scene.agent_boxes[shift:shift + k_len][ak, aa], ak, aa, k_len)
+    # a chunk of steps is one contiguous run of points
+    x, y, cos, sin = (np.ascontiguousarray(v[:k_len]) for v in (x, y, cos, sin))
+    active = np.ascontiguousarray(active & valid.any(1)[:, None])
+    steps = max(1, CHUNK_POINTS // n_cand)
+    found = []
+    for k0 in range(0, k_len, steps):
+        run = slice(k0 * n_cand, min(k0 + steps, k_len) * n_cand)
+        out = _chunk_pairs(*(v.ravel()[run] for v in (x, y, cos, sin, active)), k0, n_cand,
+                           agents, first_hit, record)
+        if out[0].size:
+            found.append(out)
+    if not found:
+        return empty
+    return tuple(np.concatenate(v) for v in zip(*found))
+
+
+class _Agents:
+    """The agents of a call (G rows: step k, index a, box (G, 5)) with their reach (sum of the
+    half diagonals), half extents, heading cosines and sines, and their cell table."""
+
+    def __init__(self, boxes: np.ndarray, k: np.ndarray, a: np.ndarray, steps: int):
+        self.k, self.a = k, a
+        reach = PACIFICA.half_diagonal + 0.5 * np.hypot(boxes[:, 3], boxes[:, 4])
+        self.half_length, self.half_width = boxes[:, 3] / 2.0, boxes[:, 4] / 2.0
+        self.cos, self.sin = np.cos(boxes[:, 2]), np.sin(boxes[:, 2])
+        self.cells = AgentCells(boxes[:, 0], boxes[:, 1], k, reach, steps)
+
+
+def _chunk_pairs(x: np.ndarray, y: np.ndarray, cos: np.ndarray, sin: np.ndarray,
+                 active: np.ndarray, k0: int, n_cand: int, agents: _Agents,
+                 first_hit: np.ndarray, record: bool
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`collision_pairs` of a chunk of steps from k0: the points' centre x, y, heading cos,
+    sin and active (M,), point j being candidate j % N at step k0 + j // N. Flat indices
+    throughout (numpy gathers them several times faster than index pairs)."""
+    a_len = first_hit.shape[1]
+    point = np.flatnonzero(active)  # (M,)
+    pk = point // n_cand
+    i, g, dx, dy = agents.cells.close_pairs(x.take(point), y.take(point), pk + k0)
+    point, k = point.take(i), pk.take(i)
+    n, a = point - k * n_cand, agents.a.take(g)
+    k += k0
+    keep = np.flatnonzero(first_hit.ravel().take(n * a_len + a) > k)
+    n, k, a, point, g = (v.take(keep) for v in (n, k, a, point, g))
+    half_b = np.stack([agents.half_length.take(g), agents.half_width.take(g)], -1)  # (M, 2)
+    # the offset agent - ego is -(ego - agent): negating is exact
+    hit = np.flatnonzero(box_overlap_cs(-dx.take(keep), -dy.take(keep), cos.take(point),
+                                        sin.take(point), ego_half_extents(),
+                                        agents.cos.take(g), agents.sin.take(g), half_b))
+    n, k, a = n.take(hit), k.take(hit), a.take(hit)
+    if record and n.size:
+        # the pairs come in step order: a (candidate, agent)'s first is its first contact
+        _, first = np.unique(n * a_len + a, return_index=True)
+        n, k, a = n.take(first), k.take(first), a.take(first)
+        first_hit[n, a] = k
+    return n, k, a
+
+
+def _collision_pairs_stepwise(x: np.ndarray, y: np.ndarray, cos: np.ndarray, sin: np.ndarray,
+                              scene: PDMScene, shift: int, active: np.ndarray,
+                              first_hit: np.ndarray, record: bool
+                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`collision_pairs` as it was (`FAST_SWEEP = False`): step by step, an x-sweep over the
+    sorted points keeps the pairs within reach (`_close_pairs_gathered`)."""
+    k_len = x.shape[0]
+    centre = np.stack([x.T, y.T], -1)  # (N, K, 2)
+    cos, sin, active = cos[:k_len].T, sin[:k_len].T, active.T  # (N, K)
     boxes = scene.agent_boxes[shift:shift + k_len]  # (K, A, 5)
     valid = scene.agent_valid[shift:shift + k_len]
     reach = PACIFICA.half_diagonal + 0.5 * np.hypot(boxes[..., 3], boxes[..., 4])  # (K, A)
@@ -110,80 +163,21 @@ def collision_pairs(centre: np.ndarray, heading: np.ndarray, scene: PDMScene, sh
         if not valid[k].any():
             continue
         rows = np.nonzero(active[:, k])[0]
-        i, a = close(centre[rows, k], boxes[k, :, :2], reach[k])
+        i, a = _close_pairs_gathered(centre[rows, k], boxes[k, :, :2], reach[k])
         n = rows[i]
         keep = first_hit[n, a] > k
         n, a = n[keep], a[keep]
         b = boxes[k, a]  # (M, 5)
-        hit = box_overlap(centre[n, k], heading[n, k], half, b[:, :2], b[:, 2], b[:, 3:5] / 2.0)
+        d = b[:, :2] - centre[n, k]
+        hit = box_overlap_cs(d[:, 0], d[:, 1], cos[n, k], sin[n, k], half, np.cos(b[:, 2]),
+                             np.sin(b[:, 2]), b[:, 3:5] / 2.0)
         n, a = n[hit], a[hit]
         if record:
             first_hit[n, a] = k
         found.append((n, np.full(n.size, k), a))
     if not found:
         return (np.zeros(0, np.int64),) * 3
-    return tuple(np.concatenate(x) for x in zip(*found))
-
-
-def _steps_at_once(centre: np.ndarray, heading: np.ndarray, scene: PDMScene, shift: int,
-                   active: np.ndarray, first_hit: np.ndarray, record: bool
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`collision_pairs` with all steps in one x-sweep: step k's points and agents are moved to
-    the k-th of a row of disjoint x ranges (key k W + x - x_min, W wider than every window and
-    gap), the windows searched with a margin covering the key's rounding, then cut to exactly
-    the step-by-step sweep's window (x_a - reach <= x <= x_a + reach, the same floats) and
-    distance test (dx dx + dy dy <= reach^2, the same rounding as its sum over the axes). One
-    narrow-phase call for all pairs; the step-by-step order of `first_hit` (an agent hit is
-    skipped at later steps) is kept: without `record`, pairs at or after `first_hit` are
-    dropped; with it, only each (candidate, agent)'s first contact is kept and recorded."""
-    k_len = centre.shape[1]
-    boxes = scene.agent_boxes[shift:shift + k_len]  # (K, A, 5)
-    valid = scene.agent_valid[shift:shift + k_len]
-    reach = PACIFICA.half_diagonal + 0.5 * np.hypot(boxes[..., 3], boxes[..., 4])  # (K, A)
-    reach = np.where(valid, reach, -1.0)
-    empty = (np.zeros(0, np.int64),) * 3
-    pn, pk = np.nonzero(active & valid.any(1)[None, :])  # the points (M,)
-    ak, aa = np.nonzero(valid)  # the agents (G,)
-    if pn.size == 0 or ak.size == 0:
-        return empty
-    px, py = centre[pn, pk, 0], centre[pn, pk, 1]
-    ax, ay, ar = boxes[ak, aa, 0], boxes[ak, aa, 1], reach[ak, aa]
-    x_min = min(float(px.min()), float(ax.min()))
-    width = max(float(px.max()), float(ax.max())) - x_min + 4.0 * float(ar.max()) + 1.0
-    margin = 1e-6 * (1.0 + width * k_len)  # far above the keys' rounding
-    key = pk * width + (px - x_min)
-    order = np.argsort(key, kind="stable")
-    sorted_key = key[order]
-    agent_key = ak * width + (ax - x_min)
-    lo = np.searchsorted(sorted_key, agent_key - ar - margin, "left")
-    hi = np.searchsorted(sorted_key, agent_key + ar + margin, "right")
-    counts = np.maximum(hi - lo, 0)
-    total = int(counts.sum())
-    if total == 0:
-        return empty
-    start = np.cumsum(counts) - counts
-    i = order[np.arange(total) + np.repeat(lo - start, counts)]  # points of each window
-    g = np.repeat(np.arange(ak.size), counts)  # their agent (k, a) row
-    x, gx = px[i], ax[g]
-    keep = (pk[i] == ak[g]) & (x >= gx - ar[g]) & (x <= gx + ar[g])
-    i, g = i[keep], g[keep]
-    dx, dy, r = px[i] - ax[g], py[i] - ay[g], ar[g]
-    keep = dx * dx + dy * dy <= r * r
-    i, g = i[keep], g[keep]
-    n, k, a = pn[i], pk[i], aa[g]
-    keep = first_hit[n, a] > k
-    n, k, a = n[keep], k[keep], a[keep]
-    b = boxes[k, a]  # (M, 5)
-    hit = box_overlap(centre[n, k], heading[n, k], ego_half_extents(), b[:, :2], b[:, 2],
-                      b[:, 3:5] / 2.0)
-    n, k, a = n[hit], k[hit], a[hit]
-    if record and n.size:
-        first = np.full(first_hit.shape, k_len, np.int64)
-        np.minimum.at(first, (n, a), k)
-        keep = k == first[n, a]
-        n, k, a = n[keep], k[keep], a[keep]
-        first_hit[n, a] = k
-    return n, k, a
+    return tuple(np.concatenate(v) for v in zip(*found))
 
 
 def bearing(from_xy: np.ndarray, heading: np.ndarray, to_xy: np.ndarray) -> np.ndarray:
@@ -194,11 +188,11 @@ def bearing(from_xy: np.ndarray, heading: np.ndarray, to_xy: np.ndarray) -> np.n
 
 def no_collision(ctx: ScoringContext) -> tuple[MetricValue, np.ndarray]:
     """NC in {0, 0.5, 1} (N,) and the first step each agent is hit (N, A) (S where never)."""
-    scene, r = ctx.scene, ctx.rollout
+    scene, steps = ctx.scene, ctx.step_major
     n_cand, s_len = ctx.centre.shape[:2]
     first_hit = np.full((n_cand, scene.num_agents), s_len, np.int64)
-    n, k, a = collision_pairs(ctx.centre, r.poses[..., 2], scene, 0,
-                              np.ones((n_cand, s_len), bool), first_hit, record=True)
+    n, k, a = collision_pairs(steps.x, steps.y, steps.cos, steps.sin, scene, 0,
+                              np.ones((s_len, n_cand), bool), first_hit, record=True)
     values = np.ones(n_cand)
     if n.size:
         values_at = _at_fault_penalty(ctx, n, k, a)
@@ -229,23 +223,25 @@ def _at_fault_penalty(ctx: ScoringContext, n: np.ndarray, k: np.ndarray, a: np.n
 def time_to_collision(ctx: ScoringContext, first_hit: np.ndarray) -> MetricValue:
     """TTC in {0, 1} (N,): the ego box pushed ahead at its speed by 0.3, 0.6, 0.9 s against the
     agents at that time; agents already hit are ignored; skipped below 5e-3 m/s."""
-    scene, r = ctx.scene, ctx.rollout
+    scene, steps = ctx.scene, ctx.step_major  # (S, N) arrays
     n_cand, s_len = ctx.centre.shape[:2]
     ttc = np.ones(n_cand)
-    heading = r.poses[..., 2]
-    direction = np.stack([np.cos(heading), np.sin(heading)], -1)  # (N, S, 2)
+    heading = ctx.rollout.poses[..., 2]
     for lookahead in TTC_TIMES:
         m = int(round(lookahead / SIM_DT))
         k_len = s_len - m
         if k_len <= 0:
             continue
-        offset = (r.speed[:, :k_len] * lookahead)[..., None] * direction[:, :k_len]
-        centre = ctx.centre[:, :k_len] + offset
-        active = (r.speed[:, :k_len] >= TTC_MIN_SPEED) & (ttc[:, None] > 0)
-        n, k, a = collision_pairs(centre, heading[:, :k_len], scene, m, active, first_hit)
+        speed = steps.speed[:k_len]
+        push = speed * lookahead  # (K, N) the centre moved along the heading
+        x = steps.x[:k_len] + push * steps.cos[:k_len]
+        y = steps.y[:k_len] + push * steps.sin[:k_len]
+        active = (speed >= TTC_MIN_SPEED) & (ttc[None, :] > 0)
+        n, k, a = collision_pairs(x, y, steps.cos, steps.sin, scene, m, active, first_hit)
         if n.size == 0:
             continue
-        ang = bearing(centre[n, k], heading[n, k], scene.agent_boxes[k + m, a, :2])
+        centre = np.stack([x[k, n], y[k, n]], -1)  # (M, 2)
+        ang = bearing(centre, heading[n, k], scene.agent_boxes[k + m, a, :2])
         bad = ang < AHEAD_ANGLE
         side = ~bad & (ang <= BEHIND_ANGLE)
         if side.any():

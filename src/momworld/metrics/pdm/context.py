@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -39,13 +41,26 @@ class ScoringContext:
     in_junction: np.ndarray
     states: Rollout | None = None
     convention: Convention = Convention.MOMWORLD
+    heading_cos: np.ndarray | None = None
+    heading_sin: np.ndarray | None = None
 
     def __post_init__(self):
         self.states = self.rollout if self.states is None else self.states
+        if self.heading_cos is None or self.heading_sin is None:
+            heading = self.rollout.poses[..., 2]
+            self.heading_cos, self.heading_sin = np.cos(heading), np.sin(heading)
 
     @property
     def num_candidates(self) -> int:
         return self.centre.shape[0]
+
+    @cached_property
+    def step_major(self) -> SimpleNamespace:
+        """Step-major (S, N) copies of the box centre's x and y, the heading's cos and sin and
+        the speed (the collision checks read a run of steps as one contiguous block)."""
+        return SimpleNamespace(**{name: np.ascontiguousarray(v.T) for name, v in (
+            ("x", self.centre[..., 0]), ("y", self.centre[..., 1]), ("cos", self.heading_cos),
+            ("sin", self.heading_sin), ("speed", self.rollout.speed))})
 
     def straddling(self, n: np.ndarray, k: np.ndarray) -> np.ndarray:
         """(M,) bool: the ego box of candidate n at step k lies in more than one lane."""
@@ -70,7 +85,9 @@ def make_context(scene: PDMScene, rollout: Rollout,
     if ReferencePoint.parse(reference_point) is ReferencePoint.REAR_AXLE:
         geometry = replace(rollout, poses=centre_poses(rollout.poses, reference_point))
     centre = ego_centre(geometry.poses, PACIFICA)
-    corners = ego_corners(geometry.poses, PACIFICA)
+    heading = geometry.poses[..., 2]
+    cos, sin = np.cos(heading), np.sin(heading)  # (N, S), shared by the corners and NC / TTC
+    corners = ego_corners(geometry.poses, PACIFICA, cos_sin=(cos, sin))
     return ScoringContext(scene, geometry, centre, corners, corners_on_drivable(scene, corners),
                           in_area(scene.junction_area, centre), rollout,
-                          Convention.parse(convention))
+                          Convention.parse(convention), cos, sin)

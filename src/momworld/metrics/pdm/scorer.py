@@ -130,7 +130,9 @@ def _metrics(scene: PDMScene, rollout: Rollout, previous: Rollout | None,
         ec = sm.extended_comfort(ctx, previous)
     else:
         part = replace(ctx, centre=ctx.centre[:ec_rows],
-                       states=_rollout_rows(ctx.states, slice(0, ec_rows)))
+                       states=_rollout_rows(ctx.states, slice(0, ec_rows)),
+                       heading_cos=ctx.heading_cos[:ec_rows],
+                       heading_sin=ctx.heading_sin[:ec_rows])
         head = sm.extended_comfort(part, previous)
         n = ctx.num_candidates
         ec = MetricValue(np.r_[head.values, np.ones(n - ec_rows)],
