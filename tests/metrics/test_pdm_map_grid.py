@@ -1,6 +1,6 @@
 """The scorer's cheaper map and geometry computations give exactly what they replace: point
-queries through the cell grid (`areagrid`, `mapquery.GRID_PREFILTER`), the ego corners from
-four shared products, the tracker's unwrap without a jump."""
+queries through the cell grid and its sub-cells (`areagrid`, `mapquery.GRID_PREFILTER`), the
+ego corners from four shared products, the tracker's unwrap without a jump."""
 
 from __future__ import annotations
 
@@ -39,8 +39,10 @@ def _geometries():
     return geoms
 
 
+@pytest.mark.parametrize("fine", [0, areagrid.FINE_CELLS, 200_000])
 @pytest.mark.parametrize("cells", [1, 64, areagrid.GRID_CELLS])
-def test_grid_answers_every_point_as_shapely(cells):
+def test_grid_answers_every_point_as_shapely(cells, fine, monkeypatch):
+    monkeypatch.setattr(areagrid, "FINE_CELLS", fine)  # 0: one level; 200,000: sub-cells
     rng = np.random.default_rng(0)
     for geom in _geometries():
         x0, y0, x1, y1 = geom.bounds

@@ -132,10 +132,11 @@ def touches_red_connector(scene: PDMScene, corners: np.ndarray) -> np.ndarray:
 def route_progress(scene: PDMScene, start_xy: np.ndarray, end_xy: np.ndarray) -> np.ndarray:
     """(N,) progress along the route centreline from start (N, 2) to end (N, 2), floored at 0."""
     line = scene.route_line
-    if start_xy.shape[0] and (start_xy == start_xy[0]).all():  # candidates from one state
-        s0 = np.full(start_xy.shape[0], shapely.line_locate_point(line, shapely.points(
-            start_xy[:1]))[0])
-    else:
-        s0 = shapely.line_locate_point(line, shapely.points(start_xy))
-    s1 = shapely.line_locate_point(line, shapely.points(end_xy))
+    with areagrid.gc_paused():  # N short-lived points
+        if start_xy.shape[0] and (start_xy == start_xy[0]).all():  # candidates from one state
+            s0 = np.full(start_xy.shape[0], shapely.line_locate_point(line, shapely.points(
+                start_xy[:1]))[0])
+        else:
+            s0 = shapely.line_locate_point(line, shapely.points(start_xy))
+        s1 = shapely.line_locate_point(line, shapely.points(end_xy))
     return np.maximum(s1 - s0, 0.0)

@@ -92,7 +92,11 @@ def interpolate_plans(plans: np.ndarray, interval: float, steps: int, dt: float 
     f = np.arange(steps + 1) * dt / interval
     i0 = np.minimum(np.floor(f + 1e-9).astype(int), t_len - 1)
     w = (f - i0)[None, :, None]
-    out = full[:, i0] * (1.0 - w) + full[:, i0 + 1] * w  # (N, steps+1, 3)
+    out = np.take(full, i0, axis=1)  # (N, steps+1, 3)
+    out *= 1.0 - w
+    after = np.take(full, i0 + 1, axis=1)
+    after *= w
+    out += after  # full[:, i0] (1 - w) + full[:, i0 + 1] w, in place
     return out
 
 
