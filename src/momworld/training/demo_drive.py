@@ -63,19 +63,21 @@ def closed_loop_section(out: Path, runs: dict[str, Path], budget: str, workers: 
     """Drive every planner, append the section to OUT/report.md and return its markdown."""
     from momworld.sim.planners import PlannerSpec
     from momworld.sim.report import planner_label
-    from momworld.sim.runner import DriveRequest, run_drives
+    from momworld.sim.runner import DriveRequest, run_many
     from momworld.sim.tables import TableContext, summary_markdown
 
     b = DRIVE_BUDGETS[budget]
     name, pairs = demo_routes(b)
     checkpoints = {"momworld": runs["MomWorld"], "base": runs["Base planner"]}
-    summaries, clip, hz = {}, None, {}
-    for planner in PLANNERS:
-        spec = PlannerSpec(planner, str(checkpoints.get(planner, "")))
-        request = DriveRequest(name, pairs, spec, "reactive", seed, 0 if b.in_process else
-                               workers, Path(out) / "drive" / planner,
-                               clips=1 if planner == "momworld" else 0)
-        result = run_drives(request)
+    summaries, clip = {}, None
+    requests = [DriveRequest(name, pairs, PlannerSpec(planner, str(checkpoints.get(planner, ""))),
+                             "reactive", seed, 0 if b.in_process else workers,
+                             Path(out) / "drive" / planner,
+                             clips=1 if planner == "momworld" else 0)
+                for planner in PLANNERS]
+    # one pool of workers for every planner's routes: no worker start-up per planner, and
+    # no worker idle while another planner's longest route finishes
+    for planner, result in zip(PLANNERS, run_many(requests)):
         summaries[planner_label(planner)] = _estimates(result.summary)
         clip = clip or (result.clips[0] if result.clips else None)
         ds = result.summary["driving_score"]["mean"]
