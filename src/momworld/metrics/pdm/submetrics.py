@@ -116,15 +116,19 @@ def lane_keeping(ctx: ScoringContext) -> MetricValue:
     """LK in {0, 1}: 0 if the ego centre is more than 0.5 m from every lane centreline for 20
     consecutive steps; steps in junctions are skipped without resetting the count."""
     n, s = ctx.centre.shape[:2]
-    outside = ~ctx.in_junction
-    far = np.zeros((n, s), bool)
-    far[outside] = ~near_centreline(ctx.scene, ctx.centre[outside], LK_TOLERANCE)
+    outside = np.ascontiguousarray(~ctx.in_junction.T)  # (S, N), step-major rows
+    steps = ctx.step_major
+    far = np.zeros(s * n, bool)
+    at = np.flatnonzero(outside)
+    points = np.stack([steps.x.ravel().take(at), steps.y.ravel().take(at)], -1)  # (M, 2)
+    far[at] = ~near_centreline(ctx.scene, points, LK_TOLERANCE)
+    far = far.reshape(s, n)
     # run length of `far` over the non-junction steps: a junction step keeps the count
     count = np.zeros(n, np.int64)
     worst = np.zeros(n, np.int64)
     for k in range(s):
-        count = np.where(outside[:, k], np.where(far[:, k], count + 1, 0), count)
-        worst = np.maximum(worst, count)
+        count = np.where(outside[k], np.where(far[k], count + 1, 0), count)
+        np.maximum(worst, count, out=worst)
     return MetricValue((worst < LK_STEPS).astype(float), _all_valid(n))
 
 

@@ -62,7 +62,8 @@ def navsim_fit_profiles(ref: np.ndarray, cfg: TrackerConfig,
     z = v_fd @ solve_v.T  # (N, n)
     speed = z @ a.T  # (N, n): v_0..v_{n-1}
 
-    dtheta = np.arctan2(np.sin(np.diff(ref[..., 2], axis=1)), np.cos(np.diff(ref[..., 2], axis=1)))
+    turn = np.diff(ref[..., 2], axis=1)  # (N, n)
+    dtheta = np.arctan2(np.sin(turn), np.cos(turn))
     vdt = speed * dt
     c = cfg.curvature_rate_penalty / dt ** 2
     degree = np.full(n, 2.0)
@@ -153,7 +154,9 @@ def navsim_simulate(ref: np.ndarray, start, cfg: TrackerConfig,
         v = v + acc * dt
         steer = np.clip(steer + steer_rate * dt, -cfg.max_steering, cfg.max_steering)
         new_yaw = v * np.tan(steer) / cfg.wheelbase
-        out[:, k + 1] = x, y, h, v, acc, steer, new_yaw, (new_yaw - yaw) / dt
+        row = out[:, k + 1]
+        row[0], row[1], row[2], row[3], row[4], row[5], row[6] = x, y, h, v, acc, steer, new_yaw
+        np.divide(new_yaw - yaw, dt, out=row[7])
         yaw = heading_rate = new_yaw  # the next step's v tan(steer) / wheelbase
     out = out.transpose(0, 2, 1)  # (8, N, S)
     lat = np.zeros((n_cand, s_len))
