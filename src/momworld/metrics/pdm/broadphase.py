@@ -16,7 +16,7 @@ import numpy as np
 
 __all__ = ["CELL_FRACTION", "MAX_CELLS", "AgentCells"]
 
-CELL_FRACTION = 0.25  # cell side / the largest reach: ~1.6x the disc's pairs are looked at
+CELL_FRACTION = 1.0  # cell side / the largest reach: an agent in at most 3 x 3 cells a step
 MAX_CELLS = 1_000_000  # (step, cell) table entries at most; cells grow beyond it
 
 
@@ -27,9 +27,11 @@ def _margin(*coords: float) -> float:
 
 class AgentCells:
     """Agents g (x, y, step k, reach (G,), reach >= 0; steps in [0, steps)) registered in a grid
-    of square cells per step: `agents` (E,) agent rows sorted by (step, cell), `start`
-    (C + 2,) the first entry of each (step, cell); cell C stays empty (points outside the grid
-    look it up)."""
+    of square cells per step, of the largest reach's side (larger cells cost more pairs to
+    test, smaller ones more entries to register: at 256 and 16,384 candidates a side of one
+    reach was as fast as 0.25, 0.5 or 2 reaches or faster): `agents` (E,) agent rows sorted by
+    (step, cell), `start` (C + 2,) the first entry of each (step, cell); cell C stays empty
+    (points outside the grid look it up)."""
 
     def __init__(self, ax: np.ndarray, ay: np.ndarray, ak: np.ndarray, reach: np.ndarray,
                  steps: int):
@@ -59,7 +61,7 @@ class AgentCells:
         row = np.repeat(np.arange(ax.size), per)  # (E,) one entry per (agent, cell)
         j = np.arange(row.size) - np.repeat(np.cumsum(per) - per, per)  # entry within the agent
         cell = (ak[row] * self.ny + iy0[row] + j // wx[row]) * self.nx + ix0[row] + j % wx[row]
-        self.agents = row[np.argsort(cell, kind="stable")]
+        self.agents = row[np.argsort(cell)]
         self.start = np.zeros(self.empty + 2, np.int64)
         np.cumsum(np.bincount(cell, minlength=self.empty + 1), out=self.start[1:])
 
