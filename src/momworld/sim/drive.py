@@ -5,7 +5,8 @@ observation; the controller tracks it for the steps until the next call; each tr
 applied in the simulation, which returns the next frame. The drive ends when the ego reaches
 the destination (COMPLETED), the time limit runs out, the ego makes no progress for
 `blocked_seconds` (BLOCKED), leaves the drivable area (OFF_ROAD, before SUMO sees the pose),
-strays `off_route_distance` from the route (OFF_ROUTE), the planner raises or returns a
+strays `off_route_distance` from the route or so far that SUMO cannot place it on its route
+(OFF_ROUTE), the planner raises or returns a
 non-finite plan (PLANNER_ERROR, with the reason), or SUMO refuses a step (SIM_ERROR).
 
 Replay traffic: the agents are those of the expert's drive of the same route with the same
@@ -88,6 +89,9 @@ def _check(loop: _Loop, frame: Frame, cfg: DriveConfig) -> tuple[Termination, st
     return None
 
 
+UNMAPPABLE = "sim_error: Could not map vehicle"  # libsumo's moveToXY refusal, as the frame says
+
+
 def _done_frame(sim: Simulation, loop: _Loop, frame: Frame) -> tuple[Termination, str]:
     """A frame the simulation could not go on from: why the drive ends. An off-road pose is
     kept as the drive's last step (the signals as they were, no SUMO agents)."""
@@ -100,6 +104,13 @@ def _done_frame(sim: Simulation, loop: _Loop, frame: Frame) -> tuple[Termination
         return Termination.COMPLETED, ""
     if frame.reason == "teleport":
         return Termination.BLOCKED, "SUMO teleported the ego out of a jam"
+    if frame.reason.startswith(UNMAPPABLE):
+        # moveToXY keeps the ego on its route's edges: their lanes (not the junction
+        # connectors the route line also covers) are farther than its search radius, so the
+        # ego has left its route, on drivable ground the loop's own threshold had not yet
+        # ruled out (measured from the centre, to the route line through the junctions)
+        return Termination.OFF_ROUTE, ("SUMO cannot place the ego on its route: "
+                                       + frame.reason.removeprefix("sim_error: "))
     return Termination.SIM_ERROR, frame.reason
 
 
