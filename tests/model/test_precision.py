@@ -27,8 +27,9 @@ def test_precision_supported_by_device():
 
 
 @needs_bf16
-def test_bf16_scores_differ_in_rounding_only(cfg, batch):
-    model = make_model(cfg, seed=1, perturb=0.05).eval()
+def test_bf16_scores_differ_in_rounding_only(batch):
+    # no fp32 rescoring: every score is the bf16 decoder's
+    model = make_model(tiny_config("model.scorer.rescore_top=0"), seed=1, perturb=0.05).eval()
     with torch.no_grad():
         fp32 = model(batch)
         with_precision(model, "bf16")
@@ -41,6 +42,20 @@ def test_bf16_scores_differ_in_rounding_only(cfg, batch):
     with_precision(model, "fp32")
     with torch.no_grad():
         assert torch.equal(model(batch).scores, fp32.scores)
+
+
+@needs_bf16
+def test_bf16_shortlist_covering_the_vocabulary_is_rescored_in_fp32(cfg, batch):
+    # the default shortlist (>= 768 rows on CPU) holds all 64 candidates of the tiny preset:
+    # every one is rescored in fp32, so the scores are the fp32 ones
+    model = make_model(cfg, seed=1, perturb=0.05).eval()
+    assert model.config.model.scorer.rescore_top >= cfg.model.scorer.num_candidates
+    with torch.no_grad():
+        fp32 = model(batch)
+        with_precision(model, "bf16")
+        bf16 = model(batch)
+    torch.testing.assert_close(bf16.scores, fp32.scores, atol=1e-5, rtol=1e-5)
+    assert torch.equal(bf16.score.best, fp32.score.best)
 
 
 @needs_bf16
