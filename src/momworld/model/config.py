@@ -133,6 +133,10 @@ class EncoderConfig:
     # ego status s_t that the encoder and the scorer see; vector encoder only (the camera
     # path has no map input). Off by default: checkpoints trained without it keep loading.
     lane_features: bool = False
+    # where the route's next junction passage lies (first and last point of the nearest
+    # on-route connector ahead, and its exit direction, from the observation's polylines)
+    # appended after them; vector encoder only, off by default
+    route_features: bool = False
 
     def __post_init__(self) -> None:
         if self.num_queries < 1 or self.layers < 0:
@@ -140,6 +144,9 @@ class EncoderConfig:
         if self.lane_features and self.kind != EncoderKind.VECTOR:
             raise ValueError("model.encoder.lane_features=true needs model.encoder.kind=vector "
                              "(the lane features are read from the map polylines)")
+        if self.route_features and self.kind != EncoderKind.VECTOR:
+            raise ValueError("model.encoder.route_features=true needs model.encoder.kind=vector "
+                             "(the route features are read from the map polylines)")
 
 
 @dataclass(frozen=True)

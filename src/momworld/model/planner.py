@@ -129,7 +129,8 @@ class MomWorld(nn.Module):
         offset = None  # S_i - w tau max(0, log(N prior_i)) (clipped logit adjustment), added
         if excess is not None:  # in the scorer, so that a bf16 shortlist ranks by it too
             offset = -(sc.imitation_weight * sc.prior_correction * excess)
-        status = ego_status_features(obs, self.config.model.encoder.lane_features)
+        enc = self.config.model.encoder
+        status = ego_status_features(obs, enc.lane_features, enc.route_features)
         return self.scorer(self.vocab, context, status, self.candidate_index(),
                            offset)
 
