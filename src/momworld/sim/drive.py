@@ -70,7 +70,11 @@ class _Loop:
 def _push(loop: _Loop, frame: Frame) -> None:
     ego = frame.ego
     j, progress = loop.tracker.update(ego.x, ego.y)
-    loop.observer.push(ego, j, loop.tracker.position_on_element(j, ego.x, ego.y))
+    # the planner's command comes from the nearest route element when the centre is on none
+    # (the training samples' expert is always on its route: UNKNOWN never occurs there)
+    place = loop.tracker.nearest(ego.x, ego.y) if j < 0 else \
+        (j, loop.tracker.position_on_element(j, ego.x, ego.y))
+    loop.observer.push(ego, *place)
     loop.progress.append(progress)
     loop.element.append(j)
 

@@ -83,7 +83,8 @@ class LiveObserver:
         self._commands = RouteCommandTable.of(self.route, map_data)  # the route's, once
 
     def push(self, ego: EgoState, element: int, position: float) -> None:
-        """Log the ego of the step just recorded, its route element (-1: none) and its metres
+        """Log the ego of the step just recorded, the route element its command comes from
+        (-1: none; the loop passes the nearest one when the ego is on none) and its metres
         from that element's start."""
         self.states.append((ego.x, ego.y, ego.heading, ego.speed))
         self.element.append(int(element))

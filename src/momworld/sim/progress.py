@@ -7,6 +7,12 @@ earliest element of the ego's current stage or a later one (stages never go back
 along-route distance is that element's start (`element_starts`) plus the centre's projection on
 the element's centreline. Progress is the largest along-route distance reached, from the
 route's start position; it never decreases.
+
+A centre on no route element (cutting a junction corner, turning from a lane whose connectors
+do not lead the route's way) still has a nearest route element (`nearest`): the one whose
+centreline is nearest among the current stage and its neighbours. The loop commands the
+planner from there, as a navigator does from the nearest point of its route; the drive log
+keeps the step as off the route.
 """
 
 from __future__ import annotations
@@ -52,6 +58,8 @@ class RouteTracker:
             shapely.prepare(p)
         self.polygon_array = np.empty(len(self.polygons), object)  # (R,): one query for all
         self.polygon_array[:] = self.polygons
+        self.line_array = np.empty(len(self.lines), object)  # (R,)
+        self.line_array[:] = self.lines
         last = self.stages == self.stages[-1]
         end = float(np.mean([self.starts[j] + self.lines[j].length for j in np.flatnonzero(last)]))
         self.start_pos = float(start_pos)
@@ -84,6 +92,17 @@ class RouteTracker:
             self.element = j
             self.progress = float(np.clip(max(self.progress, s), 0.0, self.length))
         return j, self.progress
+
+    def nearest(self, x: float, y: float) -> tuple[int, float]:
+        """(index of the route element whose centreline is nearest to the point, among the
+        stages from one before the current to two after it; metres from that element's start
+        to the point's projection on it). Ties go to the earlier element."""
+        stage_now = self.stages[max(self.element, 0)]
+        lo = int(np.searchsorted(self.stages, stage_now - 1, side="left"))
+        hi = int(np.searchsorted(self.stages, stage_now + 2, side="right"))
+        point = shapely.Point(x, y)
+        j = lo + int(np.argmin(shapely.distance(self.line_array[lo:hi], point)))
+        return j, float(self.lines[j].project(point))
 
     def distance(self, x: float, y: float) -> float:
         """Metres from the point to the nearest route centreline."""
