@@ -70,7 +70,12 @@ def test_route_command_from_the_ego_position():
     assert route_command(live, [20.0, 0.0]) == Command.STRAIGHT  # 130 m before the turn
     assert route_command(live, [120.0, 0.3]) == Command.RIGHT  # 30 m before it
     assert route_command(live, [160.0, 0.0]) == Command.RIGHT  # in it
-    assert route_command(live, [100.0, -3.5]) == Command.UNKNOWN  # in_1: not on the route
+    # in_1, beside the route's lane: commanded from the nearest route element, 50 m before
+    # the turn (beyond the 40 m look-ahead); far from the route: UNKNOWN
+    assert locate_on_route(live.route, live.map, np.array([100.0, -3.5]))[0] == -1
+    assert route_command(live, [100.0, -3.5]) == Command.STRAIGHT
+    assert route_command(live, [125.0, -3.5]) == Command.RIGHT
+    assert route_command(live, [100.0, -40.0]) == Command.UNKNOWN
     assert locate_on_route(live.route, live.map, np.array([160.0, 0.0])) == (1, pytest.approx(10.0))
     element, position = locate_on_route(live.route, live.map, np.array([120.0, 0.3]))
     want = route_commands(live.route, np.array([element]), np.array([position]), live.map)

@@ -69,10 +69,20 @@ def ego_state(x: float, y: float, heading: float, speed: float, acceleration: fl
     return state
 
 
+NEAREST_ROUTE_RADIUS = 12.0  # m: the closed loop's off-route distance (`DriveConfig`)
+
+
 def route_command(live: LiveMap, xy: np.ndarray) -> int:
     """The route `Command` at a global position (2,): the next turn on the route ahead
-    (`route_commands`), UNKNOWN when the position is on no route element."""
-    element, position = locate_on_route(live.route, live.map, np.asarray(xy, np.float64))
+    (`route_commands`). A position on no route element is commanded from the nearest one if
+    within half its width plus `NEAREST_ROUTE_RADIUS` m of its centre line, as the closed loop
+    does (no training sample holds UNKNOWN: the expert is always on its route); UNKNOWN
+    beyond that."""
+    xy = np.asarray(xy, np.float64)
+    element, position = locate_on_route(live.route, live.map, xy)
+    if element < 0:
+        element, position = locate_on_route(live.route, live.map, xy,
+                                            margin=NEAREST_ROUTE_RADIUS)
     return int(route_commands(live.route, np.array([element]), np.array([position]),
                               live.map)[0])
 
