@@ -205,13 +205,15 @@ def test_perturbation_is_drawn_per_seed_epoch_index_and_only_in_training(data):
     assert draws == [[ds.perturbation(i, e) for i in range(len(ds))] for e in range(3)]
     moved = [d for row in draws for d in row if d is not None]
     assert 0.3 < len(moved) / sum(map(len, draws)) < 0.7 and draws[0] != draws[1]
-    lat, head = np.array(moved).T
+    lat, head, lon = np.array(moved).T
+    assert not lon.any()  # perturb_longitudinal is 0 by default
     assert np.abs(lat).max() <= 1.5 and np.abs(head).max() <= np.deg2rad(8.0)
     assert lat.min() < -0.5 < 0.5 < lat.max()
     i = next(k for k, d in enumerate(draws[0]) if d is not None
-             and ds.base.perturbed(k, *d, 3.0, 2.0) is not None)
+             and ds.base.perturbed(k, d[0], d[1], 3.0, 2.0, d[2]) is not None)
+    lateral, heading, longitudinal = draws[0][i]
     np.testing.assert_array_equal(ds[(i, 0)].targets.trajectory,
-                                  ds.base.perturbed(i, *draws[0][i], 3.0, 2.0)
+                                  ds.base.perturbed(i, lateral, heading, 3.0, 2.0, longitudinal)
                                   .targets.trajectory)
     assert not np.allclose(ds[(i, 0)].targets.trajectory, ds.base[i].targets.trajectory)
     batch = next(iter(dm.train_dataloader()))
@@ -248,6 +250,74 @@ def test_perturb_config_is_checked():
 
     for bad in ("data.augment.perturb=1.5", "data.augment.perturb_lateral=-1",
                 "data.augment.perturb_heading=45", "data.augment.perturb_return=0",
-                "data.augment.perturb_min_speed=0"):
+                "data.augment.perturb_min_speed=0", "data.augment.perturb_longitudinal=-1",
+                "data.augment.perturb_longitudinal=20"):
         with pytest.raises(ConfigError, match="perturb"):
             preset_config("tiny", [bad])
+
+
+def test_longitudinal_shift_starts_ahead_at_the_logged_speed_and_falls_back(folder):
+    ds = _dataset(folder)
+    i = 8
+    scene_index, t = ds.sample_key(i)
+    scene = ds.scene(scene_index)
+    scene.agents.valid[:] = False  # nothing to overlap: the geometry alone
+    logged = scene.ego.states
+    shift = 3.0
+    moved = perturbed_scene(scene, t, 0.0, 0.0, RETURN, MIN_SPEED, shift).ego.states
+    back = t + int(round(RETURN / scene.metadata.dt))
+    h = logged[t, EgoIndex.HEADING]
+    ahead = shift * np.array([np.cos(h), np.sin(h)])
+    np.testing.assert_allclose(moved[t, :2], logged[t, :2] + ahead, atol=1e-12)
+    np.testing.assert_array_equal(moved[:t], logged[:t])
+    np.testing.assert_array_equal(moved[back:], logged[back:])
+    speed = np.hypot(moved[:, EgoIndex.VX], moved[:, EgoIndex.VY])
+    logged_speed = np.hypot(logged[:, EgoIndex.VX], logged[:, EgoIndex.VY])
+    assert speed[t] == pytest.approx(logged_speed[t], abs=1e-9)  # the logged speed at t
+    assert np.all(speed[t + 1: back] < logged_speed[t + 1: back])  # it falls back: slower
+    # the positions are the speed's integral: the gap to the logged ego closes as it slows
+    gap = np.einsum("ij,ij->i", moved[t:back + 1, :2] - logged[t:back + 1, :2],
+                    np.stack([np.cos(logged[t:back + 1, 2]), np.sin(logged[t:back + 1, 2])], -1))
+    assert gap[0] == pytest.approx(shift) and abs(gap[-1]) < 1e-9 and np.all(np.diff(gap) <= 1e-12)
+    np.testing.assert_array_equal(moved[t, EgoIndex.AX:], logged[t, EgoIndex.AX:])
+    # a backward shift: faster; zero shift: the lateral-only scene, bitwise
+    behind = perturbed_scene(scene, t, 0.0, 0.0, RETURN, MIN_SPEED, -shift).ego.states
+    assert np.hypot(*behind[t + 5, EgoIndex.VX: EgoIndex.VY + 1]) > logged_speed[t + 5]
+    np.testing.assert_array_equal(
+        perturbed_scene(scene, t, LATERAL, HEADING, RETURN, MIN_SPEED, 0.0).ego.states,
+        perturbed_scene(scene, t, LATERAL, HEADING, RETURN, MIN_SPEED).ego.states)
+
+
+def test_longitudinal_shift_into_an_agent_is_not_made(folder):
+    ds = _dataset(folder)
+    scene_index, t = ds.sample_key(8)
+    scene = ds.scene(scene_index)
+    scene.agents.valid[:] = False
+    ego = scene.ego.states[t]
+    h = ego[EgoIndex.HEADING]
+    # one car 8 m ahead in the ego's lane: a 2 m shift keeps clear, a 5 m one overlaps it
+    scene.agents.valid[t, 0] = True
+    car = scene.agents.states[t, 0]
+    car[[AgentIndex.X, AgentIndex.Y]] = ego[:2] + 8.0 * np.array([np.cos(h), np.sin(h)])
+    car[AgentIndex.HEADING] = h
+    car[[AgentIndex.LENGTH, AgentIndex.WIDTH]] = 4.5, 1.8
+    assert perturbed_scene(scene, t, 0.0, 0.0, RETURN, MIN_SPEED, 2.0) is not None
+    assert perturbed_scene(scene, t, 0.0, 0.0, RETURN, MIN_SPEED, 5.0) is None
+    # beside the ego's path (one lane over), the same shift is fine
+    car[[AgentIndex.X, AgentIndex.Y]] += 3.5 * np.array([-np.sin(h), np.cos(h)])
+    assert perturbed_scene(scene, t, 0.0, 0.0, RETURN, MIN_SPEED, 5.0) is not None
+
+
+def test_longitudinal_draw_leaves_the_other_draws_alone():
+    from momworld.data.augment import perturbation_draw, recovery_draw
+
+    for i in range(50):
+        a, b = perturbation_draw(4, 1, i, 0.5, 1.5, 8.0), perturbation_draw(4, 1, i, 0.5, 1.5,
+                                                                           8.0, 3.0)
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert a[:2] == b[:2] and a[2] == 0.0 and abs(b[2]) <= 3.0
+        r, q = recovery_draw(4, i, 1.5, 8.0), recovery_draw(4, i, 1.5, 8.0, 3.0)
+        assert r[:2] == q[:2] and r[2] == 0.0 and abs(q[2]) <= 3.0
+    shifts = [recovery_draw(4, i, 1.5, 8.0, 3.0)[2] for i in range(200)]
+    assert min(shifts) < -2.0 and max(shifts) > 2.0

@@ -44,7 +44,8 @@ def test_draw_is_a_pure_function_of_seed_and_index():
     a = [recovery_draw(0, i, 1.5, 8.0) for i in range(200)]
     assert a == [recovery_draw(0, i, 1.5, 8.0) for i in range(200)]
     assert a != [recovery_draw(1, i, 1.5, 8.0) for i in range(200)]
-    lat, head = np.array(a).T
+    lat, head, lon = np.array(a).T
+    assert not lon.any()  # no longitudinal range, no shift
     assert np.abs(lat).max() <= 1.5 and np.abs(head).max() <= np.deg2rad(8.0)
     assert lat.min() < -1.0 and lat.max() > 1.0
 
@@ -59,7 +60,7 @@ def test_recovery_cache_scores_the_moved_start(data):
     moved_any = 0
     for i in range(len(dataset)):
         scene_index, t = dataset.sample_key(i)
-        lateral, heading = recovery_draw(0, i, SPEC["lateral"], SPEC["heading_deg"])
+        lateral, heading, _ = recovery_draw(0, i, SPEC["lateral"], SPEC["heading_deg"])
         moved = perturbed_scene(dataset.scene(scene_index), t, lateral, heading,
                                 SPEC["return_time"], SPEC["min_speed"])
         assert cache.available(i) == (moved is not None)

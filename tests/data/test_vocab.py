@@ -133,8 +133,9 @@ def test_perturbed_futures_are_the_moved_starts_in_their_own_frame(varied_folder
                                                            a.perturb_heading) is not None]
     assert set(index) <= set(drawn) and 0.3 < len(drawn) / len(ds) < 0.7
     for row, i in enumerate(index[:5]):
-        lateral, heading = perturbation_draw(3, 0, int(i), 0.5, a.perturb_lateral,
-                                             a.perturb_heading)
+        lateral, heading, longitudinal = perturbation_draw(3, 0, int(i), 0.5, a.perturb_lateral,
+                                                           a.perturb_heading)
+        assert longitudinal == 0.0
         scene_index, t = ds.sample_key(int(i))
         scene = ds.scene(scene_index)
         start = perturbed_scene(scene, t, lateral, heading, a.perturb_return,

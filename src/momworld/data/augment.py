@@ -33,6 +33,14 @@ ego frame. The yaw rate stays as logged. The cached candidate sub-scores belong 
 unperturbed start: a perturbed sample marks them invalid (`SampleTargets.
 candidate_scores_valid`) and the sub-score loss leaves it out.
 
+A `longitudinal` offset (`data.augment.perturb_longitudinal`, off by default) also moves the
+ego along its heading: e_lon(tau) decays from `longitudinal` to 0 over `return_time` with zero
+rate at both ends, so the ego starts at the logged speed, closer to (or farther from) what is
+ahead, and its future falls back to the logged one by driving slower (or faster) by
+de_lon/dtau; velocity follows the new speed along the path. Acceleration and yaw rate stay as
+logged (the ego's past motion), so the input does not hint at the braking to come. A start
+whose moved box would overlap an agent at t is not made.
+
 Glossary: N vocabulary entries, T waypoints.
 """
 
@@ -122,30 +130,37 @@ def mirror_sample(sample: Sample, index: np.ndarray | None = None) -> Sample:
 
 
 def perturbation_draw(seed: int, epoch: int, index: int, probability: float, lateral: float,
-                      heading_deg: float) -> tuple[float, float] | None:
-    """(lateral m, heading rad) of sample `index` in `epoch`, or None (not perturbed): with
-    `probability` an offset uniform in +-`lateral` m and a turn uniform in +-`heading_deg`
-    degrees, a pure function of (seed, epoch, index) (the training loader's stream, so a
-    vocabulary built with the same seed sees the starts training draws)."""
+                      heading_deg: float, longitudinal: float = 0.0
+                      ) -> tuple[float, float, float] | None:
+    """(lateral m, heading rad, longitudinal m) of sample `index` in `epoch`, or None (not
+    perturbed): with `probability` an offset uniform in +-`lateral` m, a turn uniform in
+    +-`heading_deg` degrees and a shift uniform in +-`longitudinal` m, a pure function of
+    (seed, epoch, index) (the training loader's stream, so a vocabulary built with the same
+    seed sees the starts training draws; the lateral and heading draws do not depend on
+    `longitudinal`)."""
     if probability <= 0:
         return None
-    u, lat, head = np.random.default_rng([int(seed), 2_000_003, int(epoch), int(index)]).random(3)
+    u, lat, head, lon = np.random.default_rng(
+        [int(seed), 2_000_003, int(epoch), int(index)]).random(4)
     if u >= probability:
         return None
-    return (2 * lat - 1) * lateral, float(np.deg2rad((2 * head - 1) * heading_deg))
+    return ((2 * lat - 1) * lateral, float(np.deg2rad((2 * head - 1) * heading_deg)),
+            (2 * lon - 1) * longitudinal)
 
 
 RECOVERY_STREAM = 3_000_017  # the recovery cache's draw stream (`recovery_draw`)
 
 
-def recovery_draw(seed: int, index: int, lateral: float, heading_deg: float
-                  ) -> tuple[float, float]:
-    """(lateral m, heading rad) of sample `index`'s fixed recovery start: the start the
-    recovery target cache scores (`momworld targets --recovery`) and training with
+def recovery_draw(seed: int, index: int, lateral: float, heading_deg: float,
+                  longitudinal: float = 0.0) -> tuple[float, float, float]:
+    """(lateral m, heading rad, longitudinal m) of sample `index`'s fixed recovery start: the
+    start the recovery target cache scores (`momworld targets --recovery`) and training with
     `data.augment.perturb_targets` uses whenever it perturbs that sample; uniform in
-    +-`lateral` m and +-`heading_deg` degrees, a pure function of (seed, index)."""
-    lat, head = np.random.default_rng([int(seed), RECOVERY_STREAM, int(index)]).random(2)
-    return (2 * lat - 1) * lateral, float(np.deg2rad((2 * head - 1) * heading_deg))
+    +-`lateral` m, +-`heading_deg` degrees and +-`longitudinal` m, a pure function of
+    (seed, index)."""
+    lat, head, lon = np.random.default_rng([int(seed), RECOVERY_STREAM, int(index)]).random(3)
+    return ((2 * lat - 1) * lateral, float(np.deg2rad((2 * head - 1) * heading_deg)),
+            (2 * lon - 1) * longitudinal)
 
 
 def perturbation_offsets(tau: np.ndarray, lateral: float, slope: float, return_time: float
@@ -161,34 +176,71 @@ def perturbation_offsets(tau: np.ndarray, lateral: float, slope: float, return_t
 
 
 def perturbed_scene(scene: Scene, t: int, lateral: float, heading: float, return_time: float,
-                    min_speed: float) -> Scene | None:
+                    min_speed: float, longitudinal: float = 0.0) -> Scene | None:
     """A copy of `scene` whose ego at log step t is moved `lateral` metres to the left of its
-    heading and turned by `heading` radians, returning to the logged path over `return_time`
-    seconds (module docstring); None when the logged speed over [t, t + return_time] falls
-    below `min_speed` m/s or the log ends before the return."""
+    heading and `longitudinal` metres along it and turned by `heading` radians, returning to
+    the logged path over `return_time` seconds (module docstring); None when the speed along
+    the blended path over [t, t + return_time] falls below `min_speed` m/s, the log ends
+    before the return, or (with a longitudinal shift) the moved ego box at t overlaps an
+    agent's."""
     dt = scene.metadata.dt
     last = t + int(np.ceil(return_time / dt - 1e-9))
     if last >= scene.num_steps:
         return None
     states = scene.ego.states
     steps = np.arange(t, last + 1)
-    speed = np.hypot(states[steps, EgoIndex.VX], states[steps, EgoIndex.VY])
+    logged_speed = np.hypot(states[steps, EgoIndex.VX], states[steps, EgoIndex.VY])
+    tau = (steps - t) * dt
+    e_lon, rate_lon = perturbation_offsets(tau, longitudinal, 0.0, return_time)
+    speed = logged_speed + rate_lon  # (S,) along the path; the logged one without a shift
     if speed.min() < min_speed:
         return None
-    tau = (steps - t) * dt
     e, rate = perturbation_offsets(tau, lateral, speed[0] * np.tan(heading), return_time)
     turn = np.arctan2(rate, speed)  # (S,) heading change along the blended path
     turn[0] = heading  # exactly the drawn one (atan2(v tan h, v) = h up to rounding)
     logged = states[steps]
-    normal = np.stack([-np.sin(logged[:, EgoIndex.HEADING]),
-                       np.cos(logged[:, EgoIndex.HEADING])], -1)
+    cos, sin = np.cos(logged[:, EgoIndex.HEADING]), np.sin(logged[:, EgoIndex.HEADING])
+    normal, tangent = np.stack([-sin, cos], -1), np.stack([cos, sin], -1)
     moved = logged.copy()
-    moved[:, EgoIndex.X: EgoIndex.Y + 1] += e[:, None] * normal
+    moved[:, EgoIndex.X: EgoIndex.Y + 1] += e[:, None] * normal + e_lon[:, None] * tangent
+    if longitudinal != 0.0 and _overlaps_agent(scene, t, moved[0]):
+        return None
     moved[:, EgoIndex.HEADING] = wrap_angle(moved[:, EgoIndex.HEADING] + turn)
-    for a, b in ((EgoIndex.VX, EgoIndex.VY), (EgoIndex.AX, EgoIndex.AY)):
-        moved[:, a: b + 1] = rotate(logged[:, a: b + 1], turn)
+    scale = np.where(logged_speed > 1e-9, speed / np.maximum(logged_speed, 1e-9), 1.0)
+    moved[:, EgoIndex.VX: EgoIndex.VY + 1] = rotate(
+        logged[:, EgoIndex.VX: EgoIndex.VY + 1] * scale[:, None], turn)
+    moved[:, EgoIndex.AX: EgoIndex.AY + 1] = rotate(logged[:, EgoIndex.AX: EgoIndex.AY + 1], turn)
     out = copy.copy(scene)
     out.ego = copy.copy(scene.ego)
     out.ego.states = states.copy()
     out.ego.states[steps] = moved
     return out
+
+
+def _overlaps_agent(scene: Scene, t: int, ego: np.ndarray) -> bool:
+    """Whether the ego box at state `ego` (EgoIndex) overlaps a valid agent's box at step t
+    (separating axes of the two rectangles)."""
+    agents = scene.agents
+    if agents.num_agents == 0:
+        return False
+    st = agents.states[t][agents.valid[t]]  # (A', 7+)
+    if len(st) == 0:
+        return False
+    half_e = np.array([scene.ego.length, scene.ego.width]) / 2.0
+    half_a = st[:, [AgentIndex.LENGTH, AgentIndex.WIDTH]] / 2.0
+    h_e, h_a = ego[EgoIndex.HEADING], st[:, AgentIndex.HEADING]
+    d = st[:, [AgentIndex.X, AgentIndex.Y]] - ego[[EgoIndex.X, EgoIndex.Y]]
+    axes = [np.array([np.cos(h_e), np.sin(h_e)]), np.array([-np.sin(h_e), np.cos(h_e)])]
+    separated = np.zeros(len(st), bool)
+    for k in range(4):
+        if k < 2:
+            u = np.broadcast_to(axes[k], d.shape)
+        else:
+            h = h_a if k == 2 else h_a + np.pi / 2
+            u = np.stack([np.cos(h), np.sin(h)], -1)
+        r_e = half_e[0] * np.abs((u * axes[0]).sum(-1)) + half_e[1] * np.abs((u * axes[1]).sum(-1))
+        ca, sa = np.cos(h_a), np.sin(h_a)
+        r_a = half_a[:, 0] * np.abs(u[:, 0] * ca + u[:, 1] * sa) \
+            + half_a[:, 1] * np.abs(-u[:, 0] * sa + u[:, 1] * ca)
+        separated |= np.abs((d * u).sum(-1)) > r_e + r_a
+    return bool((~separated).any())

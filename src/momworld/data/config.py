@@ -26,6 +26,11 @@ class AugmentConfig:
     --recovery`), instead of a fresh draw whose sub-scores are unknown (masked out of L_bce).
     The sub-score heads then see what an offset start does to each candidate (lane keeping,
     drivable area); without it they are trained at logged, centred starts only.
+    perturb_longitudinal: the ego is also shifted along its heading, uniform in +-this many
+    metres (0: never), at the logged speed, its future falling back to the logged one over
+    perturb_return seconds: closer to a leader than the expert ever was, and what it takes to
+    fall back (ChauffeurNet's longitudinal counterpart). Starts whose box would overlap an
+    agent are not made.
     """
 
     mirror: float = 0.0
@@ -35,6 +40,7 @@ class AugmentConfig:
     perturb_return: float = 3.0
     perturb_min_speed: float = 2.0
     perturb_targets: bool = False
+    perturb_longitudinal: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("mirror", "perturb"):
@@ -47,6 +53,9 @@ class AugmentConfig:
         if not 0.0 <= self.perturb_heading <= 30.0:
             raise ValueError(f"data.augment.perturb_heading must be in [0, 30] deg, "
                              f"got {self.perturb_heading}")
+        if not 0.0 <= self.perturb_longitudinal <= 10.0:
+            raise ValueError(f"data.augment.perturb_longitudinal must be in [0, 10] m, "
+                             f"got {self.perturb_longitudinal}")
         if not self.perturb_return > 0.0:
             raise ValueError(f"data.augment.perturb_return must be positive (s), "
                              f"got {self.perturb_return}")

@@ -328,9 +328,10 @@ class MomWorldDataset(Dataset):
         return sample
 
     def perturbed(self, index: int, lateral: float, heading: float, return_time: float,
-                  min_speed: float) -> Sample | None:
+                  min_speed: float, longitudinal: float = 0.0) -> Sample | None:
         """Sample `index` built, by the same code as `dataset[index]`, from its scene with the
-        ego at t moved `lateral` m to the left and turned `heading` rad, the future returning
+        ego at t moved `lateral` m to the left and `longitudinal` m ahead and turned `heading`
+        rad, the future returning
         to the logged one over `return_time` s (`momworld.data.augment.perturbed_scene`); its
         candidate sub-scores are marked invalid. None (nothing perturbed) for a target-free
         sample or where the perturbation does not apply (ego below `min_speed` m/s)."""
@@ -341,7 +342,8 @@ class MomWorldDataset(Dataset):
             return None
         scene_index, t = self.sample_key(index)
         loaded = self._load(scene_index)
-        moved = perturbed_scene(loaded.scene, t, lateral, heading, return_time, min_speed)
+        moved = perturbed_scene(loaded.scene, t, lateral, heading, return_time, min_speed,
+                                longitudinal)
         if moved is None:
             return None
         sample = self._build(index, moved)
@@ -365,8 +367,11 @@ class MomWorldDataset(Dataset):
         if self._target_free[index] or not cache.available(index):
             return None
         spec = cache.spec.recovery
-        move = recovery_draw(spec["seed"], index, spec["lateral"], spec["heading_deg"])
-        sample = self.perturbed(index, *move, spec["return_time"], spec["min_speed"])
+        lateral, heading, longitudinal = recovery_draw(
+            spec["seed"], index, spec["lateral"], spec["heading_deg"],
+            spec.get("longitudinal", 0.0))
+        sample = self.perturbed(index, lateral, heading, spec["return_time"], spec["min_speed"],
+                                longitudinal)
         if sample is None:  # the cache and the scene disagree: never train on a mismatch
             raise DatasetError(f"sample {index}: the recovery cache {cache.folder} scored a "
                                "perturbed start that the scene does not allow; rebuild it")

@@ -155,10 +155,11 @@ def _recovery_scene(scene: Scene, t: int, index: int, recovery: dict) -> Scene |
     None where the perturbation does not apply (`perturbed_scene`)."""
     from momworld.data.augment import perturbed_scene, recovery_draw
 
-    lateral, heading = recovery_draw(recovery["seed"], index, recovery["lateral"],
-                                     recovery["heading_deg"])
+    lateral, heading, longitudinal = recovery_draw(
+        recovery["seed"], index, recovery["lateral"], recovery["heading_deg"],
+        recovery.get("longitudinal", 0.0))
     return perturbed_scene(scene, t, lateral, heading, recovery["return_time"],
-                           recovery["min_speed"])
+                           recovery["min_speed"], longitudinal)
 
 
 def _prepare(dataset, vocab: np.ndarray, shard_size: int, recovery: dict | None = None

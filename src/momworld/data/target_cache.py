@@ -76,11 +76,15 @@ class TargetCacheError(DataError):
 
 def recovery_spec(augment, seed: int = 0) -> dict:
     """The perturbation a recovery cache is built for: `data.augment`'s ranges and the seed of
-    `recovery_draw`."""
-    return {"seed": int(seed), "lateral": float(augment.perturb_lateral),
+    `recovery_draw` (the longitudinal range only when set, so the caches built before it
+    existed keep their folder)."""
+    spec = {"seed": int(seed), "lateral": float(augment.perturb_lateral),
             "heading_deg": float(augment.perturb_heading),
             "return_time": float(augment.perturb_return),
             "min_speed": float(augment.perturb_min_speed)}
+    if augment.perturb_longitudinal > 0:
+        spec["longitudinal"] = float(augment.perturb_longitudinal)
+    return spec
 
 
 def cache_folder(data_folder: str | Path, vocab: np.ndarray, recovery: dict | None = None

@@ -73,12 +73,13 @@ def perturbed_futures(dataset, probability: float, seed: int = 0, epoch: int = 0
     futures, indices = [], []
     for i in range(len(dataset)):
         move = perturbation_draw(seed, epoch, i, probability, a.perturb_lateral,
-                                 a.perturb_heading)
+                                 a.perturb_heading, a.perturb_longitudinal)
         if move is None:
             continue
+        lateral, heading, longitudinal = move
         scene_index, t = dataset.sample_key(i)
-        moved = perturbed_scene(dataset.scene(scene_index), t, *move, a.perturb_return,
-                                a.perturb_min_speed)
+        moved = perturbed_scene(dataset.scene(scene_index), t, lateral, heading,
+                                a.perturb_return, a.perturb_min_speed, longitudinal)
         if moved is None:
             continue
         futures.append(trajectory(moved, t, dataset.waypoint_steps(i)))

@@ -140,8 +140,8 @@ class AugmentedDataset(Dataset):
         draw = np.random.default_rng([self.seed, 1_000_003, int(epoch), int(index)]).random()
         return bool(draw < self.mirror)
 
-    def perturbation(self, index: int, epoch: int) -> tuple[float, float] | None:
-        """(lateral m, heading rad) drawn for (index, epoch), or None (not perturbed): the
+    def perturbation(self, index: int, epoch: int) -> tuple[float, float, float] | None:
+        """(lateral m, heading rad, longitudinal m) drawn for (index, epoch), or None: the
         draw of `momworld.data.augment.perturbation_draw`, which `momworld vocab --perturb`
         shares."""
         from momworld.data.augment import perturbation_draw
@@ -150,7 +150,7 @@ class AugmentedDataset(Dataset):
         if a is None:
             return None
         return perturbation_draw(self.seed, epoch, index, a.perturb, a.perturb_lateral,
-                                 a.perturb_heading)
+                                 a.perturb_heading, a.perturb_longitudinal)
 
     def __getitem__(self, key: Any) -> Any:
         from momworld.data.augment import mirror_sample
@@ -162,8 +162,9 @@ class AugmentedDataset(Dataset):
             if a.perturb_targets:
                 sample = self.base.recovery(index)
             else:
-                sample = self.base.perturbed(index, *move, a.perturb_return,
-                                             a.perturb_min_speed)
+                lateral, heading, longitudinal = move
+                sample = self.base.perturbed(index, lateral, heading, a.perturb_return,
+                                             a.perturb_min_speed, longitudinal)
         if sample is None:
             sample = self.base[index]
         return mirror_sample(sample, self.index) if self.mirrored(index, epoch) else sample
