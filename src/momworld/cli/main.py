@@ -36,6 +36,7 @@ COMMAND_MODULES = [
     "momworld.cli.train",
     "momworld.cli.evaluate",
     "momworld.cli.drive",
+    "momworld.cli.aggregate",
     "momworld.cli.bench",
 ]
 

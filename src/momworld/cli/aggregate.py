@@ -1,0 +1,74 @@
+"""`momworld aggregate DRIVES... --data DATA --vocab V --out OUT`: closed-loop data aggregation."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import typer
+
+__all__ = ["register"]
+
+
+def _logs(drives: list[Path]) -> list[Path]:
+    """The `.drive.npz` files named, or found in `logs/` of each drive folder named."""
+    from momworld.cli.vocab import UsageError
+
+    logs: list[Path] = []
+    for d in drives:
+        if d.is_file() and d.name.endswith(".drive.npz"):
+            logs.append(d)
+        elif d.is_dir():
+            found = sorted((d / "logs").glob("*.drive.npz")) or sorted(d.glob("*.drive.npz"))
+            if not found:
+                raise UsageError(f"{d}: no drive logs (a `momworld drive --out` folder holds "
+                                 "them in logs/)")
+            logs += found
+        else:
+            raise UsageError(f"{d}: neither a drive folder nor a .drive.npz file")
+    return logs
+
+
+def aggregate_command(
+    drives: list[Path] = typer.Argument(..., help="`momworld drive` output folders or "
+                                                  ".drive.npz files, driven on DATA's "
+                                                  "training networks"),
+    data: Path = typer.Option(..., "--data", help="the data folder the planner was trained on"),
+    vocab: Path = typer.Option(..., "--vocab", help="the vocabulary the oracle picks from"),
+    out: Path = typer.Option(..., "--out", help="new data folder: DATA's scenes plus the "
+                                                "closed-loop samples (resumable)"),
+    preset: str = typer.Option(None, "--preset", help="config preset (the vocabulary's)"),
+    every: int = typer.Option(1, "--every", help="take every k-th planner call"),
+) -> None:
+    """Turn a planner's drive logs into training samples labelled by the PDM oracle (DAgger)."""
+    from rich.progress import Progress
+
+    from momworld.cli.progress import cli_console
+    from momworld.cli.vocab import UsageError, data_config_for
+    from momworld.data.errors import DataError
+    from momworld.data.vocab import VocabError, load_vocabulary
+    from momworld.sim.aggregate import aggregate_drives
+
+    if every < 1:
+        raise UsageError(f"--every {every}: must be >= 1")
+    config = data_config_for(preset)
+    try:
+        table = load_vocabulary(vocab, config.num_waypoints)
+    except VocabError as exc:
+        raise UsageError(f"--vocab: {exc} (pass the vocabulary's --preset)") from exc
+    logs = _logs(drives)
+    console = cli_console(stderr=True)
+    start = time.perf_counter()
+    with Progress(console=console, transient=True) as bar:
+        task = bar.add_task("aggregating drive logs", total=len(logs))
+        try:
+            report = aggregate_drives(data, logs, out, np.asarray(table, np.float64), config,
+                                      every, progress=lambda: bar.advance(task))
+        except (DataError, ValueError) as exc:
+            raise UsageError(str(exc)) from exc
+    console.print(f"aggregate: {report.line()}; {time.perf_counter() - start:.1f} s -> {out}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("aggregate")(aggregate_command)

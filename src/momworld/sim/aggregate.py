@@ -1,0 +1,262 @@
+"""Closed-loop data aggregation (DAgger with the PDM scorer as the expert).
+
+A planner trained on SUMO's expert driver only ever saw the states that driver visits. Once it
+drives, its own errors take it elsewhere: closing fast on a leader, half off its lane, late for a
+turn. There its sub-score heads are over-confident (they never saw such states) and the imitation
+head has no example of how to get out. Aggregation turns the planner's own drive logs into
+training samples:
+
+- every k-th planner call of a drive log becomes one sample (a scene pinned to that step, the
+  `sample_step` convention of NAVSIM tokens), with the observation and its history exactly as
+  the planner saw them;
+- the agents' future is what they did in the loop; where the log ends before the sample's
+  future does (the route ended: a collision, leaving the road), agents present at the end go on
+  at constant velocity and the lights keep their last state;
+- the ego's future is the label: the vocabulary entry the PDM scorer rates best there,
+  NC x DAC x DDC x TLC x (5 TTC + 5 EP + 2 LK) / 12, written as a 10 Hz track through its
+  waypoints. No human filter (the planner's own drive is no reference); instead a gate other
+  than NC that every entry fails is left out of the rating, since it cannot tell them apart.
+  Calls where every entry still scores 0 (every entry collides) give no sample.
+
+The samples land in a new data folder beside the original scenes (hard links where possible), so
+`momworld targets` and `momworld train` read them like any other scene. Only drive logs on the
+data folder's training networks are accepted: a validation network would leak into training.
+
+Glossary: N vocabulary entries, T waypoints.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+from collections.abc import Iterable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from momworld.data.config import DataConfig
+from momworld.data.errors import DataError
+from momworld.data.geometry import pose_to_global
+from momworld.data.manifest import Manifest, SceneEntry, read_manifest, write_manifest
+from momworld.data.sampling import SAMPLE_STEP_KEY, interval_steps, split_networks
+from momworld.data.batch import SubScore
+from momworld.data.schema import AgentIndex, AgentTracks, EgoIndex, EgoTrack, Scene
+from momworld.data.scene_io import load_scene, save_scene
+
+__all__ = ["AggregateReport", "aggregate_drives", "oracle_scene", "oracle_scores"]
+
+# weights of the oracle's weighted mean (the PDMS / EPDMS weights of TTC, EP and LK)
+_MEAN_WEIGHTS = {SubScore.TTC: 5.0, SubScore.EP: 5.0, SubScore.LK: 2.0}
+_GATES = (SubScore.NC, SubScore.DAC, SubScore.DDC, SubScore.TLC)
+_DROPPABLE = (SubScore.DAC, SubScore.DDC, SubScore.TLC)  # never NC: see `oracle_scores`
+SOURCE = "sumo-closed-loop-oracle"
+
+
+def oracle_scores(subscores: np.ndarray, progress: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """The oracle's rating (N,) of each entry from its (N, 7) sub-scores (`SubScore` order)
+    and raw progress (N,) m, and the names of the gates it left out.
+
+    A gate among DAC, DDC and TLC that no entry passes says nothing about which entry is better
+    (the ego is already half off the road, against the lane direction, or past a red light), so
+    it is left out, as EPDMS leaves out a metric the human driver fails too; EP is then
+    normalised by the best progress among the entries that pass the remaining gates (PDMS's
+    rule, 1 when that is under 5 m). NC stays: when every entry collides, leaving it out would
+    reward the entries that get furthest, into the collision; such a call rates all 0."""
+    from momworld.metrics.pdm.submetrics import ego_progress_score
+
+    gates = subscores[:, list(_GATES)]  # (N, 4)
+    informative = (gates > 0).any(0) | np.array([g not in _DROPPABLE for g in _GATES])
+    gate = np.prod(gates[:, informative], axis=1)
+    ep = ego_progress_score(progress, gate).values
+    total = sum(_MEAN_WEIGHTS.values())
+    mean = sum(w * (ep if k == SubScore.EP else subscores[:, k])
+               for k, w in _MEAN_WEIGHTS.items()) / total
+    return gate * mean, [g.name for g, ok in zip(_GATES, informative) if not ok]
+
+
+def _padded(scene: Scene, start: int, stop: int) -> Scene:
+    """Frames [start, stop) of `scene`; frames past its end: agents present at the last frame
+    at constant velocity, lights and commands held, ego held (replaced by the caller)."""
+    last = scene.num_steps - 1
+    idx = np.minimum(np.arange(start, stop), last)
+    beyond = np.maximum(np.arange(start, stop) - last, 0) * scene.dt  # (F,) seconds past the end
+    agents = scene.agents.states[idx].copy()  # (F, A, 7)
+    agents[..., AgentIndex.X] += agents[..., AgentIndex.VX] * beyond[:, None]
+    agents[..., AgentIndex.Y] += agents[..., AgentIndex.VY] * beyond[:, None]
+    tracks = AgentTracks(agents, scene.agents.valid[idx].copy(), scene.agents.types.copy(),
+                         list(scene.agents.ids))
+    ego = EgoTrack(scene.ego.states[idx].copy(), scene.ego.length, scene.ego.width)
+    return Scene(replace(scene.metadata, extra=dict(scene.metadata.extra)), ego, tracks,
+                 scene.map, scene.light_states[idx].copy(), list(scene.route),
+                 scene.commands[idx].copy())
+
+
+def _ego_future(now: np.ndarray, poses: np.ndarray, interval: float, dt: float,
+                steps: int) -> np.ndarray:
+    """(steps, 8) `EgoIndex` states at dt spacing after `now` (8,) through the world-frame
+    `poses` (T, 3) `interval` s apart: a cubic spline through the current pose and the
+    waypoints, starting at the current velocity."""
+    times = np.concatenate([[0.0], interval * np.arange(1, len(poses) + 1)])
+    heading = np.unwrap(np.concatenate([[now[EgoIndex.HEADING]], poses[:, 2]]))
+    xy = np.concatenate([now[None, :2], poses[:, :2]])
+    v0 = now[[EgoIndex.VX, EgoIndex.VY]]
+    spline_xy = CubicSpline(times, xy, bc_type=((1, v0), "not-a-knot"))
+    spline_h = CubicSpline(times, heading)
+    t = dt * np.arange(1, steps + 1)
+    out = np.zeros((steps, len(EgoIndex)))
+    out[:, [EgoIndex.X, EgoIndex.Y]] = spline_xy(t)
+    out[:, [EgoIndex.VX, EgoIndex.VY]] = spline_xy(t, 1)
+    out[:, [EgoIndex.AX, EgoIndex.AY]] = spline_xy(t, 2)
+    out[:, EgoIndex.HEADING] = (spline_h(t) + np.pi) % (2 * np.pi) - np.pi
+    out[:, EgoIndex.YAW_RATE] = spline_h(t, 1)
+    return out
+
+
+def oracle_scene(scene: Scene, t: int, vocab: np.ndarray, config: DataConfig,
+                 scene_id: str, network: str) -> tuple[Scene, int, float] | None:
+    """The one-step training scene of log step `t` of a drive log `scene`: frames from one
+    history interval before t to the end of the sample's future, pinned to t, the ego's future
+    the oracle's pick among `vocab` (N, T, 3, ego frame at t, `config.waypoint_interval`
+    apart). -> (scene, picked entry, its oracle score), or None when no entry scores above 0.
+    ValueError when t has no history frame in the log."""
+    from momworld.data.target_cache import TARGET_CONVENTION
+    from momworld.metrics.pdm.scene import build_pdm_scene
+    from momworld.metrics.pdm.scorer import score_plans
+
+    dt = scene.dt
+    history = interval_steps(config.history_interval, dt, "history_interval")
+    waypoint = interval_steps(config.waypoint_interval, dt, "waypoint_interval")
+    rollout = interval_steps(config.rollout_interval, dt, "rollout_interval")
+    future = max(waypoint * config.num_waypoints, rollout * config.rollout_steps)
+    if not history <= t < scene.num_steps:
+        raise ValueError(f"t={t}: needs a history frame {history} steps earlier inside the "
+                         f"log of {scene.num_steps} steps")
+    cut = _padded(scene, t - history, t + future + 1)
+    local = history  # t in the cut
+    result = score_plans(build_pdm_scene(cut, local), vocab, config.waypoint_interval,
+                         convention=TARGET_CONVENTION)  # as the target cache scores them
+    scores, dropped = oracle_scores(result.subscores(), result.progress)
+    top = np.flatnonzero(scores >= scores.max() - 1e-9)
+    best = int(top[np.argmax(result.progress[top])])  # ties: the one that gets furthest
+    if scores[best] <= 0:
+        return None
+    now = cut.ego.states[local]
+    poses = pose_to_global(vocab[best].astype(np.float64), now[: EgoIndex.HEADING + 1])
+    cut.ego.states[local + 1:] = _ego_future(now, poses, config.waypoint_interval, dt, future)
+    extra = {k: v for k, v in cut.metadata.extra.items() if k != "first_step"}
+    extra |= {SAMPLE_STEP_KEY: local, "drive_step": int(t), "oracle_entry": best,
+              "oracle_score": round(float(scores[best]), 6), "oracle_dropped": dropped}
+    cut.metadata = replace(cut.metadata, scene_id=scene_id, network=network, source=SOURCE,
+                           extra=extra)
+    return cut, best, float(scores[best])
+
+
+@dataclass
+class AggregateReport:
+    """What `aggregate_drives` made: samples per drive log, calls without one."""
+
+    logs: int = 0
+    calls: int = 0
+    samples: int = 0
+    hopeless: int = 0  # calls where no entry scored above 0
+    original_scenes: int = 0
+    per_log: dict[str, int] = field(default_factory=dict)
+
+    def line(self) -> str:
+        plural = "s" if self.samples != 1 else ""
+        return (f"{self.samples} closed-loop sample{plural} from {self.calls} planner calls of "
+                f"{self.logs} drive logs ({self.hopeless} calls where no entry avoids the "
+                f"failure: skipped), beside {self.original_scenes} original scenes")
+
+
+class AggregateError(DataError):
+    """Drive logs that cannot be aggregated into this data folder."""
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    if dst.exists():
+        return
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def _network_name(name: str) -> str:
+    return name.removesuffix(".net.xml")
+
+
+def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Path,
+                     vocab: np.ndarray, config: DataConfig, every: int = 1,
+                     progress=None) -> AggregateReport:
+    """Write data folder `out`: the scenes of `data` plus one pinned scene per `every`-th
+    planner call of each drive log (`.drive.npz`) in `logs`, labelled by the oracle.
+    Raises AggregateError for a log on a network that is not one of `data`'s training
+    networks, or when `out` is `data`. Resumable: scenes already written are kept (the
+    manifest is written last). progress: called once each log is done, or None."""
+    from momworld.sim.log_io import load_drive_log
+
+    data, out = Path(data), Path(out)
+    if every < 1:
+        raise AggregateError(f"every={every}: must be >= 1")
+    if out.resolve() == data.resolve():
+        raise AggregateError(f"{out}: the output folder must not be the data folder itself")
+    manifest = read_manifest(data)
+    train, val = split_networks(manifest.networks, config.val_fraction)
+    logs = [Path(p) for p in logs]
+    if not logs:
+        raise AggregateError("no drive logs given")
+    loaded = []
+    for path in logs:
+        log = load_drive_log(path)
+        net = _network_name(log.scene.metadata.network)
+        if net not in train:
+            where = "a validation network" if net in val else "not a network"
+            raise AggregateError(f"{path}: drives on {net}, {where} of {data}'s training split "
+                                 f"({len(train)} networks); drive on its training networks "
+                                 "only")
+        loaded.append((path, log, net))
+    report = AggregateReport(logs=len(loaded), original_scenes=len(manifest.scenes))
+    entries = []
+    for entry in manifest.scenes:
+        _link_or_copy(data / entry.file, out / entry.file)
+        entries.append(entry)
+    if (data / "networks").is_dir():
+        for net_file in sorted((data / "networks").iterdir()):
+            _link_or_copy(net_file, out / "networks" / net_file.name)
+    for path, log, net in loaded:
+        scene = log.scene
+        calls = np.round(np.asarray(log.planner_times) / scene.dt).astype(np.int64)[::every]
+        stem = path.name.removesuffix(".drive.npz")
+        made = 0
+        history = interval_steps(config.history_interval, scene.dt, "history_interval")
+        for t in calls[calls >= history]:
+            report.calls += 1
+            scene_id = f"cl-{stem}-{int(t):05d}"
+            file = f"scenes/{scene_id}.npz"
+            if (out / file).is_file():  # written by an interrupted run: kept
+                blob = (out / file).read_bytes()
+                cut = load_scene(out / file)
+            else:
+                built = oracle_scene(scene, int(t), vocab, config, scene_id, net)
+                if built is None:
+                    report.hopeless += 1
+                    continue
+                cut = built[0]
+                blob = save_scene(cut, out / file)
+            entries.append(SceneEntry(scene_id, file, net, cut.num_steps,
+                                      hashlib.sha256(blob).hexdigest(), seed=scene.metadata.seed,
+                                      agents_per_frame=float(cut.agents.valid.sum(1).mean())))
+            made += 1
+        report.per_log[stem] = made
+        if progress is not None:
+            progress()
+        report.samples += made
+    arguments = {"aggregated_from": str(data), "drive_logs": [p.name for p in logs],
+                 "every": every, "source": SOURCE, **manifest.arguments}
+    write_manifest(out, Manifest(manifest.format_version, arguments, entries))
+    return report

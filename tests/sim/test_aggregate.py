@@ -1,0 +1,178 @@
+"""Closed-loop data aggregation: drive logs -> pinned training scenes labelled by the PDM oracle
+(`momworld.sim.aggregate`, `momworld aggregate`)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from momworld.data.batch import SubScore
+from momworld.data.config import DataConfig
+from momworld.data.dataset import MomWorldDataset
+from momworld.data.manifest import read_manifest
+from momworld.data.schema import AgentIndex
+from momworld.sim.aggregate import AggregateError, aggregate_drives, oracle_scene, oracle_scores
+from momworld.sim.log_io import save_drive_log
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from cli_helpers import expect_refusal  # noqa: E402
+from drive_factories import agent, constant_speed, drive_log  # noqa: E402
+from scene_factories import synthetic_scenes, write_data_folder  # noqa: E402
+
+CONFIG = DataConfig()  # 12 waypoints at 0.5 s, history 0.5 s
+SPEEDS = np.arange(0.0, 15.0, 2.0)  # (8,) m/s
+
+
+def straight_vocab() -> np.ndarray:
+    """(16, 12, 3) straight entries along +x: constant speeds 0..14 m/s, and braking from 10 m/s
+    to a stop at 1, 2, ... m/s^2 (stands once stopped)."""
+    t = CONFIG.waypoint_interval * np.arange(1, CONFIG.num_waypoints + 1)
+    rows = [v * t for v in SPEEDS]
+    for decel in (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0):
+        stop = 10.0 / decel
+        tb = np.minimum(t, stop)
+        rows.append(10.0 * tb - 0.5 * decel * tb ** 2)
+    x = np.stack(rows)
+    return np.stack([x, np.zeros_like(x), np.zeros_like(x)], -1)
+
+
+def leader_log(gap: float = 35.0, seconds: float = 3.0):
+    """The ego at 10 m/s along lane 0 towards a car standing `gap` m ahead; the log ends after
+    `seconds` (the route was cut short), before the sample's 6 s future."""
+    ego = constant_speed(10.0, seconds)
+    still = np.repeat([[gap, 0.0]], len(ego), 0)
+    mover = constant_speed(8.0, seconds, x0=-20.0, y=-3.5)  # the next lane, going on
+    log = drive_log(ego, [agent(still), agent(mover)])
+    log.scene.metadata.network = "net-a"
+    return log
+
+
+def test_oracle_brakes_for_a_standing_leader_and_pads_the_future():
+    vocab = straight_vocab()
+    log = leader_log()
+    t = 10
+    cut, best, score = oracle_scene(log.scene, t, vocab, CONFIG, "cl-x", "net-a")
+    # the sample covers one history interval before t and its whole 6 s future
+    assert cut.num_steps == 5 + 60 + 1
+    assert cut.metadata.extra["sample_step"] == 5 and cut.metadata.extra["drive_step"] == t
+    # agents past the log's end go on at constant velocity; the standing car stays
+    last = log.scene.num_steps - 1 - (t - 5)  # the log's last frame in the cut
+    mover = cut.agents.states[:, 1]
+    k = cut.num_steps - 1 - last
+    assert mover[-1, AgentIndex.X] == pytest.approx(mover[last, AgentIndex.X] + 8.0 * 0.1 * k,
+                                                    abs=1e-6)
+    assert cut.agents.states[-1, 0, AgentIndex.X] == pytest.approx(35.0)
+    assert cut.agents.valid[-1].all()
+    # going on at 10 m/s hits the car inside 4 s; the oracle's pick stops short of it
+    assert best >= len(SPEEDS), f"picked constant speed {SPEEDS[best] if best < 8 else ''}"
+    reach = vocab[best, 7, 0]  # 4 s
+    assert reach < 35.0 - 10.0 - (4.6 + 4.5) / 2
+    assert 0 < score <= 1
+    # the ego's future in the cut is that entry
+    from momworld.data.targets import trajectory
+
+    wp = 5 + 5 * np.arange(1, 13)
+    np.testing.assert_allclose(trajectory(cut, 5, wp), vocab[best], atol=1e-9)
+
+
+def test_a_gate_every_entry_fails_is_left_out_but_never_nc():
+    sub = np.ones((3, 7))
+    sub[:, SubScore.DAC] = 0.0  # everyone leaves the road: says nothing
+    sub[1, SubScore.NC] = 0.0  # one of them also collides
+    progress = np.array([10.0, 30.0, 20.0])
+    scores, dropped = oracle_scores(sub, progress)
+    assert dropped == ["DAC"]
+    assert scores[1] == 0.0
+    # EP from the progress of the entries that pass the remaining gates: 10 / 20, 20 / 20
+    assert scores[0] == pytest.approx((5 + 5 * 0.5 + 2) / 12)
+    assert scores[2] == pytest.approx(1.0)
+    assert int(np.argmax(scores)) == 2
+    sub[:, SubScore.NC] = 0.0  # every entry collides: nothing to learn, not "drive on"
+    scores, dropped = oracle_scores(sub, progress)
+    assert dropped == ["DAC"] and not scores.any()
+
+
+def test_oracle_needs_a_history_frame():
+    with pytest.raises(ValueError, match="history frame"):
+        oracle_scene(leader_log().scene, 2, straight_vocab(), CONFIG, "cl-x", "net-a")
+
+
+@pytest.fixture()
+def data_folder(tmp_path):
+    return write_data_folder(tmp_path / "data", synthetic_scenes())
+
+
+def _save(log, folder: Path, name: str) -> Path:
+    path = folder / "logs" / f"{name}.drive.npz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_drive_log(log, path)
+    return path
+
+
+def test_aggregated_samples_train_like_any_scene(data_folder, tmp_path):
+    vocab = straight_vocab()
+    logs = _save(leader_log(), tmp_path / "drive", "r00")
+    out = tmp_path / "agg"
+    report = aggregate_drives(data_folder, [logs], out, vocab, CONFIG)
+    # planner calls at 0, 0.5, ... 2.5 s: those with a history frame, 0.5 s on; at 2 and 2.5 s
+    # the car is too close to stop for (every entry collides): no label
+    assert report.calls == 5 and report.samples == 3 and report.hopeless == 2
+    before = MomWorldDataset(data_folder, CONFIG, "train", vocab=vocab)
+    after = MomWorldDataset(out, CONFIG, "train", vocab=vocab)
+    assert len(after) == len(before) + 3
+    val_before = MomWorldDataset(data_folder, CONFIG, "val", vocab=vocab)
+    val_after = MomWorldDataset(out, CONFIG, "val", vocab=vocab)
+    assert len(val_after) == len(val_before) and val_after.val_networks == ["net-c"]
+    picked = 0
+    for i in range(len(after)):
+        si, _ = after.sample_key(i)
+        extra = after.scene(si).metadata.extra
+        if "oracle_entry" not in extra:
+            continue
+        picked += 1
+        sample = after[i]
+        np.testing.assert_allclose(sample.targets.trajectory, vocab[extra["oracle_entry"]],
+                                   atol=1e-6)
+        assert sample.inputs.history_valid == 1.0
+    assert picked == 3
+    # a second run resumes: the same manifest
+    text = (out / "manifest.json").read_text()
+    again = aggregate_drives(data_folder, [logs], out, vocab, CONFIG)
+    assert again.samples == 3 and (out / "manifest.json").read_text() == text
+
+
+def test_refuses_drives_on_validation_networks(data_folder, tmp_path):
+    log = leader_log()
+    log.scene.metadata.network = "net-c.net.xml"  # the synthetic folder's validation network
+    path = _save(log, tmp_path / "drive", "r00")
+    with pytest.raises(AggregateError, match="validation network"):
+        aggregate_drives(data_folder, [path], tmp_path / "agg", straight_vocab(), CONFIG)
+    assert not (tmp_path / "agg").exists()
+    with pytest.raises(AggregateError, match="must not be the data folder"):
+        aggregate_drives(data_folder, [path], data_folder, straight_vocab(), CONFIG)
+
+
+def test_cli_refuses_a_folder_without_drive_logs(data_folder, tmp_path, capsys):
+    vocab = tmp_path / "vocab.npy"
+    np.save(vocab, straight_vocab().astype(np.float32))
+    (tmp_path / "empty").mkdir()
+    expect_refusal(["aggregate", tmp_path / "empty", "--data", data_folder, "--vocab", vocab,
+                    "--out", tmp_path / "agg"], capsys, "no drive logs")
+    assert not (tmp_path / "agg").exists()
+
+
+def test_cli_aggregates(data_folder, tmp_path, capsys):
+    from cli_helpers import run_cli
+
+    vocab = tmp_path / "vocab.npy"
+    np.save(vocab, straight_vocab().astype(np.float32))
+    _save(leader_log(), tmp_path / "drive", "r00")
+    code = run_cli(["aggregate", tmp_path / "drive", "--data", data_folder, "--vocab", vocab,
+                    "--out", tmp_path / "agg", "--every", "2"])
+    assert code == 0, capsys.readouterr().err
+    assert "1 closed-loop sample from 2 planner calls" in capsys.readouterr().err
+    assert len(read_manifest(tmp_path / "agg").scenes) == len(synthetic_scenes()) + 1
