@@ -176,3 +176,16 @@ def test_cli_aggregates(data_folder, tmp_path, capsys):
     assert code == 0, capsys.readouterr().err
     assert "1 closed-loop sample from 2 planner calls" in capsys.readouterr().err
     assert len(read_manifest(tmp_path / "agg").scenes) == len(synthetic_scenes()) + 1
+
+
+def test_two_workers_write_the_same_folder(data_folder, tmp_path):
+    vocab = straight_vocab()
+    slow = leader_log()
+    slow.scene.metadata.network = "net-b"
+    logs = [_save(leader_log(), tmp_path / "drive", "r00"), _save(slow, tmp_path / "drive", "r01")]
+    one = aggregate_drives(data_folder, logs, tmp_path / "one", vocab, CONFIG)
+    two = aggregate_drives(data_folder, logs, tmp_path / "two", vocab, CONFIG, workers=2)
+    assert one.per_log == two.per_log == {"r00": 3, "r01": 3}
+    manifest = [(e.scene_id, e.network, e.sha256) for e in read_manifest(tmp_path / "one").scenes]
+    assert manifest == [(e.scene_id, e.network, e.sha256)
+                        for e in read_manifest(tmp_path / "two").scenes]

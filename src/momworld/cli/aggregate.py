@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import typer
 
+from momworld.cli.executor_options import executor_option, executor_spec, ray_address_option
+
 __all__ = ["register"]
 
 
@@ -40,6 +42,10 @@ def aggregate_command(
                                                 "closed-loop samples (resumable)"),
     preset: str = typer.Option(None, "--preset", help="config preset (the vocabulary's)"),
     every: int = typer.Option(1, "--every", help="take every k-th planner call"),
+    workers: int = typer.Option(1, "--workers", help="parallel worker processes (a drive log "
+                                                     "each)"),
+    executor: str = executor_option(),
+    ray_address: str = ray_address_option(),
 ) -> None:
     """Turn a planner's drive logs into training samples labelled by the PDM oracle (DAgger)."""
     from rich.progress import Progress
@@ -52,6 +58,9 @@ def aggregate_command(
 
     if every < 1:
         raise UsageError(f"--every {every}: must be >= 1")
+    if workers < 1:
+        raise UsageError(f"--workers {workers}: must be >= 1")
+    where = executor_spec(executor, ray_address)
     config = data_config_for(preset)
     try:
         table = load_vocabulary(vocab, config.num_waypoints)
@@ -64,7 +73,8 @@ def aggregate_command(
         task = bar.add_task("aggregating drive logs", total=len(logs))
         try:
             report = aggregate_drives(data, logs, out, np.asarray(table, np.float64), config,
-                                      every, progress=lambda: bar.advance(task))
+                                      every, workers, where,
+                                      progress=lambda: bar.advance(task))
         except (DataError, ValueError) as exc:
             raise UsageError(str(exc)) from exc
     console.print(f"aggregate: {report.line()}; {time.perf_counter() - start:.1f} s -> {out}")

@@ -190,14 +190,48 @@ def _network_name(name: str) -> str:
     return name.removesuffix(".net.xml")
 
 
+def _log_samples(path: str, out: str, vocab: np.ndarray, config: DataConfig, every: int,
+                 network: str) -> tuple[list[SceneEntry], int, int]:
+    """One chunk: the samples of drive log `path` written under `out` (scenes already there
+    are kept). -> (their manifest entries, planner calls with a history frame, hopeless)."""
+    from momworld.sim.log_io import load_drive_log
+
+    log = load_drive_log(path)
+    scene, out = log.scene, Path(out)
+    calls = np.round(np.asarray(log.planner_times) / scene.dt).astype(np.int64)[::every]
+    history = interval_steps(config.history_interval, scene.dt, "history_interval")
+    stem = Path(path).name.removesuffix(".drive.npz")
+    entries, count, hopeless = [], 0, 0
+    for t in calls[calls >= history]:
+        count += 1
+        scene_id = f"cl-{stem}-{int(t):05d}"
+        file = f"scenes/{scene_id}.npz"
+        if (out / file).is_file():  # written by an interrupted run: kept
+            blob = (out / file).read_bytes()
+            cut = load_scene(out / file)
+        else:
+            built = oracle_scene(scene, int(t), vocab, config, scene_id, network)
+            if built is None:
+                hopeless += 1
+                continue
+            cut = built[0]
+            blob = save_scene(cut, out / file)
+        entries.append(SceneEntry(scene_id, file, network, cut.num_steps,
+                                  hashlib.sha256(blob).hexdigest(), seed=scene.metadata.seed,
+                                  agents_per_frame=float(cut.agents.valid.sum(1).mean())))
+    return entries, count, hopeless
+
+
 def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Path,
-                     vocab: np.ndarray, config: DataConfig, every: int = 1,
-                     progress=None) -> AggregateReport:
+                     vocab: np.ndarray, config: DataConfig, every: int = 1, workers: int = 1,
+                     executor=None, progress=None) -> AggregateReport:
     """Write data folder `out`: the scenes of `data` plus one pinned scene per `every`-th
-    planner call of each drive log (`.drive.npz`) in `logs`, labelled by the oracle.
+    planner call of each drive log (`.drive.npz`) in `logs`, labelled by the oracle; a log
+    is a chunk of `momworld.executor.run_tasks` (`workers`, `executor`).
     Raises AggregateError for a log on a network that is not one of `data`'s training
     networks, or when `out` is `data`. Resumable: scenes already written are kept (the
     manifest is written last). progress: called once each log is done, or None."""
+    from momworld.executor import run_tasks
     from momworld.sim.log_io import load_drive_log
 
     data, out = Path(data), Path(out)
@@ -210,52 +244,35 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
     logs = [Path(p) for p in logs]
     if not logs:
         raise AggregateError("no drive logs given")
-    loaded = []
+    tasks = []
     for path in logs:
-        log = load_drive_log(path)
-        net = _network_name(log.scene.metadata.network)
+        net = _network_name(load_drive_log(path).scene.metadata.network)
         if net not in train:
             where = "a validation network" if net in val else "not a network"
             raise AggregateError(f"{path}: drives on {net}, {where} of {data}'s training split "
                                  f"({len(train)} networks); drive on its training networks "
                                  "only")
-        loaded.append((path, log, net))
-    report = AggregateReport(logs=len(loaded), original_scenes=len(manifest.scenes))
-    entries = []
+        tasks.append((str(path), str(out), np.asarray(vocab, np.float64), config, every, net))
+    report = AggregateReport(logs=len(logs), original_scenes=len(manifest.scenes))
+    entries = list(manifest.scenes)
     for entry in manifest.scenes:
         _link_or_copy(data / entry.file, out / entry.file)
-        entries.append(entry)
     if (data / "networks").is_dir():
         for net_file in sorted((data / "networks").iterdir()):
             _link_or_copy(net_file, out / "networks" / net_file.name)
-    for path, log, net in loaded:
-        scene = log.scene
-        calls = np.round(np.asarray(log.planner_times) / scene.dt).astype(np.int64)[::every]
-        stem = path.name.removesuffix(".drive.npz")
-        made = 0
-        history = interval_steps(config.history_interval, scene.dt, "history_interval")
-        for t in calls[calls >= history]:
-            report.calls += 1
-            scene_id = f"cl-{stem}-{int(t):05d}"
-            file = f"scenes/{scene_id}.npz"
-            if (out / file).is_file():  # written by an interrupted run: kept
-                blob = (out / file).read_bytes()
-                cut = load_scene(out / file)
-            else:
-                built = oracle_scene(scene, int(t), vocab, config, scene_id, net)
-                if built is None:
-                    report.hopeless += 1
-                    continue
-                cut = built[0]
-                blob = save_scene(cut, out / file)
-            entries.append(SceneEntry(scene_id, file, net, cut.num_steps,
-                                      hashlib.sha256(blob).hexdigest(), seed=scene.metadata.seed,
-                                      agents_per_frame=float(cut.agents.valid.sum(1).mean())))
-            made += 1
-        report.per_log[stem] = made
-        if progress is not None:
-            progress()
-        report.samples += made
+    done: dict[int, tuple] = {}
+    with run_tasks(_log_samples, tasks, workers, executor) as results:
+        for i, result in results:
+            done[i] = result
+            if progress is not None:
+                progress()
+    for i, path in enumerate(logs):  # in the order given, wherever each chunk ran
+        made, calls, hopeless = done[i]
+        entries += made
+        report.per_log[path.name.removesuffix(".drive.npz")] = len(made)
+        report.samples += len(made)
+        report.calls += calls
+        report.hopeless += hopeless
     arguments = {"aggregated_from": str(data), "drive_logs": [p.name for p in logs],
                  "every": every, "source": SOURCE, **manifest.arguments}
     write_manifest(out, Manifest(manifest.format_version, arguments, entries))
