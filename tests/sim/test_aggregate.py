@@ -51,11 +51,12 @@ def leader_log(gap: float = 35.0, seconds: float = 3.0):
     return log
 
 
-def test_oracle_brakes_for_a_standing_leader_and_pads_the_future():
+@pytest.mark.parametrize("label", ["vocab", "pdm-closed"])
+def test_labels_brake_for_a_standing_leader_and_pad_the_future(label):
     vocab = straight_vocab()
     log = leader_log()
     t = 10
-    cut, best, score = oracle_scene(log.scene, t, vocab, CONFIG, "cl-x", "net-a")
+    cut = oracle_scene(log.scene, t, vocab, CONFIG, "cl-x", "net-a", label)
     # the sample covers one history interval before t and its whole 6 s future
     assert cut.num_steps == 5 + 60 + 1
     assert cut.metadata.extra["sample_step"] == 5 and cut.metadata.extra["drive_step"] == t
@@ -67,16 +68,19 @@ def test_oracle_brakes_for_a_standing_leader_and_pads_the_future():
                                                     abs=1e-6)
     assert cut.agents.states[-1, 0, AgentIndex.X] == pytest.approx(35.0)
     assert cut.agents.valid[-1].all()
-    # going on at 10 m/s hits the car inside 4 s; the oracle's pick stops short of it
-    assert best >= len(SPEEDS), f"picked constant speed {SPEEDS[best] if best < 8 else ''}"
-    reach = vocab[best, 7, 0]  # 4 s
-    assert reach < 35.0 - 10.0 - (4.6 + 4.5) / 2
-    assert 0 < score <= 1
-    # the ego's future in the cut is that entry
+    # going on at 10 m/s hits the car inside 4 s; the label stops short of it, in its lane
     from momworld.data.targets import trajectory
 
     wp = 5 + 5 * np.arange(1, 13)
-    np.testing.assert_allclose(trajectory(cut, 5, wp), vocab[best], atol=1e-9)
+    plan = trajectory(cut, 5, wp)  # (12, 3) the sample's target, frame of t
+    gap = 35.0 - 10.0 - (4.6 + 4.5) / 2
+    assert plan[:, 0].max() < gap and plan[-1, 0] > 5.0
+    assert np.abs(plan[:, 1]).max() < 0.5
+    extra = cut.metadata.extra
+    assert extra["label"] == label and 0 < extra["label_score"] <= 1
+    if label == "vocab":  # the target is that entry exactly
+        assert extra["label_entry"] >= len(SPEEDS)
+        np.testing.assert_allclose(plan, vocab[extra["label_entry"]], atol=1e-9)
 
 
 def test_a_gate_every_entry_fails_is_left_out_but_never_nc():
@@ -96,9 +100,11 @@ def test_a_gate_every_entry_fails_is_left_out_but_never_nc():
     assert dropped == ["DAC"] and not scores.any()
 
 
-def test_oracle_needs_a_history_frame():
+def test_oracle_needs_a_history_frame_and_a_known_label():
     with pytest.raises(ValueError, match="history frame"):
         oracle_scene(leader_log().scene, 2, straight_vocab(), CONFIG, "cl-x", "net-a")
+    with pytest.raises(ValueError, match="label 'sumo'"):
+        oracle_scene(leader_log().scene, 10, straight_vocab(), CONFIG, "cl-x", "net-a", "sumo")
 
 
 @pytest.fixture()
@@ -117,7 +123,7 @@ def test_aggregated_samples_train_like_any_scene(data_folder, tmp_path):
     vocab = straight_vocab()
     logs = _save(leader_log(), tmp_path / "drive", "r00")
     out = tmp_path / "agg"
-    report = aggregate_drives(data_folder, [logs], out, vocab, CONFIG)
+    report = aggregate_drives(data_folder, [logs], out, vocab, CONFIG, label="vocab")
     # planner calls at 0, 0.5, ... 2.5 s: those with a history frame, 0.5 s on; at 2 and 2.5 s
     # the car is too close to stop for (every entry collides): no label
     assert report.calls == 5 and report.samples == 3 and report.hopeless == 2
@@ -131,18 +137,25 @@ def test_aggregated_samples_train_like_any_scene(data_folder, tmp_path):
     for i in range(len(after)):
         si, _ = after.sample_key(i)
         extra = after.scene(si).metadata.extra
-        if "oracle_entry" not in extra:
+        if "label_entry" not in extra:
             continue
         picked += 1
         sample = after[i]
-        np.testing.assert_allclose(sample.targets.trajectory, vocab[extra["oracle_entry"]],
+        np.testing.assert_allclose(sample.targets.trajectory, vocab[extra["label_entry"]],
                                    atol=1e-6)
         assert sample.inputs.history_valid == 1.0
     assert picked == 3
     # a second run resumes: the same manifest
     text = (out / "manifest.json").read_text()
-    again = aggregate_drives(data_folder, [logs], out, vocab, CONFIG)
+    again = aggregate_drives(data_folder, [logs], out, vocab, CONFIG, label="vocab")
     assert again.samples == 3 and (out / "manifest.json").read_text() == text
+    # another label rebuilds the scenes
+    closed = aggregate_drives(data_folder, [logs], out, vocab, CONFIG, label="pdm-closed")
+    from momworld.data.scene_io import load_scene
+
+    labels = {load_scene(out / e.file).metadata.extra.get("label")
+              for e in read_manifest(out).scenes}
+    assert labels == {None, "pdm-closed"} and closed.samples >= 1
 
 
 def test_refuses_drives_on_validation_networks(data_folder, tmp_path):
@@ -172,7 +185,7 @@ def test_cli_aggregates(data_folder, tmp_path, capsys):
     np.save(vocab, straight_vocab().astype(np.float32))
     _save(leader_log(), tmp_path / "drive", "r00")
     code = run_cli(["aggregate", tmp_path / "drive", "--data", data_folder, "--vocab", vocab,
-                    "--out", tmp_path / "agg", "--every", "2"])
+                    "--out", tmp_path / "agg", "--every", "2", "--label", "vocab"])
     assert code == 0, capsys.readouterr().err
     assert "1 closed-loop sample from 2 planner calls" in capsys.readouterr().err
     assert len(read_manifest(tmp_path / "agg").scenes) == len(synthetic_scenes()) + 1
@@ -185,7 +198,7 @@ def test_two_workers_write_the_same_folder(data_folder, tmp_path):
     logs = [_save(leader_log(), tmp_path / "drive", "r00"), _save(slow, tmp_path / "drive", "r01")]
     one = aggregate_drives(data_folder, logs, tmp_path / "one", vocab, CONFIG)
     two = aggregate_drives(data_folder, logs, tmp_path / "two", vocab, CONFIG, workers=2)
-    assert one.per_log == two.per_log == {"r00": 3, "r01": 3}
+    assert one.per_log == two.per_log and set(one.per_log) == {"r00", "r01"}
     manifest = [(e.scene_id, e.network, e.sha256) for e in read_manifest(tmp_path / "one").scenes]
     assert manifest == [(e.scene_id, e.network, e.sha256)
                         for e in read_manifest(tmp_path / "two").scenes]

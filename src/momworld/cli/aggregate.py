@@ -42,12 +42,16 @@ def aggregate_command(
                                                 "closed-loop samples (resumable)"),
     preset: str = typer.Option(None, "--preset", help="config preset (the vocabulary's)"),
     every: int = typer.Option(1, "--every", help="take every k-th planner call"),
+    label: str = typer.Option("pdm-closed", "--label",
+                              help="the expert of the new samples: pdm-closed (its plan on the "
+                                   "agents as they drove) or vocab (the vocabulary entry the "
+                                   "PDM scorer rates best)"),
     workers: int = typer.Option(1, "--workers", help="parallel worker processes (a drive log "
                                                      "each)"),
     executor: str = executor_option(),
     ray_address: str = ray_address_option(),
 ) -> None:
-    """Turn a planner's drive logs into training samples labelled by the PDM oracle (DAgger)."""
+    """Turn a planner's drive logs into training samples labelled by PDM-Closed (DAgger)."""
     from rich.progress import Progress
 
     from momworld.cli.progress import cli_console
@@ -58,6 +62,10 @@ def aggregate_command(
 
     if every < 1:
         raise UsageError(f"--every {every}: must be >= 1")
+    from momworld.sim.aggregate import LABELS
+
+    if label not in LABELS:
+        raise UsageError(f"--label {label!r}: choose one of {', '.join(LABELS)}")
     if workers < 1:
         raise UsageError(f"--workers {workers}: must be >= 1")
     where = executor_spec(executor, ray_address)
@@ -74,7 +82,7 @@ def aggregate_command(
         try:
             report = aggregate_drives(data, logs, out, np.asarray(table, np.float64), config,
                                       every, workers, where,
-                                      progress=lambda: bar.advance(task))
+                                      progress=lambda: bar.advance(task), label=label)
         except (DataError, ValueError) as exc:
             raise UsageError(str(exc)) from exc
     console.print(f"aggregate: {report.line()}; {time.perf_counter() - start:.1f} s -> {out}")

@@ -1,10 +1,10 @@
-"""Closed-loop data aggregation (DAgger with the PDM scorer as the expert).
+"""Closed-loop data aggregation (DAgger, with PDM-Closed as the expert).
 
 A planner trained on SUMO's expert driver only ever saw the states that driver visits. Once it
-drives, its own errors take it elsewhere: closing fast on a leader, half off its lane, late for a
-turn. There its sub-score heads are over-confident (they never saw such states) and the imitation
-head has no example of how to get out. Aggregation turns the planner's own drive logs into
-training samples:
+drives, its own errors take it elsewhere: closing fast on a leader, half off its lane, early or
+late for a turn. There its sub-score heads are over-confident (they never saw such states) and
+the imitation head has no example of how to get out. Aggregation turns the planner's own drive
+logs into training samples:
 
 - every k-th planner call of a drive log becomes one sample (a scene pinned to that step, the
   `sample_step` convention of NAVSIM tokens), with the observation and its history exactly as
@@ -12,11 +12,16 @@ training samples:
 - the agents' future is what they did in the loop; where the log ends before the sample's
   future does (the route ended: a collision, leaving the road), agents present at the end go on
   at constant velocity and the lights keep their last state;
-- the ego's future is the label: the vocabulary entry the PDM scorer rates best there,
-  NC x DAC x DDC x TLC x (5 TTC + 5 EP + 2 LK) / 12, written as a 10 Hz track through its
-  waypoints. No human filter (the planner's own drive is no reference); instead a gate other
-  than NC that every entry fails is left out of the rating, since it cannot tell them apart.
-  Calls where every entry still scores 0 (every entry collides) give no sample.
+- the ego's future is the label, written as a 10 Hz track (a cubic spline from the current pose
+  and velocity). `pdm-closed` (the default): PDM-Closed's plan over the sample's whole future
+  (IDM along the route centreline at several offsets, chosen by the PDM scorer) on the agents
+  as they drove; calls where that plan collides give no sample. `vocab`: the vocabulary entry
+  rated best by NC x DAC x DDC x TLC x (5 TTC + 5 EP + 2 LK) / 12, without the human filter
+  (the planner's own drive is no reference); a gate other than NC that every entry fails is
+  left out, since it cannot tell them apart, and calls where every entry collides give no
+  sample. On the demo world's expert samples the `vocab` pick lies 8.7 m (median ADE over 6 s)
+  from what the expert drove and covers 60 m against the expert's 44 m: progress rewards it
+  for driving fast. PDM-Closed's plan lies 1.5 m from it.
 
 The samples land in a new data folder beside the original scenes (hard links where possible), so
 `momworld targets` and `momworld train` read them like any other scene. Only drive logs on the
@@ -53,6 +58,8 @@ _MEAN_WEIGHTS = {SubScore.TTC: 5.0, SubScore.EP: 5.0, SubScore.LK: 2.0}
 _GATES = (SubScore.NC, SubScore.DAC, SubScore.DDC, SubScore.TLC)
 _DROPPABLE = (SubScore.DAC, SubScore.DDC, SubScore.TLC)  # never NC: see `oracle_scores`
 SOURCE = "sumo-closed-loop-oracle"
+LABELS = ("pdm-closed", "vocab")
+SIM_DT = 0.1  # PDM-Closed plans at the simulator's 10 Hz
 
 
 def oracle_scores(subscores: np.ndarray, progress: np.ndarray) -> tuple[np.ndarray, list[str]]:
@@ -116,16 +123,21 @@ def _ego_future(now: np.ndarray, poses: np.ndarray, interval: float, dt: float,
 
 
 def oracle_scene(scene: Scene, t: int, vocab: np.ndarray, config: DataConfig,
-                 scene_id: str, network: str) -> tuple[Scene, int, float] | None:
+                 scene_id: str, network: str, label: str = "pdm-closed") -> Scene | None:
     """The one-step training scene of log step `t` of a drive log `scene`: frames from one
     history interval before t to the end of the sample's future, pinned to t, the ego's future
-    the oracle's pick among `vocab` (N, T, 3, ego frame at t, `config.waypoint_interval`
-    apart). -> (scene, picked entry, its oracle score), or None when no entry scores above 0.
-    ValueError when t has no history frame in the log."""
+    the label (`LABELS`): PDM-Closed's plan over the whole future on the agents as they drove,
+    or the oracle's pick among `vocab` (N, T, 3, ego frame at t, `config.waypoint_interval`
+    apart). `metadata.extra` names the label, its rating and (vocab) the entry. None when
+    the label collides (PDM-Closed: its plan's NC is 0; vocab: every entry rates 0).
+    ValueError when t has no history frame in the log, or for an unknown label."""
     from momworld.data.target_cache import TARGET_CONVENTION
+    from momworld.metrics.pdm.closed import pdm_closed_plan
     from momworld.metrics.pdm.scene import build_pdm_scene
     from momworld.metrics.pdm.scorer import score_plans
 
+    if label not in LABELS:
+        raise ValueError(f"label {label!r}: choose one of {', '.join(LABELS)}")
     dt = scene.dt
     history = interval_steps(config.history_interval, dt, "history_interval")
     waypoint = interval_steps(config.waypoint_interval, dt, "waypoint_interval")
@@ -136,22 +148,35 @@ def oracle_scene(scene: Scene, t: int, vocab: np.ndarray, config: DataConfig,
                          f"log of {scene.num_steps} steps")
     cut = _padded(scene, t - history, t + future + 1)
     local = history  # t in the cut
-    result = score_plans(build_pdm_scene(cut, local), vocab, config.waypoint_interval,
-                         convention=TARGET_CONVENTION)  # as the target cache scores them
-    scores, dropped = oracle_scores(result.subscores(), result.progress)
-    top = np.flatnonzero(scores >= scores.max() - 1e-9)
-    best = int(top[np.argmax(result.progress[top])])  # ties: the one that gets furthest
-    if scores[best] <= 0:
-        return None
+    interval = config.waypoint_interval
+    if label == "vocab":
+        result = score_plans(build_pdm_scene(cut, local), vocab, interval,
+                             convention=TARGET_CONVENTION)  # as the target cache scores them
+        scores, dropped = oracle_scores(result.subscores(), result.progress)
+        top = np.flatnonzero(scores >= scores.max() - 1e-9)
+        best = int(top[np.argmax(result.progress[top])])  # ties: the one that gets furthest
+        if scores[best] <= 0:
+            return None
+        plan, plan_dt = vocab[best].astype(np.float64), interval
+        info = {"label_entry": best, "label_score": round(float(scores[best]), 6),
+                "label_dropped": dropped}
+    else:
+        plan = pdm_closed_plan(build_pdm_scene(cut, local, horizon=future * dt))  # (F, 3)
+        plan_dt = SIM_DT
+        stride = int(round(interval / SIM_DT))
+        result = score_plans(build_pdm_scene(cut, local), plan[None, stride - 1::stride],
+                             interval, convention=TARGET_CONVENTION)
+        if result.nc[0] <= 0:
+            return None
+        info = {"label_score": round(float(result.epdms[0]), 6)}
     now = cut.ego.states[local]
-    poses = pose_to_global(vocab[best].astype(np.float64), now[: EgoIndex.HEADING + 1])
-    cut.ego.states[local + 1:] = _ego_future(now, poses, config.waypoint_interval, dt, future)
+    poses = pose_to_global(plan, now[: EgoIndex.HEADING + 1])
+    cut.ego.states[local + 1:] = _ego_future(now, poses, plan_dt, dt, future)
     extra = {k: v for k, v in cut.metadata.extra.items() if k != "first_step"}
-    extra |= {SAMPLE_STEP_KEY: local, "drive_step": int(t), "oracle_entry": best,
-              "oracle_score": round(float(scores[best]), 6), "oracle_dropped": dropped}
+    extra |= {SAMPLE_STEP_KEY: local, "drive_step": int(t), "label": label, **info}
     cut.metadata = replace(cut.metadata, scene_id=scene_id, network=network, source=SOURCE,
                            extra=extra)
-    return cut, best, float(scores[best])
+    return cut
 
 
 @dataclass
@@ -191,7 +216,7 @@ def _network_name(name: str) -> str:
 
 
 def _log_samples(path: str, out: str, vocab: np.ndarray, config: DataConfig, every: int,
-                 network: str) -> tuple[list[SceneEntry], int, int]:
+                 network: str, label: str) -> tuple[list[SceneEntry], int, int]:
     """One chunk: the samples of drive log `path` written under `out` (scenes already there
     are kept). -> (their manifest entries, planner calls with a history frame, hopeless)."""
     from momworld.sim.log_io import load_drive_log
@@ -206,15 +231,15 @@ def _log_samples(path: str, out: str, vocab: np.ndarray, config: DataConfig, eve
         count += 1
         scene_id = f"cl-{stem}-{int(t):05d}"
         file = f"scenes/{scene_id}.npz"
-        if (out / file).is_file():  # written by an interrupted run: kept
-            blob = (out / file).read_bytes()
-            cut = load_scene(out / file)
+        cut = load_scene(out / file) if (out / file).is_file() else None
+        if cut is not None and cut.metadata.extra.get("label") == label:
+            blob = (out / file).read_bytes()  # written by an interrupted run: kept
         else:
-            built = oracle_scene(scene, int(t), vocab, config, scene_id, network)
-            if built is None:
+            cut = oracle_scene(scene, int(t), vocab, config, scene_id, network, label)
+            if cut is None:
+                (out / file).unlink(missing_ok=True)  # another label's, from an earlier run
                 hopeless += 1
                 continue
-            cut = built[0]
             blob = save_scene(cut, out / file)
         entries.append(SceneEntry(scene_id, file, network, cut.num_steps,
                                   hashlib.sha256(blob).hexdigest(), seed=scene.metadata.seed,
@@ -224,9 +249,11 @@ def _log_samples(path: str, out: str, vocab: np.ndarray, config: DataConfig, eve
 
 def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Path,
                      vocab: np.ndarray, config: DataConfig, every: int = 1, workers: int = 1,
-                     executor=None, progress=None) -> AggregateReport:
+                     executor=None, progress=None, label: str = "pdm-closed"
+                     ) -> AggregateReport:
     """Write data folder `out`: the scenes of `data` plus one pinned scene per `every`-th
-    planner call of each drive log (`.drive.npz`) in `logs`, labelled by the oracle; a log
+    planner call of each drive log (`.drive.npz`) in `logs`, labelled by `label` (`LABELS`,
+    see `oracle_scene`); a log
     is a chunk of `momworld.executor.run_tasks` (`workers`, `executor`).
     Raises AggregateError for a log on a network that is not one of `data`'s training
     networks, or when `out` is `data`. Resumable: scenes already written are kept (the
@@ -237,6 +264,8 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
     data, out = Path(data), Path(out)
     if every < 1:
         raise AggregateError(f"every={every}: must be >= 1")
+    if label not in LABELS:
+        raise AggregateError(f"label {label!r}: choose one of {', '.join(LABELS)}")
     if out.resolve() == data.resolve():
         raise AggregateError(f"{out}: the output folder must not be the data folder itself")
     manifest = read_manifest(data)
@@ -252,7 +281,8 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
             raise AggregateError(f"{path}: drives on {net}, {where} of {data}'s training split "
                                  f"({len(train)} networks); drive on its training networks "
                                  "only")
-        tasks.append((str(path), str(out), np.asarray(vocab, np.float64), config, every, net))
+        tasks.append((str(path), str(out), np.asarray(vocab, np.float64), config, every, net,
+                      label))
     report = AggregateReport(logs=len(logs), original_scenes=len(manifest.scenes))
     entries = list(manifest.scenes)
     for entry in manifest.scenes:
@@ -274,6 +304,6 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
         report.calls += calls
         report.hopeless += hopeless
     arguments = {"aggregated_from": str(data), "drive_logs": [p.name for p in logs],
-                 "every": every, "source": SOURCE, **manifest.arguments}
+                 "every": every, "label": label, "source": SOURCE, **manifest.arguments}
     write_manifest(out, Manifest(manifest.format_version, arguments, entries))
     return report
