@@ -186,15 +186,15 @@ class AggregateReport:
     logs: int = 0
     calls: int = 0
     samples: int = 0
-    hopeless: int = 0  # calls where no entry scored above 0
+    hopeless: int = 0  # calls whose label collides (`oracle_scene` is None)
     original_scenes: int = 0
     per_log: dict[str, int] = field(default_factory=dict)
 
     def line(self) -> str:
         plural = "s" if self.samples != 1 else ""
         return (f"{self.samples} closed-loop sample{plural} from {self.calls} planner calls of "
-                f"{self.logs} drive logs ({self.hopeless} calls where no entry avoids the "
-                f"failure: skipped), beside {self.original_scenes} original scenes")
+                f"{self.logs} drive logs ({self.hopeless} calls where the label collides: "
+                f"skipped), beside {self.original_scenes} original scenes")
 
 
 class AggregateError(DataError):
