@@ -202,3 +202,28 @@ def test_two_workers_write_the_same_folder(data_folder, tmp_path):
     manifest = [(e.scene_id, e.network, e.sha256) for e in read_manifest(tmp_path / "one").scenes]
     assert manifest == [(e.scene_id, e.network, e.sha256)
                         for e in read_manifest(tmp_path / "two").scenes]
+
+
+def test_unlabelled_samples_train_the_subscores_only(data_folder, tmp_path):
+    from momworld.data.collate import collate
+
+    vocab = straight_vocab()
+    log = leader_log()
+    out = tmp_path / "agg"
+    report = aggregate_drives(data_folder, [_save(log, tmp_path / "drive", "r00")], out, vocab,
+                              CONFIG, label="none")
+    assert report.samples == report.calls == 5  # a collision ahead is no reason to skip
+    ds = MomWorldDataset(out, CONFIG, "train", vocab=vocab)
+    kinds = {}
+    for i in range(len(ds)):
+        si, t = ds.sample_key(i)
+        extra = ds.scene(si).metadata.extra
+        sample = ds[i]
+        kinds[extra.get("label")] = sample.targets.trajectory_valid
+        if extra.get("label") == "none":  # the future is the planner's own, as it drove
+            step = extra["drive_step"]
+            assert ds.scene(si).ego.states[t, 0] == pytest.approx(log.scene.ego.states[step, 0])
+    assert kinds == {None: True, "none": False}
+    mixed = collate([ds[0], ds[len(ds) - 1]])
+    assert mixed.targets.trajectory_valid.tolist() == [False, True]
+    assert collate([ds[len(ds) - 1]]).targets.trajectory_valid is None

@@ -44,8 +44,9 @@ def aggregate_command(
     every: int = typer.Option(1, "--every", help="take every k-th planner call"),
     label: str = typer.Option("pdm-closed", "--label",
                               help="the expert of the new samples: pdm-closed (its plan on the "
-                                   "agents as they drove) or vocab (the vocabulary entry the "
-                                   "PDM scorer rates best)"),
+                                   "agents as they drove), vocab (the vocabulary entry the "
+                                   "PDM scorer rates best) or none (no imitation target: the "
+                                   "samples train the sub-score heads only)"),
     workers: int = typer.Option(1, "--workers", help="parallel worker processes (a drive log "
                                                      "each)"),
     executor: str = executor_option(),

@@ -122,7 +122,8 @@ def mirror_sample(sample: Sample, index: np.ndarray | None = None) -> Sample:
         eval_boxes=_negate(t.eval_boxes, (1, 2)),  # x, y, heading, length, width
         eval_boxes_mask=t.eval_boxes_mask.copy(),
         candidate_scores=scores,
-        candidate_scores_valid=t.candidate_scores_valid)
+        candidate_scores_valid=t.candidate_scores_valid,
+        trajectory_valid=t.trajectory_valid)
     inputs = SampleInputs(mirror_observation(sample.inputs.current),
                           mirror_observation(sample.inputs.history), sample.inputs.history_valid)
     meta: SampleMetaArrays = replace(sample.meta, ego_pose=_negate(sample.meta.ego_pose, (1, 2)))

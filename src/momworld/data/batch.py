@@ -206,6 +206,9 @@ class PlanningTargets:
                          present when the data folder has a target cache for the vocabulary.
     candidate_scores_valid: (B,) bool or None (all valid): False where a sample's scores are
                          not its own (a perturbed ego start); the sub-score loss skips it.
+    trajectory_valid:    (B,) bool or None (all valid): False where the trajectory is no
+                         example to imitate (an unlabelled closed-loop sample); the imitation
+                         and MoFlow losses skip it.
     """
 
     trajectory: torch.Tensor
@@ -217,6 +220,7 @@ class PlanningTargets:
     eval_boxes_mask: torch.Tensor
     candidate_scores: torch.Tensor | None = None
     candidate_scores_valid: torch.Tensor | None = None
+    trajectory_valid: torch.Tensor | None = None
 
     def validate(self) -> None:
         b, t = self.trajectory.shape[:2]
@@ -241,6 +245,8 @@ class PlanningTargets:
             if self.candidate_scores is None:
                 raise BatchError("targets.candidate_scores_valid without candidate_scores")
             _shape("targets.candidate_scores_valid", self.candidate_scores_valid, (b,))
+        if self.trajectory_valid is not None:
+            _shape("targets.trajectory_valid", self.trajectory_valid, (b,))
 
     def to(self, device) -> PlanningTargets:
         return _to(self, device)

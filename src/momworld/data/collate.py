@@ -45,7 +45,9 @@ class SampleTargets:
     future_agents (H, A, 5); future_presence (H, A); eval_boxes (T, E, 5);
     eval_boxes_mask (T, E); candidate_scores (N, 7) or None; candidate_scores_valid False
     when the scores do not belong to this sample (a perturbed ego start,
-    `momworld.data.augment`): the sub-score loss leaves it out.
+    `momworld.data.augment`): the sub-score loss leaves it out. trajectory_valid False when
+    the ego's logged future is no example to imitate (a closed-loop sample without a label,
+    `momworld.sim.aggregate`): the imitation and MoFlow losses leave it out.
     """
 
     trajectory: np.ndarray
@@ -57,6 +59,7 @@ class SampleTargets:
     eval_boxes_mask: np.ndarray
     candidate_scores: np.ndarray | None = None
     candidate_scores_valid: bool = True
+    trajectory_valid: bool = True
 
 
 @dataclass
@@ -105,6 +108,12 @@ def _candidate_scores(targets: list[SampleTargets]) -> torch.Tensor | None:
 def _candidate_scores_valid(targets: list[SampleTargets]) -> torch.Tensor | None:
     """(B,) bool when some sample's scores are not its own, else None (all valid)."""
     valid = [bool(t.candidate_scores_valid) for t in targets]
+    return None if all(valid) else torch.tensor(valid, dtype=torch.bool)
+
+
+def _trajectory_valid(targets: list[SampleTargets]) -> torch.Tensor | None:
+    """(B,) bool when some sample's trajectory is no example to imitate, else None (all are)."""
+    valid = [bool(t.trajectory_valid) for t in targets]
     return None if all(valid) else torch.tensor(valid, dtype=torch.bool)
 
 
@@ -157,5 +166,6 @@ def collate(samples: list[Sample]) -> Batch:
         eval_boxes=_tensor([t.eval_boxes for t in targets]),
         eval_boxes_mask=_tensor([t.eval_boxes_mask for t in targets]),
         candidate_scores=_candidate_scores(targets),
-        candidate_scores_valid=_candidate_scores_valid(targets))
+        candidate_scores_valid=_candidate_scores_valid(targets),
+        trajectory_valid=_trajectory_valid(targets))
     return Batch(planner_inputs, planning_targets, sample_meta)

@@ -57,6 +57,9 @@ from momworld.data.targets import eval_boxes, future_agents, future_ego, heading
 __all__ = ["MomWorldDataset", "Split", "TargetMode"]
 
 Split = Literal["train", "val", "all", "heldout"]
+# `metadata.extra[LABEL_KEY]` of a closed-loop sample (`momworld.sim.aggregate`); UNLABELLED: its
+# ego future is what the planner did, no example to imitate (only its sub-scores train)
+LABEL_KEY, UNLABELLED = "label", "none"
 TargetMode = Literal["required", "optional"]
 log = logging.getLogger("momworld.data")
 _WARNED: set[tuple[str, int]] = set()  # (folder, dropped scenes) already said
@@ -410,7 +413,9 @@ class MomWorldDataset(Dataset):
             future_presence=presence,
             eval_boxes=boxes,
             eval_boxes_mask=box_mask,
-            candidate_scores=self._scores(index))
+            candidate_scores=self._scores(index),
+            # a closed-loop sample without a label: its future is the planner's own
+            trajectory_valid=loaded.scene.metadata.extra.get(LABEL_KEY) != UNLABELLED)
         return Sample(SampleInputs(obs[0], obs[1], float(valid)), targets, meta)
 
     def _scores(self, index: int) -> np.ndarray | None:

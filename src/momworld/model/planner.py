@@ -232,18 +232,21 @@ class MomWorld(nn.Module):
         stride = max(1, round(m.scorer.imitation_interval / self.config.data.waypoint_interval))
         plan_terms = plan_loss(output.score, self.vocab[output.score.candidate_index],
                                tg.trajectory, tg.candidate_scores, m.scorer.subscore_weights,
-                               m.scorer.imitation_sigma, stride, tg.candidate_scores_valid)
+                               m.scorer.imitation_sigma, stride, tg.candidate_scores_valid,
+                               tg.trajectory_valid)
         terms.update(plan_terms)
         terms["plan"] = sum(plan_terms.values())
         if self.training:  # the imitation prior over the whole vocabulary (no gradient)
             with torch.no_grad():
                 t = imitation_target(self.vocab, tg.trajectory.to(self.vocab.dtype),
                                      m.scorer.imitation_sigma, stride)  # (B, N)
+                if tg.trajectory_valid is not None:
+                    t = t[tg.trajectory_valid]
                 self.imitation_prior_sum += t.sum(0).to(self.imitation_prior_sum.dtype)
                 self.imitation_prior_count += t.shape[0]
         terms["subscores_present"] = zero + float(tg.candidate_scores is not None)
         terms.update(self._world_terms(batch, output, zero))
-        terms.update(self._flow_terms(tg.trajectory, output, zero))
+        terms.update(self._flow_terms(tg.trajectory, output, zero, tg.trajectory_valid))
         total = terms["percep"] + terms["plan"] + terms["world"] + terms["moflow"]
         terms["total"] = total
         return total, terms
@@ -264,7 +267,10 @@ class MomWorld(nn.Module):
                       + w.aux_weight * t["aux"])
         return t
 
-    def _flow_terms(self, expert: torch.Tensor, output: MomWorldOutput, zero) -> dict:
+    def _flow_terms(self, expert: torch.Tensor, output: MomWorldOutput, zero,
+                    valid: torch.Tensor | None = None) -> dict:
+        """L_MoFlow over the samples whose trajectory is an example (`valid` (B,) bool, None:
+        all); 0 when none is."""
         f = self.config.model.flow
         if output.flow_plan is None:
             return {"fm": zero, "traj": zero, "moflow": zero}
@@ -273,10 +279,16 @@ class MomWorld(nn.Module):
         eps = torch.rand(x0.shape[0], device=x0.device, dtype=x0.dtype)
         context = self.flow_context(output.rollout, output.memory)
         v = self.vector_field(flow_path(x0, x1, eps), eps, context)
-        fm = (v - (x1 - x0)).square().sum(-1).mean()  # Eq. flow_loss
+        fm_rows = (v - (x1 - x0)).square().sum(-1)  # Eq. flow_loss, (B, ...)
         diff = output.refined_plan - expert
         diff = torch.cat([diff[..., :2], wrap_angle(diff[..., 2:3])], dim=-1)
-        traj = diff.abs().sum(-1).mean()  # Eq. app_trajectory_loss
+        traj_rows = diff.abs().sum(-1)  # Eq. app_trajectory_loss
+        if valid is not None and not bool(valid.all()):
+            if not bool(valid.any()):
+                return {"fm": v.sum() * 0.0, "traj": output.refined_plan.sum() * 0.0,
+                        "moflow": v.sum() * 0.0 + output.refined_plan.sum() * 0.0}
+            fm_rows, traj_rows = fm_rows[valid], traj_rows[valid]
+        fm, traj = fm_rows.mean(), traj_rows.mean()
         return {"fm": fm, "traj": traj, "moflow": fm + traj}
 
     # --- optimisation -----------------------------------------------------------------------

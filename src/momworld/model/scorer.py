@@ -70,15 +70,19 @@ def imitation_target(candidates: torch.Tensor, expert: torch.Tensor, sigma: floa
 
 def plan_loss(out: ScoreOutput, candidates: torch.Tensor, expert: torch.Tensor,
               candidate_scores: torch.Tensor | None, weights: tuple[float, ...], sigma: float,
-              stride: int, scores_valid: torch.Tensor | None = None
-              ) -> dict[str, torch.Tensor]:
+              stride: int, scores_valid: torch.Tensor | None = None,
+              imitation_valid: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """L_plan terms: CE for imitation, weighted BCE per sub-score (NC, DDC targets binarised
     0.5 -> 0). candidates (N', T, 3) the scored rows; candidate_scores (B, N, 7) over the whole
     vocabulary or None (then the BCE terms are absent); scores_valid (B,) bool or None (all):
-    the BCE terms average over the valid samples only (0 when none is)."""
+    the BCE terms average over the valid samples only (0 when none is); imitation_valid (B,)
+    bool or None (all): the same for the imitation term."""
     target = imitation_target(candidates, expert, sigma, stride)
     log_pi = torch.log_softmax(out.imitation_logits, dim=-1)
-    terms = {"imitation": -(target * log_pi).sum(-1).mean()}
+    ce = -(target * log_pi).sum(-1)  # (B,)
+    if imitation_valid is not None and not bool(imitation_valid.all()):
+        ce = ce[imitation_valid] if bool(imitation_valid.any()) else ce[:0]
+    terms = {"imitation": ce.mean() if ce.numel() else out.imitation_logits.sum() * 0.0}
     if candidate_scores is None:
         return terms
     scores = candidate_scores[:, out.candidate_index]  # (B, N', 7)

@@ -21,7 +21,9 @@ logs into training samples:
   left out, since it cannot tell them apart, and calls where every entry collides give no
   sample. On the demo world's expert samples the `vocab` pick lies 8.7 m (median ADE over 6 s)
   from what the expert drove and covers 60 m against the expert's 44 m: progress rewards it
-  for driving fast. PDM-Closed's plan lies 1.5 m from it.
+  for driving fast. PDM-Closed's plan lies 1.5 m from it. `none`: no label; the ego's future
+  is the planner's own, so the sample trains the sub-score heads (and the world model) but not
+  imitation or MoFlow (`SampleTargets.trajectory_valid`).
 
 The samples land in a new data folder beside the original scenes (hard links where possible), so
 `momworld targets` and `momworld train` read them like any other scene. Only drive logs on the
@@ -43,6 +45,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from momworld.data.config import DataConfig
+from momworld.data.dataset import UNLABELLED
 from momworld.data.errors import DataError
 from momworld.data.geometry import pose_to_global
 from momworld.data.manifest import Manifest, SceneEntry, read_manifest, write_manifest
@@ -58,7 +61,7 @@ _MEAN_WEIGHTS = {SubScore.TTC: 5.0, SubScore.EP: 5.0, SubScore.LK: 2.0}
 _GATES = (SubScore.NC, SubScore.DAC, SubScore.DDC, SubScore.TLC)
 _DROPPABLE = (SubScore.DAC, SubScore.DDC, SubScore.TLC)  # never NC: see `oracle_scores`
 SOURCE = "sumo-closed-loop-oracle"
-LABELS = ("pdm-closed", "vocab")
+LABELS = ("pdm-closed", "vocab", UNLABELLED)
 SIM_DT = 0.1  # PDM-Closed plans at the simulator's 10 Hz
 
 
@@ -96,6 +99,7 @@ def _padded(scene: Scene, start: int, stop: int) -> Scene:
     tracks = AgentTracks(agents, scene.agents.valid[idx].copy(), scene.agents.types.copy(),
                          list(scene.agents.ids))
     ego = EgoTrack(scene.ego.states[idx].copy(), scene.ego.length, scene.ego.width)
+    ego.states[beyond > 0, EgoIndex.VX:] = 0.0  # held where it ended
     return Scene(replace(scene.metadata, extra=dict(scene.metadata.extra)), ego, tracks,
                  scene.map, scene.light_states[idx].copy(), list(scene.route),
                  scene.commands[idx].copy())
@@ -127,7 +131,7 @@ def oracle_scene(scene: Scene, t: int, vocab: np.ndarray, config: DataConfig,
     """The one-step training scene of log step `t` of a drive log `scene`: frames from one
     history interval before t to the end of the sample's future, pinned to t, the ego's future
     the label (`LABELS`): PDM-Closed's plan over the whole future on the agents as they drove,
-    or the oracle's pick among `vocab` (N, T, 3, ego frame at t, `config.waypoint_interval`
+    the planner's own future (`none`), or the oracle's pick among `vocab` (N, T, 3, ego frame at t, `config.waypoint_interval`
     apart). `metadata.extra` names the label, its rating and (vocab) the entry. None when
     the label collides (PDM-Closed: its plan's NC is 0; vocab: every entry rates 0).
     ValueError when t has no history frame in the log, or for an unknown label."""
@@ -149,6 +153,12 @@ def oracle_scene(scene: Scene, t: int, vocab: np.ndarray, config: DataConfig,
     cut = _padded(scene, t - history, t + future + 1)
     local = history  # t in the cut
     interval = config.waypoint_interval
+    if label == UNLABELLED:  # the planner's own future: its sub-scores train, not imitation
+        extra = {k: v for k, v in cut.metadata.extra.items() if k != "first_step"}
+        extra |= {SAMPLE_STEP_KEY: local, "drive_step": int(t), "label": label}
+        cut.metadata = replace(cut.metadata, scene_id=scene_id, network=network,
+                               source=SOURCE, extra=extra)
+        return cut
     if label == "vocab":
         result = score_plans(build_pdm_scene(cut, local), vocab, interval,
                              convention=TARGET_CONVENTION)  # as the target cache scores them
