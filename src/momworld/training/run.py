@@ -35,7 +35,7 @@ from momworld.training.run_folder import RunFolderError, RunRecord, VocabRef, \
     data_fingerprint, prepare_run_folder
 
 __all__ = ["TrainError", "TrainRequest", "TrainResult", "resolve_accelerator",
-           "precision_warning", "resolve_precision", "train"]
+           "epoch_cap_warning", "precision_warning", "resolve_precision", "train"]
 
 VOCAB_NAME = "vocab.npy"
 
@@ -206,6 +206,20 @@ class _Prepared:
     resume_from: Path | None
 
 
+def epoch_cap_warning(max_steps: int | None, epochs: int, samples: int, batch_size: int,
+                      world: int = 1) -> str | None:
+    """The line to print when `train.epochs` ends a run before `max_steps` (each of `world`
+    processes drawing `batch_size` of `samples` a step), else None."""
+    if not max_steps or max_steps <= 0 or epochs <= 0:
+        return None
+    per_epoch = -(-samples // (max(1, world) * batch_size))
+    if epochs * per_epoch >= max_steps:
+        return None
+    need = -(-max_steps // max(1, per_epoch))
+    return (f"train.epochs={epochs} ends this run at step {epochs * per_epoch:,} ({epochs} epochs "
+            f"of {per_epoch} steps), before --max-steps {max_steps:,}; --epochs {need} reaches it")
+
+
 def _prepare(request: TrainRequest) -> _Prepared:
     """Check every input and the run folder before anything is trained or written."""
     from momworld.data.manifest import ManifestError, read_manifest
@@ -235,6 +249,12 @@ def _prepare(request: TrainRequest) -> _Prepared:
         Console(stderr=True, soft_wrap=True).print(  # one line in a log file
             f"[yellow]warning:[/] {data} has no target cache for vocabulary {vocab_path}: "
             "training without the sub-score terms; build it with `momworld targets`")
+    cap = epoch_cap_warning(request.max_steps, config.train.epochs, len(datamodule.train_set),
+                            config.train.batch_size, request.devices * request.num_nodes)
+    if cap and _is_global_zero_from_env():
+        from rich.console import Console
+
+        Console(stderr=True, soft_wrap=True).print(f"[yellow]warning:[/] {cap}")
     return _Prepared(config, record, vocab, datamodule, resume_from)
 
 
