@@ -234,6 +234,12 @@ class ScorerConfig:
     # chosen among them (on CPU rounded up to a multiple of 256, >= 768); 0: no rescoring
     rescore_top: int = 768
     inference_chunk: int = 4096  # a multiple of 256, >= 768
+    # each candidate's waypoints related to the observed scene (distance to the nearest lane
+    # centre line and beyond its half width, to the route, heading alignment, box gap to the
+    # agents at constant velocity, red connectors, speed over the limit:
+    # `model.candidate_geometry`) and added to the heads' input; vector encoder only (read
+    # from the map polylines and agents), off by default
+    candidate_geometry: bool = False
 
     def __post_init__(self) -> None:
         if self.inference_chunk < 768 or self.inference_chunk % 256:
@@ -336,6 +342,9 @@ class ModelConfig:
         if self.dim % self.heads:
             raise ValueError(f"model.dim ({self.dim}) must be divisible by model.heads "
                              f"({self.heads})")
+        if self.scorer.candidate_geometry and self.encoder.kind != EncoderKind.VECTOR:
+            raise ValueError("model.scorer.candidate_geometry=true needs model.encoder.kind="
+                             "vector (the geometry is read from the map polylines and agents)")
         if self.refine.enabled and not self.refine.direct_replacement and not self.flow.enabled:
             raise ValueError("model.refine.enabled=true needs model.flow.enabled=true (HARF fuses "
                              "the flow output); set model.refine.enabled=false too")

@@ -99,18 +99,21 @@ def _ffn(layer: nn.Module, h: torch.Tensor, hidden: torch.Tensor | None) -> torc
 
 def decode_candidates(scorer: nn.Module, embeddings: torch.Tensor, context: torch.Tensor,
                       status: torch.Tensor, first_queries: torch.Tensor | None,
-                      chunk: int, dtype: torch.dtype | None = None) -> torch.Tensor:
+                      chunk: int, dtype: torch.dtype | None = None,
+                      extra: torch.Tensor | None = None) -> torch.Tensor:
     """Head logits (B, N, 8) of every candidate, computed `chunk` candidates at a time.
 
     embeddings E_tau (N, D); context C_t (B, C, D); status s_t (B, 9); first_queries (N, D)
     from `first_layer_queries` or None; dtype None for the exact fp32 path, or torch.bfloat16
-    / torch.float16 for reduced-precision matrix products (autocast on the tensors' device).
+    / torch.float16 for reduced-precision matrix products (autocast on the tensors' device);
+    extra (B, N, D) a per-candidate term added beside W_s s_t (the candidates' geometry) or
+    None.
     """
     if dtype is not None:
         with torch.autocast(embeddings.device.type, dtype=dtype):
-            logits = _decode(scorer, embeddings, context, status, None, chunk)
+            logits = _decode(scorer, embeddings, context, status, None, chunk, extra)
         return logits.float()
-    return _decode(scorer, embeddings, context, status, first_queries, chunk)
+    return _decode(scorer, embeddings, context, status, first_queries, chunk, extra)
 
 
 def _heads(scorer: nn.Module, h: torch.Tensor, status_term: torch.Tensor) -> torch.Tensor:
@@ -130,7 +133,8 @@ def _chunk_starts(n: int, chunk: int) -> list[int]:
     return starts + ([(n - chunk) // ALIGN * ALIGN] if n % chunk else [])
 
 
-def _decode(scorer, embeddings, context, status, first_queries, chunk) -> torch.Tensor:
+def _decode(scorer, embeddings, context, status, first_queries, chunk, extra=None
+            ) -> torch.Tensor:
     b, (n, d) = context.shape[0], embeddings.shape
     layers = [_context_kv(layer, context) for layer in scorer.decoder]
     status_term = scorer.status(status).unsqueeze(1)  # (B, 1, D) W_s s_t
@@ -149,7 +153,8 @@ def _decode(scorer, embeddings, context, status, first_queries, chunk) -> torch.
                 q = first_queries[start:end].unsqueeze(1).expand(-1, b, -1)  # (n, B, D)
             h = _attend(w, h, q)
             h = _ffn(w.layer, h, hidden)
-        logits = _heads(scorer, h, status_term)  # (B, n, 8)
+        term = status_term if extra is None else status_term + extra[:, start:end]
+        logits = _heads(scorer, h, term)  # (B, n, 8)
         if out is None:
             out = logits.new_empty(b, n, logits.shape[-1])
         out[:, start:end] = logits
@@ -167,7 +172,8 @@ def shortlist_rows(top: int, n: int, device: torch.device) -> int:
 
 def decode_shortlisted(scorer: nn.Module, embeddings: torch.Tensor, context: torch.Tensor,
                        status: torch.Tensor, first_queries: torch.Tensor | None, chunk: int,
-                       dtype: torch.dtype, top: int, score_fn
+                       dtype: torch.dtype, top: int, score_fn,
+                       extra: torch.Tensor | None = None
                        ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Head logits (B, N, 8) from a reduced-precision pass over all N candidates with each
     scene's `shortlist_rows(top)` best rows by `score_fn` (logits (B, N, 8) -> S (B, N))
@@ -176,11 +182,12 @@ def decode_shortlisted(scorer: nn.Module, embeddings: torch.Tensor, context: tor
     n = embeddings.shape[0]
     k = shortlist_rows(top, n, embeddings.device)
     if k >= n:
-        return _decode(scorer, embeddings, context, status, first_queries, chunk), None
-    logits = decode_candidates(scorer, embeddings, context, status, None, chunk, dtype)
+        return _decode(scorer, embeddings, context, status, first_queries, chunk, extra), None
+    logits = decode_candidates(scorer, embeddings, context, status, None, chunk, dtype, extra)
     shortlist = score_fn(logits).topk(k, dim=-1).indices.sort(dim=-1).values  # (B, K)
     for b, rows in enumerate(shortlist):  # the rows differ per scene
         queries = None if first_queries is None else first_queries[rows]
         logits[b, rows] = _decode(scorer, embeddings[rows], context[b:b + 1],
-                                  status[b:b + 1], queries, min(chunk, k))[0]
+                                  status[b:b + 1], queries, min(chunk, k),
+                                  None if extra is None else extra[b:b + 1, rows])[0]
     return logits, shortlist

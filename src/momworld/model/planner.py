@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from momworld.data.batch import Batch, Observation, PlannerInputs
+from momworld.model.candidate_geometry import candidate_geometry
 from momworld.model.encoder import build_encoder, ego_status_features
 from momworld.model.harf import ResidualFusion, wrap_angle
 from momworld.model.memory import FutureWorldMemory
@@ -131,8 +132,12 @@ class MomWorld(nn.Module):
             offset = -(sc.imitation_weight * sc.prior_correction * excess)
         enc = self.config.model.encoder
         status = ego_status_features(obs, enc.lane_features, enc.route_features)
-        return self.scorer(self.vocab, context, status, self.candidate_index(),
-                           offset)
+        index = self.candidate_index()
+        geometry = None
+        if sc.candidate_geometry:
+            geometry = candidate_geometry(self.vocab[index], obs,
+                                          self.config.data.waypoint_interval)
+        return self.scorer(self.vocab, context, status, index, offset, geometry)
 
     def imitation_prior_excess(self) -> torch.Tensor | None:
         """max(0, log(N prior_i)) (N,): how far each vocabulary entry's share of the training

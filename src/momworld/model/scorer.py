@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from momworld.data.batch import SubScore
+from momworld.model.candidate_geometry import geometry_feature_count
 from momworld.model.config import CandidateInteraction, ModelConfig, Precision
 from momworld.model.decoder_inference import (decode_candidates, decode_shortlisted,
                                                first_layer_queries)
@@ -150,6 +151,9 @@ class CandidateScorer(nn.Module):
         self.decoder = nn.ModuleList(_DecoderLayer(d, cfg.heads, cfg.ffn)
                                      for _ in range(cfg.scorer.decoder_layers))
         self.status = nn.Linear(ego_feature_count(cfg), d)  # W_s
+        # where each candidate goes in the scene (`candidate_geometry`), added beside W_s s_t
+        self.geometry = (mlp(geometry_feature_count(num_waypoints), cfg.ffn, d)
+                         if cfg.scorer.candidate_geometry else None)
         self.out_norm = nn.LayerNorm(d)
         # g_r for r in R: one hidden layer shared by the eight heads, then one output each. A
         # purely linear head would add the same W_s s_t term to every candidate's logit, so the
@@ -189,18 +193,31 @@ class CandidateScorer(nn.Module):
         return self._cache[1], self._cache[2]
 
     def _decode(self, e: torch.Tensor, context: torch.Tensor,
-                status: torch.Tensor) -> torch.Tensor:
+                status: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
         """The plain forward (training, and whenever gradients are on): head logits
-        (B, N', 8) from E_tau (N', D), C_t (B, C, D) and s_t (B, 9)."""
+        (B, N', 8) from E_tau (N', D), C_t (B, C, D) and s_t (B, 9); extra (B, N', D) the
+        candidates' geometry term or None."""
         h = e.unsqueeze(0).expand(context.shape[0], -1, -1)  # (B, N', D)
         for layer in self.decoder:
             h = layer(h, context)
         h = self.out_norm(h) + self.status(status).unsqueeze(1)  # h_{t,i} = H + W_s s_t
+        if extra is not None:
+            h = h + extra
         return self.heads(h)  # (B, N', 8)
+
+    def geometry_term(self, geometry: torch.Tensor | None) -> torch.Tensor | None:
+        """(B, N', D) from the `candidate_geometry` features (B, N', F); None without."""
+        if self.geometry is None:
+            return None
+        if geometry is None:
+            raise ValueError("model.scorer.candidate_geometry=true: the scorer needs the "
+                             "candidates' geometry features")
+        return self.geometry(geometry)
 
     def _decode_inference(self, vocab: torch.Tensor, candidate_index: torch.Tensor,
                           context: torch.Tensor, status: torch.Tensor,
-                          offset: torch.Tensor | None = None
+                          offset: torch.Tensor | None = None,
+                          extra: torch.Tensor | None = None
                           ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Head logits (B, N', 8) of the rows `candidate_index`, chunked, at `cfg.precision`;
         and the rows (B, K) into them the plan is chosen from (None: all), the shortlist
@@ -213,31 +230,35 @@ class CandidateScorer(nn.Module):
         dtype = {Precision.FP32: None, Precision.BF16: torch.bfloat16,
                  Precision.FP16: torch.float16}[self.cfg.precision]
         if dtype is None or self.cfg.rescore_top == 0:
-            return decode_candidates(self, e, context, status, first_queries, chunk, dtype), None
+            return decode_candidates(self, e, context, status, first_queries, chunk, dtype,
+                                     extra), None
 
         def score(logits: torch.Tensor) -> torch.Tensor:
             s = aggregate_score(logits[..., 0], logits[..., 1:], self.cfg.imitation_weight)
             return s if offset is None else s + offset.to(s.dtype)
 
         return decode_shortlisted(self, e, context, status, first_queries, chunk, dtype,
-                                  self.cfg.rescore_top, score)
+                                  self.cfg.rescore_top, score, extra)
 
     def forward(self, vocab: torch.Tensor, context: torch.Tensor, status: torch.Tensor,
                 candidate_index: torch.Tensor,
-                score_offset: torch.Tensor | None = None) -> ScoreOutput:
+                score_offset: torch.Tensor | None = None,
+                geometry: torch.Tensor | None = None) -> ScoreOutput:
         """vocab (N, T, 3); context C_t (B, C, D); status s_t (B, 9); candidate_index (N',);
         score_offset (N,) added to every scene's S of those rows (the imitation prior's
-        correction) or None."""
+        correction) or None; geometry (B, N', F) the `candidate_geometry` features of those
+        rows (needed with `candidate_geometry`, else ignored)."""
         offset = None if score_offset is None else score_offset[candidate_index]  # (N',)
+        extra = self.geometry_term(geometry)
         shortlist = None
         if self.training:
-            logits = self._decode(self._embed(vocab[candidate_index]), context, status)
+            logits = self._decode(self._embed(vocab[candidate_index]), context, status, extra)
         elif not torch.is_grad_enabled():
             logits, shortlist = self._decode_inference(vocab, candidate_index, context, status,
-                                                       offset)
+                                                       offset, extra)
         else:
             logits = self._decode(self.candidate_features(vocab)[candidate_index], context,
-                                  status)
+                                  status, extra)
         imitation, sub = logits[..., 0], logits[..., 1:]
         scores = aggregate_score(imitation, sub, self.cfg.imitation_weight)
         if offset is not None:
