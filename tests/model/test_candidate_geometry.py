@@ -92,6 +92,16 @@ def test_red_connector_and_speed_over_the_limit():
     assert bool((beside[:, G.RED] == 0.0).all())
 
 
+def test_red_is_the_light_of_the_routes_connector():
+    route = _straight(x0=10.0, y0=0.5, length=60.0)  # the ego's connector, red
+    crossing = _straight(x0=10.0, y0=0.0, length=60.0)  # nearer, green, another route's
+    obs = _obs([route, crossing], connector=[True, True], on_route=[1.0, 0.0], red=[True, False])
+    f = _features(_candidate(speed=16.0), obs)[0, 0]
+    assert bool((f[1:, G.RED] == 1.0).all())
+    obs = _obs([route, crossing], connector=[True, True], on_route=[0.0, 1.0], red=[True, False])
+    assert bool((_features(_candidate(speed=16.0), obs)[0, 0, :, G.RED] == 0.0).all())
+
+
 def test_clearance_to_a_stopped_and_a_following_agent():
     obs = _obs([_straight()])
     obs.agent_mask[0, 0] = True

@@ -42,7 +42,7 @@ class GeometryIndex(IntEnum):
     ROUTE_DIST = 2  # to the nearest on-route centre line (m / 2, capped at 3; 3: none)
     ALIGN = 3  # cos(waypoint heading - direction of the nearest centre line segment)
     CLEARANCE = 4  # box gap to the nearest agent, constant velocity (m / 5, in [-1, 2])
-    RED = 5  # 1 inside a connector whose light is red (within its half width)
+    RED = 5  # 1 inside the route's connector (within its half width) while its light is red
     OVER_LIMIT = 6  # waypoint speed minus the nearest line's speed limit (m/s / 10, [-2, 2])
 
 
@@ -95,7 +95,7 @@ def _map_relations(xy: torch.Tensor, heading: torch.Tensor, obs: Observation
     route = obs.map_attrs[..., MapAttrIndex.ON_ROUTE] > 0.5
     route_ok = point_ok & route[:, :, None].expand(-1, -1, points).reshape(b, -1)
     near, seg = _nearest_segments(xy, pts, point_ok, _NEAREST)
-    near_route, _ = _nearest_segments(xy, pts, route_ok, _NEAREST)
+    near_route, seg_route = _nearest_segments(xy, pts, route_ok, _NEAREST)
     step = torch.diff(pts, dim=2).reshape(b, -1, 2).gather(1, seg[..., None].expand(-1, -1, 2))
     u = step / step.norm(dim=-1, keepdim=True).clamp(min=1e-6)  # (B, M, 2)
     align = torch.cos(heading) * u[..., 0] + torch.sin(heading) * u[..., 1]
@@ -104,8 +104,11 @@ def _map_relations(xy: torch.Tensor, heading: torch.Tensor, obs: Observation
     found = near.isfinite()
     half = 0.5 * at[..., MapAttrIndex.WIDTH]
     outside = (near - half).clamp(min=0.0)
-    red = ((at[..., MapAttrIndex.IS_CONNECTOR] > 0.5) & (at[..., MapAttrIndex.LIGHT_RED] > 0.5)
-           & (near <= half)).to(xy.dtype)
+    # red: the route's own connector (inside a junction the nearest line is often a crossing
+    # connector, whose light is not the ego's)
+    on = attrs.gather(1, (seg_route // (points - 1))[..., None].expand(-1, -1, attrs.shape[-1]))
+    red = ((on[..., MapAttrIndex.IS_CONNECTOR] > 0.5) & (on[..., MapAttrIndex.LIGHT_RED] > 0.5)
+           & (near_route <= 0.5 * on[..., MapAttrIndex.WIDTH])).to(xy.dtype)
     big = torch.full_like(near, 1e3)
     zero = torch.zeros_like(near)
     return torch.stack([torch.where(found, near, big), torch.where(found, outside, big),
