@@ -55,9 +55,10 @@ def _nearest_segments(xy: torch.Tensor, pts: torch.Tensor, point_ok: torch.Tenso
     """Distance from each waypoint xy (B, M, 2) to the nearest polyline segment, searched
     among the segments next to its k nearest usable points (pts (B, L, P, 2), point_ok
     (B, L*P)); returns (distance (B, M), segment index into the L*(P-1) segments (B, M)),
-    inf / 0 where no point is usable. Exact wherever the nearest segment touches one of the
-    k nearest points, which holds for the resampled centre lines up to spacings far larger
-    than a lane width; an all-pairs search costs ~20x more at training batch sizes."""
+    the distance inf (the index arbitrary) where no point is usable. Exact wherever the
+    nearest segment touches one of the k nearest points (on random polylines 97 % of the
+    waypoints or more, `tests/model/test_candidate_geometry.py`); an all-pairs search cost
+    3.7x more (0.97 vs 0.26 s for 16 scenes x 256 candidates x 12 waypoints, one thread)."""
     b, lines, points = pts.shape[:3]
     # unusable points moved far away: one fused distance pass, no mask over (B, M, L*P)
     flat = torch.where(point_ok[..., None], pts.reshape(b, lines * points, 2),
