@@ -25,6 +25,49 @@ def test_aggregate_score_exact_coefficients():
     assert float(s[0, 1]) == pytest.approx(float(expect), rel=1e-5)
 
 
+def test_aggregate_score_takes_the_preset_weights():
+    imi = torch.tensor([[0.3, -1.0, 2.0]])
+    sub = torch.randn(1, 3, 7)
+    w = (3.0, 2.0, 5.0, 0.5, 1.5)
+    s = aggregate_score(imi, sub, 4.0, w)
+    log_pi = torch.log_softmax(imi, -1)[0, 2]
+    p = torch.sigmoid(sub[0, 2])
+    expect = (4.0 * log_pi + 3.0 * torch.log(p[SubScore.TLC]) + 2.0 * torch.log(p[SubScore.NC])
+              + 5.0 * torch.log(p[SubScore.DAC]) + 0.5 * torch.log(p[SubScore.DDC])
+              + 1.5 * torch.log(7 * p[SubScore.TTC] + 7 * p[SubScore.EP] + 3 * p[SubScore.LK]))
+    assert float(s[0, 2]) == pytest.approx(float(expect), rel=1e-5)
+    # a gate weighted up moves the pick away from the entry that head rates unsafe
+    imi = torch.tensor([[1.0, 0.0]])
+    sub = torch.full((1, 2, 7), 4.0)
+    sub[0, 0, SubScore.DAC] = -0.5  # entry 0: imitation's favourite, p(DAC) 0.38
+    assert int(aggregate_score(imi, sub, 4.0).argmax()) == 0
+    assert int(aggregate_score(imi, sub, 4.0, (0.1, 0.1, 9.0, 0.2, 6.0)).argmax()) == 1
+
+
+def test_model_scores_with_its_config_weights(cfg, batch):
+    from dataclasses import replace
+
+    weights = (1.0, 2.0, 3.0, 4.0, 0.5)
+    scorer = replace(cfg.model.scorer, score_weights=weights)
+    other = replace(cfg, model=replace(cfg.model, scorer=scorer))
+    model = make_model(other, seed=1).eval()
+    with torch.no_grad():
+        out = model(batch)
+    expect = aggregate_score(out.score.imitation_logits, out.score.subscore_logits,
+                             scorer.imitation_weight, weights)
+    torch.testing.assert_close(out.scores, expect)
+    assert torch.equal(out.score.best, expect.argmax(-1))
+
+
+def test_score_weights_are_checked():
+    from momworld.model.config import ScorerConfig
+
+    with pytest.raises(ValueError, match="score_weights needs 5 values"):
+        ScorerConfig(score_weights=(1.0, 1.0, 1.0))
+    with pytest.raises(ValueError, match="score_weights needs 5 values"):
+        ScorerConfig(score_weights=(1.0, -1.0, 1.0, 1.0, 1.0))
+
+
 def test_imitation_target_uses_half_second_grid():
     cands = torch.zeros(2, 4, 3)
     cands[1, 1, 0] = 1.0  # differs only at waypoint index 1 (0.5 s when interval is 0.25)

@@ -146,7 +146,8 @@ class EncoderConfig:
                              "(the lane features are read from the map polylines)")
         if self.route_features and self.kind != EncoderKind.VECTOR:
             raise ValueError("model.encoder.route_features=true needs model.encoder.kind=vector "
-                             "(the route features are read from the map polylines)")
+                             "(the route features are read from the map polylines; preset sumo-6s "
+                             "turns them on, sumo-6s-camera off)")
 
 
 @dataclass(frozen=True)
@@ -226,6 +227,9 @@ class ScorerConfig:
     # max(0, log(N prior_i)), prior = the training split's mean imitation target
     # (`MomWorld.imitation_prior_excess`); 0: the paper's score
     prior_correction: float = 0.0
+    # the other weights of S_i: log p of TLC, NC, DAC, DDC and the log of the progress mix
+    # (7 TTC + 7 EP + 3 LK); the paper's 0.10, 0.10, 0.90, 0.20, 6.0 (inference only)
+    score_weights: tuple[float, ...] = (0.10, 0.10, 0.90, 0.20, 6.0)
     # BCE weights in SubScore order: NC, DAC, TTC, EP, DDC, LK, TLC
     subscore_weights: tuple[float, ...] = (3.0, 3.0, 4.0, 2.0, 1.0, 2.0, 3.0)
     # inference only: the decoder's matrix-product precision, and candidates per chunk on CPU
@@ -256,6 +260,9 @@ class ScorerConfig:
         if len(self.subscore_weights) != 7:
             raise ValueError("model.scorer.subscore_weights needs 7 values (NC, DAC, TTC, EP, "
                              f"DDC, LK, TLC), got {len(self.subscore_weights)}")
+        if len(self.score_weights) != 5 or min(self.score_weights) < 0:
+            raise ValueError("model.scorer.score_weights needs 5 values >= 0 (TLC, NC, DAC, DDC, "
+                             f"progress), got {self.score_weights}")
         if self.prior_correction < 0:
             raise ValueError("model.scorer.prior_correction must be >= 0, got "
                              f"{self.prior_correction}")
@@ -344,7 +351,8 @@ class ModelConfig:
                              f"({self.heads})")
         if self.scorer.candidate_geometry and self.encoder.kind != EncoderKind.VECTOR:
             raise ValueError("model.scorer.candidate_geometry=true needs model.encoder.kind="
-                             "vector (the geometry is read from the map polylines and agents)")
+                             "vector (the geometry is read from the map polylines and agents; "
+                             "preset sumo-6s turns it on, sumo-6s-camera off)")
         if self.refine.enabled and not self.refine.direct_replacement and not self.flow.enabled:
             raise ValueError("model.refine.enabled=true needs model.flow.enabled=true (HARF fuses "
                              "the flow output); set model.refine.enabled=false too")

@@ -26,8 +26,8 @@ from momworld.model.decoder_inference import (decode_candidates, decode_shortlis
 from momworld.model.encoder import ego_feature_count, mlp
 from momworld.model.moflow import phi
 
-__all__ = ["CandidateScorer", "ScoreOutput", "aggregate_score", "imitation_target",
-           "plan_loss"]
+__all__ = ["PAPER_SCORE_WEIGHTS", "CandidateScorer", "ScoreOutput", "aggregate_score",
+           "imitation_target", "plan_loss"]
 
 NUM_HEADS = 1 + len(SubScore)  # imitation + 7 sub-scores
 
@@ -45,17 +45,24 @@ class ScoreOutput:
     best: torch.Tensor
 
 
+PAPER_SCORE_WEIGHTS = (0.10, 0.10, 0.90, 0.20, 6.0)  # TLC, NC, DAC, DDC, progress
+
+
 def aggregate_score(imitation_logits: torch.Tensor, subscore_logits: torch.Tensor,
-                    imitation_weight: float = 0.03) -> torch.Tensor:
-    """Eq. app_candidate_score (exact coefficients; `imitation_weight` is the paper's 0.03 on
-    log pi_imi unless a preset sets another), (B, N) and (B, N, 7) -> (B, N)."""
+                    imitation_weight: float = 0.03,
+                    score_weights: tuple[float, ...] = PAPER_SCORE_WEIGHTS) -> torch.Tensor:
+    """Eq. app_candidate_score, (B, N) and (B, N, 7) -> (B, N): `imitation_weight` x log
+    pi_imi, then `score_weights` on log p of TLC, NC, DAC and DDC and on log(7 TTC + 7 EP +
+    3 LK). The defaults are the paper's coefficients (0.03; 0.10, 0.10, 0.90, 0.20, 6.0);
+    presets may set others (`ScorerConfig.imitation_weight`, `ScorerConfig.score_weights`)."""
+    w_tlc, w_nc, w_dac, w_ddc, w_progress = score_weights
     log_pi = torch.log_softmax(imitation_logits, dim=-1)
     log_p = nn.functional.logsigmoid(subscore_logits)
     p = torch.sigmoid(subscore_logits)
     progress = 7.0 * p[..., SubScore.TTC] + 7.0 * p[..., SubScore.EP] + 3.0 * p[..., SubScore.LK]
-    return (imitation_weight * log_pi + 0.10 * log_p[..., SubScore.TLC] + 0.10 * log_p[..., SubScore.NC]
-            + 0.90 * log_p[..., SubScore.DAC] + 0.20 * log_p[..., SubScore.DDC]
-            + 6.0 * torch.log(progress))
+    return (imitation_weight * log_pi + w_tlc * log_p[..., SubScore.TLC]
+            + w_nc * log_p[..., SubScore.NC] + w_dac * log_p[..., SubScore.DAC]
+            + w_ddc * log_p[..., SubScore.DDC] + w_progress * torch.log(progress))
 
 
 def imitation_target(candidates: torch.Tensor, expert: torch.Tensor, sigma: float,
@@ -234,7 +241,8 @@ class CandidateScorer(nn.Module):
                                      extra), None
 
         def score(logits: torch.Tensor) -> torch.Tensor:
-            s = aggregate_score(logits[..., 0], logits[..., 1:], self.cfg.imitation_weight)
+            s = aggregate_score(logits[..., 0], logits[..., 1:], self.cfg.imitation_weight,
+                                self.cfg.score_weights)
             return s if offset is None else s + offset.to(s.dtype)
 
         return decode_shortlisted(self, e, context, status, first_queries, chunk, dtype,
@@ -260,7 +268,8 @@ class CandidateScorer(nn.Module):
             logits = self._decode(self.candidate_features(vocab)[candidate_index], context,
                                   status, extra)
         imitation, sub = logits[..., 0], logits[..., 1:]
-        scores = aggregate_score(imitation, sub, self.cfg.imitation_weight)
+        scores = aggregate_score(imitation, sub, self.cfg.imitation_weight,
+                                 self.cfg.score_weights)
         if offset is not None:
             scores = scores + offset.to(scores.dtype)
         if shortlist is None:
