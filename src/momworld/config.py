@@ -95,12 +95,18 @@ PRESETS: dict[str, tuple[str, ...]] = {
     # with the joint objective the +SMD row's scene queries collapsed (across-scene std of Q_t
     # 0.10 vs the base planner's 0.36, L_future 0.002; L2 Avg 8.78 / 11.86 m over seeds 0 / 1 at
     # 250 steps on a selection split of the training networks); kept off: std 0.54, 5.97 / 5.92
+    # Closed loop (README, Closed-loop driving): route features and candidate geometry made
+    # the base planner drive 3x farther on the 48 held-out routes (DS 24.4 vs 9.2, 3 seeds);
+    # the gates of S_i (log p of TLC, NC, DAC, DDC) weighted 3 each instead of 0.1-0.9, chosen
+    # on the validation networks (DS +7.2 [+2.1, +13.4] over 3 seeds; 1, 10 and 30 scored lower)
     "sumo-6s": ("data.num_waypoints=12", "data.rollout_steps=12", "data.max_polylines=48",
                 "data.points_per_polyline=10", "model.scorer.imitation_weight=4.0",
                 "model.dim=128", "model.ffn=512", "model.heads=4",
                 "model.scorer.num_candidates=1024", "model.refine.gate_init=0",
                 "model.refine.gate_lr_scale=50", "model.flow.zero_init_output=true",
-                "model.world.encoder_gradient=false"),
+                "model.world.encoder_gradient=false", "model.encoder.route_features=true",
+                "model.scorer.candidate_geometry=true",
+                "model.scorer.score_weights=3,3,3,3,6"),
     # unit tests
     "tiny": (
         "data.num_waypoints=6", "data.rollout_steps=6", "data.max_agents=4",
@@ -117,6 +123,10 @@ PRESETS: dict[str, tuple[str, ...]] = {
 CAMERA_OVERRIDES = ("model.encoder.kind=camera", "model.encoder.camera.backbone=resnet34")
 PRESETS["navsim-camera"] = (*PRESETS["navsim"], *CAMERA_OVERRIDES)
 PRESETS["nuscenes-6s-camera"] = (*PRESETS["nuscenes-6s"], *CAMERA_OVERRIDES)
+# the SUMO world seen by cameras: its route features and candidate geometry read the vectors
+PRESETS["sumo-6s-camera"] = (*PRESETS["sumo-6s"], *CAMERA_OVERRIDES,
+                             "model.encoder.route_features=false",
+                             "model.scorer.candidate_geometry=false")
 
 
 def preset_config(name: str, overrides: typing.Iterable[str] = ()) -> MomWorldConfig:

@@ -11,7 +11,7 @@ from momworld.model.config import FlowConditioning
 def test_presets_build_and_round_trip(name):
     cfg = preset_config(name)
     assert MomWorldConfig.from_json(cfg.to_json()) == cfg
-    assert len(PRESETS[name]) <= 16  # small override sets, not copies
+    assert len(PRESETS[name]) <= 20  # small override sets, not copies
 
 
 def test_navsim_matches_paper_table():

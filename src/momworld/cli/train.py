@@ -13,7 +13,7 @@ def train_command(
     data: Path = typer.Argument(..., help="data folder (from `momworld generate`)"),
     preset: str = typer.Option("sumo-6s", "--preset", "-p",
                                help="navsim, nuscenes-6s, nuscenes-3s, sumo-6s, tiny, "
-                               "navsim-camera or nuscenes-6s-camera"),
+                               "navsim-camera, nuscenes-6s-camera or sumo-6s-camera"),
     out: Path = typer.Option(..., "--out", "-o", help="run folder (new, or this run's with "
                              "--resume)"),
     vocab: Path | None = typer.Option(None, "--vocab", help="trajectory vocabulary .npy "
