@@ -98,7 +98,8 @@ PRESETS: dict[str, tuple[str, ...]] = {
     # Closed loop (README, Closed-loop driving): route features and candidate geometry made
     # the base planner drive 3x farther on the 48 held-out routes (DS 24.4 vs 9.2, 3 seeds);
     # the gates of S_i (log p of TLC, NC, DAC, DDC) weighted 3 each instead of 0.1-0.9, chosen
-    # on the validation networks (DS +7.2 [+2.1, +13.4] over 3 seeds; 1, 10 and 30 scored lower)
+    # on the validation networks (DS +7.2 [+2.1, +13.4] over 3 seeds; 1, 10 and 30 scored lower;
+    # held out: DS 35.0 vs 24.4, +10.6 [+5.9, +15.4], 3 seeds paired over the 48 routes)
     "sumo-6s": ("data.num_waypoints=12", "data.rollout_steps=12", "data.max_polylines=48",
                 "data.points_per_polyline=10", "model.scorer.imitation_weight=4.0",
                 "model.dim=128", "model.ffn=512", "model.heads=4",

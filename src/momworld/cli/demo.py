@@ -13,8 +13,8 @@ __all__ = ["register"]
 def demo_command(
     out: Path = typer.Option(Path("runs/demo"), "--out", "-o", help="output folder"),
     quick: bool = typer.Option(False, "--quick", help="the smoke-test budget (< 3 min)"),
-    budget: str = typer.Option("default", "--budget", help="quick, default (< 15 min on 2 "
-                               "cores) or full (a longer run)"),
+    budget: str = typer.Option("default", "--budget", help="quick, default (about 16 min on "
+                               "2 cores) or full (a longer run)"),
     workers: int = typer.Option(2, "--workers", min=1, help="worker processes for SUMO and "
                                 "target caching"),
     seed: int = typer.Option(0, "--seed", help="seed of the world and the training"),

@@ -53,7 +53,7 @@ BUDGETS = {
     "quick": DemoBudget("quick", networks=4, scenes=8, seconds=20.0, vocab_size=64,
                         max_steps=40, batch_size=8,
                         overrides=("model.dim=64", "model.ffn=128")),
-    # the default demo (< 15 min on 2 cores)
+    # the default demo (about 16 min on 2 cores)
     # 40 networks of one scene each: the same samples (targets and training cost the same) on 4x
     # the maps (the learned planners generalise across networks, not scenes)
     "default": DemoBudget("default", networks=40, scenes=40, seconds=40.0, vocab_size=256,
