@@ -198,7 +198,8 @@ def test_two_workers_write_the_same_folder(data_folder, tmp_path):
     logs = [_save(leader_log(), tmp_path / "drive", "r00"), _save(slow, tmp_path / "drive", "r01")]
     one = aggregate_drives(data_folder, logs, tmp_path / "one", vocab, CONFIG)
     two = aggregate_drives(data_folder, logs, tmp_path / "two", vocab, CONFIG, workers=2)
-    assert one.per_log == two.per_log and set(one.per_log) == {"r00", "r01"}
+    assert one.per_log == two.per_log
+    assert sorted(name.split("-")[0] for name in one.per_log) == ["r00", "r01"]
     manifest = [(e.scene_id, e.network, e.sha256) for e in read_manifest(tmp_path / "one").scenes]
     assert manifest == [(e.scene_id, e.network, e.sha256)
                         for e in read_manifest(tmp_path / "two").scenes]
@@ -227,3 +228,31 @@ def test_unlabelled_samples_train_the_subscores_only(data_folder, tmp_path):
     mixed = collate([ds[0], ds[len(ds) - 1]])
     assert mixed.targets.trajectory_valid.tolist() == [False, True]
     assert collate([ds[len(ds) - 1]]).targets.trajectory_valid is None
+
+
+def test_a_second_round_keeps_both_drives_of_a_route_and_reuses_the_targets(data_folder,
+                                                                             tmp_path):
+    from momworld.data.target_build import build_target_cache
+
+    vocab = straight_vocab()
+    first = _save(leader_log(), tmp_path / "round1", "r00")
+    round1 = tmp_path / "agg1"
+    made = aggregate_drives(data_folder, [first], round1, vocab, CONFIG, label="none").samples
+    cache = build_target_cache(MomWorldDataset(round1, CONFIG, "train", vocab=vocab), vocab,
+                               shard_size=4)
+    before = {p.name: p.read_bytes() for p in cache.folder.iterdir()}
+    # the next planner drives the same route (the log has the same name) differently
+    second = _save(leader_log(gap=45.0), tmp_path / "round2", "r00")
+    round2 = tmp_path / "agg2"
+    report = aggregate_drives(round1, [second], round2, vocab, CONFIG, label="none")
+    ids = [e.scene_id for e in read_manifest(round2).scenes]
+    assert len(ids) == len(set(ids)) == len(synthetic_scenes()) + made + report.samples
+    assert report.samples == made  # as many calls, none of them mistaken for the first's
+    dataset = MomWorldDataset(round2, CONFIG, "train", vocab=vocab)
+    again = build_target_cache(dataset, vocab, shard_size=4)
+    # the shards over the first round's samples are kept; the new samples are scored
+    assert again.shards_skipped >= 1 and 0 < again.samples < len(dataset)
+    assert {p.name: p.read_bytes() for p in cache.folder.iterdir()} == before
+    with pytest.raises(AggregateError, match="the same drive log"):
+        aggregate_drives(round1, [second, second], tmp_path / "agg3", vocab, CONFIG)
+    assert not (tmp_path / "agg3").exists()

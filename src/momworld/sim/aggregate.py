@@ -26,7 +26,11 @@ logs into training samples:
   imitation or MoFlow (`SampleTargets.trajectory_valid`).
 
 The samples land in a new data folder beside the original scenes (hard links where possible), so
-`momworld targets` and `momworld train` read them like any other scene. Only drive logs on the
+`momworld targets` and `momworld train` read them like any other scene. A second round takes the
+first round's folder as its data: each sample's scene is named after its drive log's route and
+content (`cl-<route>-<log hash>-<step>`), so a new planner's drive of the same route adds its own
+samples, and the data folder's target caches come along (linked), so `momworld targets` scores
+only the shards that hold new samples. Only drive logs on the
 data folder's training networks are accepted: a validation network would leak into training.
 
 Glossary: N vocabulary entries, T waypoints.
@@ -198,7 +202,7 @@ class AggregateReport:
     samples: int = 0
     hopeless: int = 0  # calls whose label collides (`oracle_scene` is None)
     original_scenes: int = 0
-    per_log: dict[str, int] = field(default_factory=dict)
+    per_log: dict[str, int] = field(default_factory=dict)  # samples by log (name-content hash)
 
     def line(self) -> str:
         plural = "s" if self.samples != 1 else ""
@@ -221,21 +225,25 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copy2(src, dst)
 
 
+def _log_name(path: Path) -> str:
+    return Path(path).name.removesuffix(".drive.npz")
+
+
 def _network_name(name: str) -> str:
     return name.removesuffix(".net.xml")
 
 
 def _log_samples(path: str, out: str, vocab: np.ndarray, config: DataConfig, every: int,
-                 network: str, label: str) -> tuple[list[SceneEntry], int, int]:
-    """One chunk: the samples of drive log `path` written under `out` (scenes already there
-    are kept). -> (their manifest entries, planner calls with a history frame, hopeless)."""
+                 network: str, label: str, stem: str) -> tuple[list[SceneEntry], int, int]:
+    """One chunk: the samples of drive log `path` written under `out` as scenes
+    `cl-<stem>-<step>` (scenes already there are kept). -> (their manifest entries, planner
+    calls with a history frame, hopeless)."""
     from momworld.sim.log_io import load_drive_log
 
     log = load_drive_log(path)
     scene, out = log.scene, Path(out)
     calls = np.round(np.asarray(log.planner_times) / scene.dt).astype(np.int64)[::every]
     history = interval_steps(config.history_interval, scene.dt, "history_interval")
-    stem = Path(path).name.removesuffix(".drive.npz")
     entries, count, hopeless = [], 0, 0
     for t in calls[calls >= history]:
         count += 1
@@ -283,8 +291,15 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
     logs = [Path(p) for p in logs]
     if not logs:
         raise AggregateError("no drive logs given")
-    tasks = []
+    tasks, stems = [], {}
     for path in logs:
+        # the log's name is its route's (every planner driving a route writes the same name);
+        # its content tells one drive from another, so a later round's drives of the same
+        # routes, aggregated into a folder that already holds this round's, get their own scenes
+        stem = f"{_log_name(path)}-{hashlib.sha256(path.read_bytes()).hexdigest()[:8]}"
+        if stem in stems:
+            raise AggregateError(f"{path}: the same drive log as {stems[stem]}")
+        stems[stem] = path
         net = _network_name(load_drive_log(path).scene.metadata.network)
         if net not in train:
             where = "a validation network" if net in val else "not a network"
@@ -292,7 +307,7 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
                                  f"({len(train)} networks); drive on its training networks "
                                  "only")
         tasks.append((str(path), str(out), np.asarray(vocab, np.float64), config, every, net,
-                      label))
+                      label, stem))
     report = AggregateReport(logs=len(logs), original_scenes=len(manifest.scenes))
     entries = list(manifest.scenes)
     for entry in manifest.scenes:
@@ -300,6 +315,13 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
     if (data / "networks").is_dir():
         for net_file in sorted((data / "networks").iterdir()):
             _link_or_copy(net_file, out / "networks" / net_file.name)
+    # the target caches: their shards over `data`'s samples keep their keys, so `momworld
+    # targets` on `out` computes only the shards that hold new samples (every cache file is
+    # replaced by renaming, never written in place: the links never change `data`'s cache)
+    for cache in sorted((data / "targets").glob("*/")):
+        for file in sorted(cache.iterdir()):
+            if file.is_file():
+                _link_or_copy(file, out / "targets" / cache.name / file.name)
     done: dict[int, tuple] = {}
     with run_tasks(_log_samples, tasks, workers, executor) as results:
         for i, result in results:
@@ -309,7 +331,7 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
     for i, path in enumerate(logs):  # in the order given, wherever each chunk ran
         made, calls, hopeless = done[i]
         entries += made
-        report.per_log[path.name.removesuffix(".drive.npz")] = len(made)
+        report.per_log[tasks[i][-1]] = len(made)  # by stem: two drives of a route, apart
         report.samples += len(made)
         report.calls += calls
         report.hopeless += hopeless
