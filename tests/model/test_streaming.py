@@ -127,3 +127,24 @@ def test_load_planner_from_a_run_folder(cfg, model, tmp_path):
     assert planner.interval == cfg.data.history_interval
     with pytest.raises(CheckpointError, match="no such checkpoint"):
         load_planner(tmp_path / "missing.safetensors")
+
+
+def test_a_run_loads_with_other_inference_settings_only(cfg, model, tmp_path):
+    from momworld.config import apply_overrides
+    from momworld.model.planner import MomWorld
+
+    (tmp_path / "checkpoints").mkdir()
+    model.save(tmp_path / "checkpoints" / "last.safetensors")
+    settings = ("model.scorer.score_weights=3,3,3,3,6", "model.scorer.imitation_weight=2")
+    planner = load_planner(tmp_path, inference=settings)
+    scorer = planner.config.model.scorer
+    assert scorer.score_weights == (3.0, 3.0, 3.0, 3.0, 6.0) and scorer.imitation_weight == 2.0
+    # the same weights under the changed score: the plan of a model built that way
+    twin = MomWorld(apply_overrides(cfg, settings), model.vocab).eval()
+    twin.load_state_dict(model.state_dict())
+    frame = _frames(cfg, 1)[0]
+    torch.testing.assert_close(planner.step(frame, time=0.0), _expected(twin, frame, None))
+    with pytest.raises(ValueError, match="model.dim is not an inference setting"):
+        load_planner(tmp_path, inference=("model.dim=64",))
+    with pytest.raises(ValueError, match="score_weights needs 5 values"):
+        load_planner(tmp_path, inference=("model.scorer.score_weights=1,2",))

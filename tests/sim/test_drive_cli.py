@@ -80,6 +80,12 @@ CASES = [
      "never meets its history interval"),
     ("checkpoint-for-rules", ["--planner", "pdm-closed", "--checkpoint", "{odd}"],
      "--checkpoint is for the momworld and base planners"),
+    ("set-not-inference", ["--planner", "base", "--checkpoint", "{tiny}", "--set",
+                           "model.dim=64"], "model.dim is not an inference setting"),
+    ("set-bad-value", ["--planner", "momworld", "--checkpoint", "{tiny}", "--set",
+                       "model.scorer.score_weights=1,2"], "score_weights needs 5 values"),
+    ("set-for-rules", ["--planner", "pdm-closed", "--set", "model.scorer.score_weights=3,3,3,3,6"],
+     "--set is for the momworld and base planners"),
     ("bad-traffic", ["--planner", "expert", "--traffic", "ghost"], "choose reactive or replay"),
     ("bad-rate", ["--planner", "pdm-closed", "--rate", "3"], "must divide the simulator's"),
     ("route-file-not-matching", ["{bad}", "--planner", "expert"], "is not in the network"),
@@ -122,3 +128,16 @@ def test_a_small_run_then_its_clip(files, tmp_path, capsys):
 
 def test_default_route_set_is_packaged():
     assert len(load_route_set("sumo-routes-v1")) == 48
+
+
+def test_inference_settings_enter_the_resume_key():
+    from momworld.sim.planners import PlannerSpec
+    from momworld.sim.runner import task_key
+
+    route = {"route_id": "r00"}
+    plain = task_key(route, PlannerSpec("base", "run"), "reactive", 0, "abc")
+    changed = task_key(route, PlannerSpec("base", "run", inference=("model.scorer."
+                                                                   "score_weights=3,3,3,3,6",)),
+                       "reactive", 0, "abc")
+    assert plain != changed
+    assert plain == task_key(route, PlannerSpec("base", "run", inference=()), "reactive", 0, "abc")

@@ -45,8 +45,10 @@ def _route_source(sources: list[str], count: int, seed: int):
     return "+".join(names), pairs
 
 
-def _planner_spec(planner: str, checkpoint: Path | None, rate: float):
-    """The checked planner spec and its planning rate in Hz (the run's table states it)."""
+def _planner_spec(planner: str, checkpoint: Path | None, rate: float,
+                  settings: tuple[str, ...] = ()):
+    """The checked planner spec and its planning rate in Hz (the run's table states it);
+    settings: `--set` overrides of a trained run's inference settings."""
     from momworld.model import CheckpointError
     from momworld.sim.planners import PLANNERS, PlannerSpec, load_streaming
 
@@ -61,12 +63,22 @@ def _planner_spec(planner: str, checkpoint: Path | None, rate: float):
         if checkpoint is None:
             raise UsageError(f"--planner {planner} needs --checkpoint RUN (a trained run "
                              "folder or .safetensors file)")
+        from momworld.model.io import inference_config
+
         try:
             streaming = load_streaming(checkpoint, rate)
         except (CheckpointError, ValueError, OSError) as exc:
             raise UsageError(f"--checkpoint {checkpoint}: {exc}") from None
+        try:
+            inference_config(streaming.model.config, settings)
+        except ValueError as exc:
+            raise UsageError(f"--set {exc}") from None
         hz = rate or 1.0 / streaming.model.config.data.history_interval
-        return PlannerSpec(planner, str(Path(checkpoint).resolve()), rate), hz
+        return PlannerSpec(planner, str(Path(checkpoint).resolve()), rate,
+                           inference=tuple(settings)), hz
+    if settings:
+        raise UsageError(f"--set is for the momworld and base planners (a trained run's "
+                         f"inference settings), not {planner}")
     if checkpoint is not None:
         raise UsageError(f"--checkpoint is for the momworld and base planners, not {planner}")
     if planner == "expert":
@@ -167,6 +179,10 @@ def drive_command(
     base: Path = typer.Option(None, "--base", help="The base planner's run: swept beside "
                                                    "momworld (--corrupt-sweep), or for base "
                                                    "in a --planner list."),
+    settings: list[str] = typer.Option([], "--set", help="KEY=VALUE (repeatable): drive a "
+                                       "trained run with other inference settings, e.g. "
+                                       "model.scorer.score_weights=3,3,3,3,6 (the keys of "
+                                       "momworld.model.io.INFERENCE_KEYS)."),
     executor: str = executor_option(),
     ray_address: str = ray_address_option(),
 ) -> None:
@@ -182,12 +198,14 @@ def drive_command(
     if "," in planner:
         _compare(planner, checkpoint, base, list(sources or []), routes, traffic, workers, seed,
                  out, rate, clips, scenarios, corrupt, list(corrupt_sweep or []),
-                 executor_spec(executor, ray_address))
+                 executor_spec(executor, ray_address), tuple(settings or ()))
         return
     axes = _sweep_axes(list(corrupt_sweep or []), planner, corrupt, base, scenarios)
     corruption = _corruption(corrupt, planner)
-    spec, hz = _planner_spec(planner, checkpoint, rate)
-    specs = [spec] + ([_planner_spec("base", base, rate)[0]] if base is not None else [])
+    settings = tuple(settings or ())
+    spec, hz = _planner_spec(planner, checkpoint, rate, settings)
+    specs = [spec] + ([_planner_spec("base", base, rate, settings)[0]] if base is not None
+                      else [])
     check_output_dir(out)
     where = executor_spec(executor, ray_address)
     name, pairs = _route_source(list(sources or []), routes, seed)
@@ -231,9 +249,10 @@ def _sweep(name, pairs, specs, axes, traffic, seed, corrupt_seed, workers, out, 
 
 
 def _compare(planners, checkpoint, base, sources, routes, traffic, workers, seed, out, rate,
-             clips, scenarios, corrupt, sweep, where) -> None:
+             clips, scenarios, corrupt, sweep, where, settings=()) -> None:
     """`--planner a,b,...`: every planner drives the routes (`sim.compare`): momworld with
-    --checkpoint, base with --base; one table (and the per-event-type rows)."""
+    --checkpoint, base with --base (both with the `--set` inference settings); one table (and
+    the per-event-type rows)."""
     from momworld.cli.paths import check_output_dir
     from momworld.cli.progress import cli_console
     from momworld.sim.compare import CompareRequest, compare_rich_table, parse_planners
@@ -253,7 +272,8 @@ def _compare(planners, checkpoint, base, sources, routes, traffic, workers, seed
         if name not in names and run is not None:
             raise UsageError(f"{option} is for the {name} planner, which --planner {planners} "
                              "does not list")
-    specs = [_planner_spec(n, runs[n][0] if n in runs else None, rate) for n in names]
+    specs = [_planner_spec(n, runs[n][0] if n in runs else None, rate,
+                           settings if n in runs else ()) for n in names]
     check_output_dir(out)
     name, pairs = _route_source(sources, routes, seed)
     scenario_set = _scenarios(scenarios, [r.route_id for r, _ in pairs])

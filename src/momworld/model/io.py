@@ -60,9 +60,36 @@ def _selects_on_training_networks(run: Path) -> bool:
         return False
 
 
-def load_weights(path: str | Path, map_location: str | torch.device = "cpu"):
-    """The trained model of a run folder or a `.safetensors` checkpoint, in eval mode."""
-    return load_model(checkpoint_of(path), map_location=map_location).eval()
+# the settings a trained model may be loaded with other values of: how S_i ranks the candidates
+# and the inference precision; none of them changes a weight's shape or what the heads learnt
+INFERENCE_KEYS = ("model.scorer.imitation_weight", "model.scorer.score_weights",
+                  "model.scorer.prior_correction", "model.scorer.precision",
+                  "model.scorer.rescore_top", "model.scorer.inference_chunk")
+
+
+def inference_config(config, overrides):
+    """`config` with the inference-only `overrides` ("key=value", keys in `INFERENCE_KEYS`)
+    applied; ValueError naming the key for any other key or a bad value."""
+    from momworld.config import ConfigError, apply_overrides
+
+    overrides = list(overrides)
+    for item in overrides:
+        key = item.partition("=")[0].strip()
+        if key not in INFERENCE_KEYS:
+            raise ValueError(f"{item!r}: {key} is not an inference setting of a trained model "
+                             f"(one of {', '.join(INFERENCE_KEYS)}); others need retraining")
+    try:
+        return apply_overrides(config, overrides) if overrides else config
+    except ConfigError as exc:
+        raise ValueError(str(exc)) from None
+
+
+def load_weights(path: str | Path, map_location: str | torch.device = "cpu",
+                 inference: tuple[str, ...] = ()):
+    """The trained model of a run folder or a `.safetensors` checkpoint, in eval mode;
+    `inference`: overrides of its inference settings (`inference_config`)."""
+    return load_model(checkpoint_of(path), map_location=map_location,
+                      inference=inference).eval()
 
 
 def save_model(model, path: str | Path) -> None:
@@ -114,9 +141,10 @@ def _check_stored_config(path: Path, config) -> None:
 
 
 def load_model(path: str | Path, config=None,
-               map_location: str | torch.device = "cpu"):
+               map_location: str | torch.device = "cpu", inference: tuple[str, ...] = ()):
     """Rebuild the model of checkpoint `path`. With `config`, it must equal the checkpoint's
-    model/data configuration (training settings may differ)."""
+    model/data configuration (training settings may differ). `inference`: overrides of the
+    inference settings (`inference_config`; ValueError for any other key)."""
     from momworld.config import MomWorldConfig, config_diff
     from momworld.model.planner import MomWorld
 
@@ -131,6 +159,7 @@ def load_model(path: str | Path, config=None,
             raise CheckpointError(f"{path}: checkpoint was trained with another config; "
                                   f"differs in: {'; '.join(diff)}")
         saved = MomWorldConfig(saved.data, saved.model, config.train)
+    saved = inference_config(saved, inference)
     try:
         state = load_file(str(path), device=str(map_location))
     except (SafetensorError, OSError) as exc:

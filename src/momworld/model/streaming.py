@@ -76,12 +76,15 @@ class StreamingPlanner:
 
     @classmethod
     def from_run(cls, path: str | Path, interval: float | None = None,
-                 map_location: str | torch.device = "cpu") -> StreamingPlanner:
+                 map_location: str | torch.device = "cpu",
+                 inference: tuple[str, ...] = ()) -> StreamingPlanner:
         """The planner of a run folder (its best, else last, checkpoint) or a `.safetensors`
-        checkpoint; raises CheckpointError naming the file when there is none."""
+        checkpoint; raises CheckpointError naming the file when there is none. inference:
+        "key=value" overrides of its inference settings (`momworld.model.io.INFERENCE_KEYS`,
+        e.g. the weights of the score S_i; ValueError for any other key)."""
         from momworld.model.io import load_weights
 
-        return cls(load_weights(path, map_location), interval)
+        return cls(load_weights(path, map_location, inference), interval)
 
     @property
     def config(self):
@@ -144,6 +147,7 @@ class StreamingPlanner:
 
 
 def load_planner(path: str | Path, interval: float | None = None,
-                 map_location: str | torch.device = "cpu") -> StreamingPlanner:
+                 map_location: str | torch.device = "cpu",
+                 inference: tuple[str, ...] = ()) -> StreamingPlanner:
     """`StreamingPlanner.from_run`: a ready streaming planner of a run folder or checkpoint."""
-    return StreamingPlanner.from_run(path, interval, map_location)
+    return StreamingPlanner.from_run(path, interval, map_location, inference)

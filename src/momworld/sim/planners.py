@@ -66,6 +66,9 @@ class PlannerSpec:
     checkpoint: str = ""
     rate: float = 0.0
     factory: str = ""  # "module:callable" returning a DrivePlanner (one's own planner)
+    # momworld, base: "key=value" overrides of the run's inference settings
+    # (`momworld.model.io.INFERENCE_KEYS`), e.g. model.scorer.score_weights
+    inference: tuple[str, ...] = ()
 
 
 class ExpertDrivePlanner(DrivePlanner):
@@ -278,12 +281,13 @@ def closed_loop_problem(config, rate: float = 0.0) -> str | None:
     return None
 
 
-def load_streaming(checkpoint: str | Path, rate: float = 0.0):
-    """The streaming planner of a run folder or `.safetensors` file (CheckpointError, or
-    ValueError for a preset that cannot drive here at `rate`: `closed_loop_problem`)."""
+def load_streaming(checkpoint: str | Path, rate: float = 0.0, inference: tuple[str, ...] = ()):
+    """The streaming planner of a run folder or `.safetensors` file with `inference` overrides
+    (CheckpointError, or ValueError for a preset that cannot drive here at `rate`:
+    `closed_loop_problem`, or for an override that is not an inference setting)."""
     from momworld.model import load_planner
 
-    streaming = load_planner(Path(checkpoint))
+    streaming = load_planner(Path(checkpoint), inference=tuple(inference))
     problem = closed_loop_problem(streaming.model.config, rate)
     if problem is not None:
         raise ValueError(f"{checkpoint}: {problem}")
@@ -307,6 +311,6 @@ def make_planner(spec: PlannerSpec) -> DrivePlanner:
     if spec.name in ("momworld", "base"):
         if not spec.checkpoint:
             raise ValueError(f"planner {spec.name} needs --checkpoint RUN (a trained run folder)")
-        return ModelDrivePlanner(spec.name, load_streaming(spec.checkpoint, spec.rate),
-                                 spec.rate)
+        return ModelDrivePlanner(spec.name, load_streaming(spec.checkpoint, spec.rate,
+                                                           spec.inference), spec.rate)
     raise ValueError(f"unknown planner {spec.name!r}; choose one of {', '.join(PLANNERS)}")

@@ -78,8 +78,11 @@ def run_report(request, results: list[dict]) -> tuple[dict, str, object]:
                            len(scores))
     label = planner_label(request.planner.name)
     summaries = {label: summary}
+    settings = getattr(request.planner, "inference", ())
     markdown = (f"# Closed-loop driving: {label}\n\n"
-                f"{summary_markdown(summaries, context)}\n"
+                + (f"Inference settings changed from the run's: {', '.join(settings)}.\n\n"
+                   if settings else "")
+                + f"{summary_markdown(summaries, context)}\n"
                 f"{ability_markdown(summaries, context)}\n"
                 f"Drive endings: {_terminations(scores) or 'none'}.\n"
                 f"{_loop_line(results)}"

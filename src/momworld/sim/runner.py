@@ -97,13 +97,16 @@ def checkpoint_hash(checkpoint: str) -> str:
 
 def task_key(route: dict, planner: PlannerSpec, traffic: str, seed: int, ckpt_hash: str,
              events: tuple = (), corrupt: str = "", corrupt_seed: int = 0) -> str:
-    """The resume key; events and corruption enter it only when set (clean runs keep theirs)."""
+    """The resume key; events, corruption and inference overrides enter it only when set
+    (runs without them keep theirs)."""
     blob = {"route": route, "planner": planner.name, "rate": planner.rate,
             "traffic": traffic, "seed": int(seed), "checkpoint": ckpt_hash}
     if events:
         blob["events"] = list(events)
     if corrupt:
         blob["corrupt"], blob["corrupt_seed"] = corrupt, int(corrupt_seed)
+    if planner.inference:
+        blob["inference"] = sorted(planner.inference)
     blob = json.dumps(blob, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -338,7 +341,8 @@ def _write_run(request: DriveRequest, out: Path, results: list[dict], skipped: i
 
     summary, markdown, table = run_report(request, results)
     data = {"route_set": request.route_set, "planner": request.planner.name,
-            "checkpoint": request.planner.checkpoint, "traffic": request.traffic,
+            "checkpoint": request.planner.checkpoint,
+            "inference_settings": list(request.planner.inference), "traffic": request.traffic,
             "seed": request.seed, "planning_hz": request.planning_hz, "routes": len(results),
             "scenario_set": request.scenarios, "corrupt": request.corrupt,
             "corrupt_seed": request.corrupt_seed, "per_event_type": per_event_type(results),
