@@ -92,6 +92,28 @@ def test_red_connector_and_speed_over_the_limit():
     assert bool((beside[:, G.RED] == 0.0).all())
 
 
+def test_red_at_front_flags_a_plan_whose_front_crosses_the_line():
+    # the red connector starts at x = 10; a stop with the centre 1 m short of it leaves the
+    # front (half a car length ahead) about 1 m across
+    obs = _obs([_straight(x0=-20.0, length=30.0), _straight(x0=10.0, length=60.0)],
+               connector=[False, True], red=[False, True])
+    x = torch.tensor([5.0, 7.0, 9.0, 9.0, 9.0, 12.0])  # creeps up, stands, goes in
+    cand = torch.stack([x, torch.zeros(6), torch.zeros(6)], -1)[None]
+    centre = candidate_geometry(cand, obs, INTERVAL).view(6, len(G))[:, G.RED]
+    front = candidate_geometry(cand, obs, INTERVAL, red_at_front=True).view(6, len(G))[:, G.RED]
+    assert centre.tolist() == [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    assert 7.0 + 0.5 * EGO_LENGTH < 10.0 < 9.0 + 0.5 * EGO_LENGTH
+    assert front.tolist() == [0.0, 0.0, 1.0, 1.0, 1.0, 1.0]
+    # backing away from the line (heading +x, moving -x) keeps the front behind it
+    back = torch.stack([10.0 - x - 0.5 * EGO_LENGTH - 0.2, torch.zeros(6), torch.zeros(6)], -1)
+    away = candidate_geometry(back[None], obs, INTERVAL, red_at_front=True)
+    assert float(away.view(6, len(G))[:, G.RED].sum()) == 0.0
+    cfg = tiny_config("model.scorer.candidate_geometry=true", "model.scorer.red_at_front=true")
+    assert cfg.model.scorer.red_at_front
+    with pytest.raises(ValueError, match="red_at_front"):
+        tiny_config("model.scorer.red_at_front=true")
+
+
 def test_red_is_the_light_of_the_routes_connector():
     route = _straight(x0=10.0, y0=0.5, length=60.0)  # the ego's connector, red
     crossing = _straight(x0=10.0, y0=0.0, length=60.0)  # nearer, green, another route's

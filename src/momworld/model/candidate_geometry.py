@@ -42,7 +42,9 @@ class GeometryIndex(IntEnum):
     ROUTE_DIST = 2  # to the nearest on-route centre line (m / 2, capped at 3; 3: none)
     ALIGN = 3  # cos(waypoint heading - direction of the nearest centre line segment)
     CLEARANCE = 4  # box gap to the nearest agent, constant velocity (m / 5, in [-1, 2])
-    RED = 5  # 1 inside the route's connector (within its half width) while its light is red
+    # 1 inside the route's connector (within its half width) while its light is red: the
+    # waypoint, or with `red_at_front` the waypoint or the centre of the ego box's front edge
+    RED = 5
     OVER_LIMIT = 6  # waypoint speed minus the nearest line's speed limit (m/s / 10, [-2, 2])
 
 
@@ -86,8 +88,22 @@ def _nearest_segments(xy: torch.Tensor, pts: torch.Tensor, point_ok: torch.Tenso
     return best, seg.gather(-1, which[..., None])[..., 0]
 
 
-def _map_relations(xy: torch.Tensor, heading: torch.Tensor, obs: Observation
-                   ) -> torch.Tensor:
+def _red_route_connector(xy: torch.Tensor, pts: torch.Tensor, route_ok: torch.Tensor,
+                         attrs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(red (B, M) 0/1, distance to the nearest on-route centre line (B, M), its segment):
+    points xy (B, M, 2) inside the half width of an on-route connector whose light is red.
+    Only the route's own connector counts: inside a junction the nearest line is often a
+    crossing connector, whose light is not the ego's."""
+    points = pts.shape[2]
+    near_route, seg_route = _nearest_segments(xy, pts, route_ok, _NEAREST)
+    on = attrs.gather(1, (seg_route // (points - 1))[..., None].expand(-1, -1, attrs.shape[-1]))
+    red = ((on[..., MapAttrIndex.IS_CONNECTOR] > 0.5) & (on[..., MapAttrIndex.LIGHT_RED] > 0.5)
+           & (near_route <= 0.5 * on[..., MapAttrIndex.WIDTH])).to(xy.dtype)
+    return red, near_route, seg_route
+
+
+def _map_relations(xy: torch.Tensor, heading: torch.Tensor, obs: Observation,
+                   red_at_front: bool = False) -> torch.Tensor:
     """Columns LANE_DIST..ALIGN, RED, OVER_LIMIT for waypoints xy (B, M, 2), heading (B, M)
     -> (B, M, 6) unscaled (distances in m)."""
     pts = obs.map_points.to(xy.dtype)  # (B, L, P, 2)
@@ -96,7 +112,6 @@ def _map_relations(xy: torch.Tensor, heading: torch.Tensor, obs: Observation
     route = obs.map_attrs[..., MapAttrIndex.ON_ROUTE] > 0.5
     route_ok = point_ok & route[:, :, None].expand(-1, -1, points).reshape(b, -1)
     near, seg = _nearest_segments(xy, pts, point_ok, _NEAREST)
-    near_route, seg_route = _nearest_segments(xy, pts, route_ok, _NEAREST)
     step = torch.diff(pts, dim=2).reshape(b, -1, 2).gather(1, seg[..., None].expand(-1, -1, 2))
     u = step / step.norm(dim=-1, keepdim=True).clamp(min=1e-6)  # (B, M, 2)
     align = torch.cos(heading) * u[..., 0] + torch.sin(heading) * u[..., 1]
@@ -105,11 +120,15 @@ def _map_relations(xy: torch.Tensor, heading: torch.Tensor, obs: Observation
     found = near.isfinite()
     half = 0.5 * at[..., MapAttrIndex.WIDTH]
     outside = (near - half).clamp(min=0.0)
-    # red: the route's own connector (inside a junction the nearest line is often a crossing
-    # connector, whose light is not the ego's)
-    on = attrs.gather(1, (seg_route // (points - 1))[..., None].expand(-1, -1, attrs.shape[-1]))
-    red = ((on[..., MapAttrIndex.IS_CONNECTOR] > 0.5) & (on[..., MapAttrIndex.LIGHT_RED] > 0.5)
-           & (near_route <= 0.5 * on[..., MapAttrIndex.WIDTH])).to(xy.dtype)
+    red, near_route, _ = _red_route_connector(xy, pts, route_ok, attrs)
+    if red_at_front:
+        # the box enters a connector front first: PDM's TLC fails when the box touches it and
+        # the loop's red-light rule watches the front, while the waypoint (the box centre)
+        # stays half a car length behind; a plan that stops with its centre short of the
+        # connector but its front across it is flagged only this way
+        front = xy + 0.5 * EGO_LENGTH * torch.stack([torch.cos(heading), torch.sin(heading)],
+                                                    -1)
+        red = torch.maximum(red, _red_route_connector(front, pts, route_ok, attrs)[0])
     big = torch.full_like(near, 1e3)
     zero = torch.zeros_like(near)
     return torch.stack([torch.where(found, near, big), torch.where(found, outside, big),
@@ -139,11 +158,12 @@ def _clearance(xy: torch.Tensor, heading: torch.Tensor, times: torch.Tensor,
 
 
 @torch.no_grad()
-def candidate_geometry(candidates: torch.Tensor, obs: Observation, interval: float
-                       ) -> torch.Tensor:
+def candidate_geometry(candidates: torch.Tensor, obs: Observation, interval: float,
+                       red_at_front: bool = False) -> torch.Tensor:
     """(B, N, T * 7) features of candidates (N, T, 3) (x, y, heading in the ego frame, waypoint
     k at (k + 1) * `interval` s) in each scene of `obs` (leading dims (B,)), `GeometryIndex`
-    columns per waypoint, waypoint-major, each scaled and capped to a few units."""
+    columns per waypoint, waypoint-major, each scaled and capped to a few units. red_at_front:
+    RED also where the ego box's front is in the red connector (`GeometryIndex.RED`)."""
     n, steps = candidates.shape[:2]
     cand = candidates.to(obs.map_points.dtype)
     times = interval * torch.arange(1, steps + 1, device=cand.device, dtype=cand.dtype)
@@ -155,7 +175,7 @@ def candidate_geometry(candidates: torch.Tensor, obs: Observation, interval: flo
         b = part.command.shape[0]
         xy = cand[..., :2].reshape(1, n * steps, 2).expand(b, -1, -1)
         heading = cand[..., 2].reshape(1, n * steps).expand(b, -1)
-        m = _map_relations(xy, heading, part).view(b, n, steps, 6)
+        m = _map_relations(xy, heading, part, red_at_front).view(b, n, steps, 6)
         gap = _clearance(xy.view(b, n, steps, 2), heading.view(b, n, steps), times, part)
         feats = torch.stack([
             (m[..., 0] / DIST_SCALE).clamp(max=DIST_CAP),

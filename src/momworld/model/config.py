@@ -244,6 +244,10 @@ class ScorerConfig:
     # `model.candidate_geometry`) and added to the heads' input; vector encoder only (read
     # from the map polylines and agents), off by default
     candidate_geometry: bool = False
+    # the geometry's RED column also where the ego box's front edge (half a car length ahead
+    # of the waypoint) is in the red connector, not only the waypoint: off by default, so runs
+    # trained before it read the features they were trained on
+    red_at_front: bool = False
 
     def __post_init__(self) -> None:
         if self.inference_chunk < 768 or self.inference_chunk % 256:
@@ -253,6 +257,9 @@ class ScorerConfig:
         if self.num_candidates < 1 or self.decoder_layers < 1 or self.inducing_points < 1:
             raise ValueError("model.scorer.num_candidates, decoder_layers and inducing_points "
                              "must be >= 1")
+        if self.red_at_front and not self.candidate_geometry:
+            raise ValueError("model.scorer.red_at_front=true reads the candidate geometry: "
+                             "set model.scorer.candidate_geometry=true too")
         if self.rescore_top < 0:
             raise ValueError(f"model.scorer.rescore_top must be >= 0, got {self.rescore_top}")
         if not 0.0 < self.vocab_keep <= 1.0:
