@@ -206,3 +206,22 @@ def test_inference_path_matches_the_plain_forward(precision):
     tol = 1e-4 if precision == "fp32" else 5e-2
     torch.testing.assert_close(fast, plain, atol=tol, rtol=tol)
     assert torch.equal(fast.argmax(-1), plain.argmax(-1))
+
+
+def test_route_search_over_the_gathered_route_lines_matches_the_whole_map():
+    from momworld.model.candidate_geometry import _red_route_connector, _route_lines
+
+    cfg = tiny_config().data
+    obs = example_observation(cfg, (3,), torch.Generator().manual_seed(5))
+    obs.map_attrs[1, :, MapAttrIndex.ON_ROUTE] = 0.0  # a scene without a route
+    xy = (torch.randn(3, 200, 2, generator=torch.Generator().manual_seed(6)) * 20.0)
+    pts, attrs = obs.map_points, obs.map_attrs
+    b, lines, points = pts.shape[:3]
+    route = obs.map_mask & (attrs[..., MapAttrIndex.ON_ROUTE] > 0.5)
+    whole_ok = route[:, :, None].expand(-1, -1, points).reshape(b, -1)
+    red, dist, _ = _red_route_connector(xy, pts, whole_ok, attrs)
+    rpts, rok, rattrs = _route_lines(pts, obs.map_mask, attrs)
+    assert rpts.shape[1] == int(route.sum(1).max()) < lines
+    red2, dist2, _ = _red_route_connector(xy, rpts, rok, rattrs)
+    torch.testing.assert_close(dist2, dist)
+    assert torch.equal(red2, red) and bool(torch.isinf(dist2[1]).all())

@@ -102,6 +102,22 @@ def _red_route_connector(xy: torch.Tensor, pts: torch.Tensor, route_ok: torch.Te
     return red, near_route, seg_route
 
 
+def _route_lines(pts: torch.Tensor, mask: torch.Tensor, attrs: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The on-route polylines of each scene, gathered in map order: (points (B, R, P, 2), point
+    usable (B, R*P), attributes (B, R, A)), R the most any scene has (at least 1; the slots a
+    scene lacks are unusable). A route is a handful of the map's polylines, so the searches
+    against it cost a fraction of a search of the whole map."""
+    b, _, points = pts.shape[:3]
+    route = mask & (attrs[..., MapAttrIndex.ON_ROUTE] > 0.5)  # (B, L)
+    r = max(int(route.sum(1).max()), 1) if route.numel() else 1
+    order = torch.argsort((~route).to(torch.int8), dim=1, stable=True)[:, :r]  # (B, R)
+    keep = route.gather(1, order)
+    rpts = pts.gather(1, order[..., None, None].expand(-1, -1, points, 2))
+    rattrs = attrs.gather(1, order[..., None].expand(-1, -1, attrs.shape[-1]))
+    return rpts, keep[:, :, None].expand(-1, -1, points).reshape(b, -1), rattrs
+
+
 def _map_relations(xy: torch.Tensor, heading: torch.Tensor, obs: Observation,
                    red_at_front: bool = False) -> torch.Tensor:
     """Columns LANE_DIST..ALIGN, RED, OVER_LIMIT for waypoints xy (B, M, 2), heading (B, M)
@@ -109,8 +125,6 @@ def _map_relations(xy: torch.Tensor, heading: torch.Tensor, obs: Observation,
     pts = obs.map_points.to(xy.dtype)  # (B, L, P, 2)
     b, lines, points = pts.shape[:3]
     point_ok = obs.map_mask[:, :, None].expand(-1, -1, points).reshape(b, -1)
-    route = obs.map_attrs[..., MapAttrIndex.ON_ROUTE] > 0.5
-    route_ok = point_ok & route[:, :, None].expand(-1, -1, points).reshape(b, -1)
     near, seg = _nearest_segments(xy, pts, point_ok, _NEAREST)
     step = torch.diff(pts, dim=2).reshape(b, -1, 2).gather(1, seg[..., None].expand(-1, -1, 2))
     u = step / step.norm(dim=-1, keepdim=True).clamp(min=1e-6)  # (B, M, 2)
@@ -120,7 +134,8 @@ def _map_relations(xy: torch.Tensor, heading: torch.Tensor, obs: Observation,
     found = near.isfinite()
     half = 0.5 * at[..., MapAttrIndex.WIDTH]
     outside = (near - half).clamp(min=0.0)
-    red, near_route, _ = _red_route_connector(xy, pts, route_ok, attrs)
+    route_pts, route_ok, route_attrs = _route_lines(pts, obs.map_mask, attrs)
+    red, near_route, _ = _red_route_connector(xy, route_pts, route_ok, route_attrs)
     if red_at_front:
         # the box enters a connector front first: PDM's TLC fails when the box touches it and
         # the loop's red-light rule watches the front, while the waypoint (the box centre)
@@ -128,7 +143,8 @@ def _map_relations(xy: torch.Tensor, heading: torch.Tensor, obs: Observation,
         # connector but its front across it is flagged only this way
         front = xy + 0.5 * EGO_LENGTH * torch.stack([torch.cos(heading), torch.sin(heading)],
                                                     -1)
-        red = torch.maximum(red, _red_route_connector(front, pts, route_ok, attrs)[0])
+        red = torch.maximum(red, _red_route_connector(front, route_pts, route_ok,
+                                                      route_attrs)[0])
     big = torch.full_like(near, 1e3)
     zero = torch.zeros_like(near)
     return torch.stack([torch.where(found, near, big), torch.where(found, outside, big),
