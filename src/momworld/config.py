@@ -99,14 +99,18 @@ PRESETS: dict[str, tuple[str, ...]] = {
     # the base planner drive 3x farther on the 48 held-out routes (DS 24.4 vs 9.2, 3 seeds);
     # the gates of S_i (log p of TLC, NC, DAC, DDC) weighted 3 each instead of 0.1-0.9, chosen
     # on the validation networks (DS +7.2 [+2.1, +13.4] over 3 seeds; 1, 10 and 30 scored lower;
-    # held out: DS 35.0 vs 24.4, +10.6 [+5.9, +15.4], 3 seeds paired over the 48 routes)
+    # held out: DS 35.0 vs 24.4, +10.6 [+5.9, +15.4], 3 seeds paired over the 48 routes);
+    # the red-connector test at the ego box's front as well (`red_at_front`): with one round
+    # of aggregation, validation DS +5.0 [-2.3, +13.2] and red lights run 4.7 vs 8.3 a seed;
+    # held out red lights 6.0 vs 10.3 a seed and off-road endings 6.7 vs 11.7 (3 seeds); on
+    # expert frames alone no change (validation DS +2.0 [-3.9, +7.7])
     "sumo-6s": ("data.num_waypoints=12", "data.rollout_steps=12", "data.max_polylines=48",
                 "data.points_per_polyline=10", "model.scorer.imitation_weight=4.0",
                 "model.dim=128", "model.ffn=512", "model.heads=4",
                 "model.scorer.num_candidates=1024", "model.refine.gate_init=0",
                 "model.refine.gate_lr_scale=50", "model.flow.zero_init_output=true",
                 "model.world.encoder_gradient=false", "model.encoder.route_features=true",
-                "model.scorer.candidate_geometry=true",
+                "model.scorer.candidate_geometry=true", "model.scorer.red_at_front=true",
                 "model.scorer.score_weights=3,3,3,3,6"),
     # unit tests
     "tiny": (
@@ -125,9 +129,10 @@ CAMERA_OVERRIDES = ("model.encoder.kind=camera", "model.encoder.camera.backbone=
 PRESETS["navsim-camera"] = (*PRESETS["navsim"], *CAMERA_OVERRIDES)
 PRESETS["nuscenes-6s-camera"] = (*PRESETS["nuscenes-6s"], *CAMERA_OVERRIDES)
 # the SUMO world seen by cameras: its route features and candidate geometry read the vectors
-PRESETS["sumo-6s-camera"] = (*PRESETS["sumo-6s"], *CAMERA_OVERRIDES,
-                             "model.encoder.route_features=false",
-                             "model.scorer.candidate_geometry=false")
+VECTOR_ONLY = ("model.encoder.route_features=true", "model.scorer.candidate_geometry=true",
+               "model.scorer.red_at_front=true")
+PRESETS["sumo-6s-camera"] = (*(o for o in PRESETS["sumo-6s"] if o not in VECTOR_ONLY),
+                             *CAMERA_OVERRIDES)
 
 
 def preset_config(name: str, overrides: typing.Iterable[str] = ()) -> MomWorldConfig:

@@ -258,8 +258,9 @@ class ScorerConfig:
             raise ValueError("model.scorer.num_candidates, decoder_layers and inducing_points "
                              "must be >= 1")
         if self.red_at_front and not self.candidate_geometry:
-            raise ValueError("model.scorer.red_at_front=true reads the candidate geometry: "
-                             "set model.scorer.candidate_geometry=true too")
+            raise ValueError("model.scorer.red_at_front=true is a test of the candidate "
+                             "geometry: set model.scorer.candidate_geometry=true, or "
+                             "model.scorer.red_at_front=false with the geometry off")
         if self.rescore_top < 0:
             raise ValueError(f"model.scorer.rescore_top must be >= 0, got {self.rescore_top}")
         if not 0.0 < self.vocab_keep <= 1.0:
