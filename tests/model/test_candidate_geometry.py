@@ -14,6 +14,7 @@ from momworld.model.candidate_geometry import (CLEARANCE_SCALE, DIST_SCALE, Geom
 from momworld.model.example_inputs import example_batch, example_observation
 
 G = GeometryIndex
+BASE = len(G) - 1  # columns without `clearance_min`
 INTERVAL = 0.5
 
 
@@ -50,7 +51,7 @@ def _candidate(speed=10.0, y=0.0, heading=0.0, steps=6):
 
 def _features(cand, obs):
     g = candidate_geometry(cand, obs, INTERVAL)
-    return g.view(g.shape[0], cand.shape[0], cand.shape[1], len(G))
+    return g.view(g.shape[0], cand.shape[0], cand.shape[1], BASE)
 
 
 def test_on_the_lane_off_it_and_across_it():
@@ -99,15 +100,15 @@ def test_red_at_front_flags_a_plan_whose_front_crosses_the_line():
                connector=[False, True], red=[False, True])
     x = torch.tensor([5.0, 7.0, 9.0, 9.0, 9.0, 12.0])  # creeps up, stands, goes in
     cand = torch.stack([x, torch.zeros(6), torch.zeros(6)], -1)[None]
-    centre = candidate_geometry(cand, obs, INTERVAL).view(6, len(G))[:, G.RED]
-    front = candidate_geometry(cand, obs, INTERVAL, red_at_front=True).view(6, len(G))[:, G.RED]
+    centre = candidate_geometry(cand, obs, INTERVAL).view(6, BASE)[:, G.RED]
+    front = candidate_geometry(cand, obs, INTERVAL, red_at_front=True).view(6, BASE)[:, G.RED]
     assert centre.tolist() == [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
     assert 7.0 + 0.5 * EGO_LENGTH < 10.0 < 9.0 + 0.5 * EGO_LENGTH
     assert front.tolist() == [0.0, 0.0, 1.0, 1.0, 1.0, 1.0]
     # backing away from the line (heading +x, moving -x) keeps the front behind it
     back = torch.stack([10.0 - x - 0.5 * EGO_LENGTH - 0.2, torch.zeros(6), torch.zeros(6)], -1)
     away = candidate_geometry(back[None], obs, INTERVAL, red_at_front=True)
-    assert float(away.view(6, len(G))[:, G.RED].sum()) == 0.0
+    assert float(away.view(6, BASE)[:, G.RED].sum()) == 0.0
     cfg = tiny_config("model.scorer.candidate_geometry=true", "model.scorer.red_at_front=true")
     assert cfg.model.scorer.red_at_front
     with pytest.raises(ValueError, match="red_at_front"):
@@ -142,6 +143,30 @@ def test_clearance_to_a_stopped_and_a_following_agent():
                                rtol=0)
     obs.agent_mask[0, 0] = False
     assert bool((_features(_candidate(), obs)[0, 0, :, G.CLEARANCE] == 2.0).all())
+
+
+def test_clearance_min_keeps_a_collision_once_entered():
+    obs = _obs([_straight()])
+    obs.agent_mask[0, 0] = True
+    obs.agents[0, 0] = 0.0
+    obs.agents[0, 0, AgentIndex.X] = 15.0  # stopped, passed through at x = 15
+    obs.agents[0, 0, AgentIndex.LENGTH], obs.agents[0, 0, AgentIndex.WIDTH] = 4.0, 1.8
+    cand = _candidate(speed=10.0)  # x = 5, 10, ..., 30
+    g = candidate_geometry(cand, obs, INTERVAL, clearance_min=True).view(6, len(G))
+    gap = g[:, G.CLEARANCE]
+    assert float(gap[-1]) > 0.0 > float(gap[2])  # through the box and out beyond it
+    torch.testing.assert_close(g[:, G.CLEARANCE_MIN], torch.cummin(gap, 0).values)
+    assert float(g[-1, G.CLEARANCE_MIN]) < 0.0
+    # the other columns are those of the features without it
+    torch.testing.assert_close(g[:, :BASE], candidate_geometry(cand, obs, INTERVAL).view(6, BASE))
+    cfg = tiny_config("model.scorer.candidate_geometry=true", "model.scorer.clearance_min=true")
+    model = make_model(cfg)
+    assert model.scorer.geometry[0].in_features == cfg.data.num_waypoints * len(G) \
+        == geometry_feature_count(cfg.data.num_waypoints, clearance_min=True)
+    with torch.no_grad():
+        assert model.eval()(example_batch(cfg.data, batch_size=2, seed=0)).scores.isfinite().all()
+    with pytest.raises(ValueError, match="clearance_min"):
+        tiny_config("model.scorer.clearance_min=true")
 
 
 def test_nearest_segment_search_matches_all_pairs():

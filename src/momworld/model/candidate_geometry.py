@@ -46,10 +46,13 @@ class GeometryIndex(IntEnum):
     # waypoint, or with `red_at_front` the waypoint or the centre of the ego box's front edge
     RED = 5
     OVER_LIMIT = 6  # waypoint speed minus the nearest line's speed limit (m/s / 10, [-2, 2])
+    # with `clearance_min` only: the least CLEARANCE at this waypoint or any before it, so a
+    # plan that has run into a box by waypoint k reads so at every later waypoint
+    CLEARANCE_MIN = 7
 
 
-def geometry_feature_count(num_waypoints: int) -> int:
-    return num_waypoints * len(GeometryIndex)
+def geometry_feature_count(num_waypoints: int, clearance_min: bool = False) -> int:
+    return num_waypoints * (len(GeometryIndex) - (not clearance_min))
 
 
 def _nearest_segments(xy: torch.Tensor, pts: torch.Tensor, point_ok: torch.Tensor,
@@ -175,11 +178,12 @@ def _clearance(xy: torch.Tensor, heading: torch.Tensor, times: torch.Tensor,
 
 @torch.no_grad()
 def candidate_geometry(candidates: torch.Tensor, obs: Observation, interval: float,
-                       red_at_front: bool = False) -> torch.Tensor:
-    """(B, N, T * 7) features of candidates (N, T, 3) (x, y, heading in the ego frame, waypoint
+                       red_at_front: bool = False, clearance_min: bool = False) -> torch.Tensor:
+    """(B, N, T * C) features of candidates (N, T, 3) (x, y, heading in the ego frame, waypoint
     k at (k + 1) * `interval` s) in each scene of `obs` (leading dims (B,)), `GeometryIndex`
-    columns per waypoint, waypoint-major, each scaled and capped to a few units. red_at_front:
-    RED also where the ego box's front is in the red connector (`GeometryIndex.RED`)."""
+    columns per waypoint (C = 7, 8 with `clearance_min`), waypoint-major, each scaled and
+    capped to a few units. red_at_front: RED also where the ego box's front is in the red
+    connector (`GeometryIndex.RED`); clearance_min: the CLEARANCE_MIN column."""
     n, steps = candidates.shape[:2]
     cand = candidates.to(obs.map_points.dtype)
     times = interval * torch.arange(1, steps + 1, device=cand.device, dtype=cand.dtype)
@@ -193,14 +197,17 @@ def candidate_geometry(candidates: torch.Tensor, obs: Observation, interval: flo
         heading = cand[..., 2].reshape(1, n * steps).expand(b, -1)
         m = _map_relations(xy, heading, part, red_at_front).view(b, n, steps, 6)
         gap = _clearance(xy.view(b, n, steps, 2), heading.view(b, n, steps), times, part)
-        feats = torch.stack([
+        gap = (gap / CLEARANCE_SCALE).clamp(-1.0, CLEARANCE_CAP)
+        columns = [
             (m[..., 0] / DIST_SCALE).clamp(max=DIST_CAP),
             (m[..., 1] / DIST_SCALE).clamp(max=DIST_CAP),
             (m[..., 2] / DIST_SCALE).clamp(max=DIST_CAP),
             m[..., 3],
-            (gap / CLEARANCE_SCALE).clamp(-1.0, CLEARANCE_CAP),
+            gap,
             m[..., 4],
             ((speed - m[..., 5]) / SPEED_SCALE).clamp(-2.0, 2.0),
-        ], dim=-1)  # (b, N, T, 7)
-        out.append(feats.flatten(2))
+        ]
+        if clearance_min:
+            columns.append(gap.cummin(dim=-1).values)
+        out.append(torch.stack(columns, dim=-1).flatten(2))  # (b, N, T * C)
     return torch.cat(out, dim=0)

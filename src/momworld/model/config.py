@@ -248,6 +248,9 @@ class ScorerConfig:
     # of the waypoint) is in the red connector, not only the waypoint: off by default, so runs
     # trained before it read the features they were trained on
     red_at_front: bool = False
+    # a column beside each waypoint's agent clearance: the least clearance up to it (whether
+    # the plan has run into an agent's box by then); off by default, as red_at_front
+    clearance_min: bool = False
 
     def __post_init__(self) -> None:
         if self.inference_chunk < 768 or self.inference_chunk % 256:
@@ -261,6 +264,10 @@ class ScorerConfig:
             raise ValueError("model.scorer.red_at_front=true is a test of the candidate "
                              "geometry: set model.scorer.candidate_geometry=true, or "
                              "model.scorer.red_at_front=false with the geometry off")
+        if self.clearance_min and not self.candidate_geometry:
+            raise ValueError("model.scorer.clearance_min=true is a column of the candidate "
+                             "geometry: set model.scorer.candidate_geometry=true, or "
+                             "model.scorer.clearance_min=false with the geometry off")
         if self.rescore_top < 0:
             raise ValueError(f"model.scorer.rescore_top must be >= 0, got {self.rescore_top}")
         if not 0.0 < self.vocab_keep <= 1.0:

@@ -136,7 +136,8 @@ class MomWorld(nn.Module):
         geometry = None
         if sc.candidate_geometry:
             geometry = candidate_geometry(self.vocab[index], obs,
-                                          self.config.data.waypoint_interval, sc.red_at_front)
+                                          self.config.data.waypoint_interval, sc.red_at_front,
+                                          sc.clearance_min)
         return self.scorer(self.vocab, context, status, index, offset, geometry)
 
     def imitation_prior_excess(self) -> torch.Tensor | None:

@@ -159,7 +159,8 @@ class CandidateScorer(nn.Module):
                                      for _ in range(cfg.scorer.decoder_layers))
         self.status = nn.Linear(ego_feature_count(cfg), d)  # W_s
         # where each candidate goes in the scene (`candidate_geometry`), added beside W_s s_t
-        self.geometry = (mlp(geometry_feature_count(num_waypoints), cfg.ffn, d)
+        self.geometry = (mlp(geometry_feature_count(num_waypoints, cfg.scorer.clearance_min),
+                             cfg.ffn, d)
                          if cfg.scorer.candidate_geometry else None)
         self.out_norm = nn.LayerNorm(d)
         # g_r for r in R: one hidden layer shared by the eight heads, then one output each. A
