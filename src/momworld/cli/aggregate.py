@@ -13,25 +13,6 @@ from momworld.cli.executor_options import executor_option, executor_spec, ray_ad
 __all__ = ["register"]
 
 
-def _logs(drives: list[Path]) -> list[Path]:
-    """The `.drive.npz` files named, or found in `logs/` of each drive folder named."""
-    from momworld.cli.vocab import UsageError
-
-    logs: list[Path] = []
-    for d in drives:
-        if d.is_file() and d.name.endswith(".drive.npz"):
-            logs.append(d)
-        elif d.is_dir():
-            found = sorted((d / "logs").glob("*.drive.npz")) or sorted(d.glob("*.drive.npz"))
-            if not found:
-                raise UsageError(f"{d}: no drive logs (a `momworld drive --out` folder holds "
-                                 "them in logs/)")
-            logs += found
-        else:
-            raise UsageError(f"{d}: neither a drive folder nor a .drive.npz file")
-    return logs
-
-
 def aggregate_command(
     drives: list[Path] = typer.Argument(..., help="`momworld drive` output folders or "
                                                   ".drive.npz files, driven on DATA's "
@@ -59,7 +40,7 @@ def aggregate_command(
     from momworld.cli.vocab import UsageError, data_config_for
     from momworld.data.errors import DataError
     from momworld.data.vocab import VocabError, load_vocabulary
-    from momworld.sim.aggregate import aggregate_drives
+    from momworld.sim.aggregate import AggregateError, aggregate_drives, drive_logs
 
     if every < 1:
         raise UsageError(f"--every {every}: must be >= 1")
@@ -75,7 +56,10 @@ def aggregate_command(
         table = load_vocabulary(vocab, config.num_waypoints)
     except VocabError as exc:
         raise UsageError(f"--vocab: {exc} (pass the vocabulary's --preset)") from exc
-    logs = _logs(drives)
+    try:
+        logs = drive_logs(drives)
+    except AggregateError as exc:
+        raise UsageError(str(exc)) from None
     console = cli_console(stderr=True)
     start = time.perf_counter()
     with Progress(console=console, transient=True) as bar:

@@ -37,6 +37,7 @@ COMMAND_MODULES = [
     "momworld.cli.evaluate",
     "momworld.cli.drive",
     "momworld.cli.aggregate",
+    "momworld.cli.dagger",
     "momworld.cli.bench",
 ]
 

@@ -58,7 +58,7 @@ from momworld.data.batch import SubScore
 from momworld.data.schema import AgentIndex, AgentTracks, EgoIndex, EgoTrack, Scene
 from momworld.data.scene_io import load_scene, save_scene
 
-__all__ = ["AggregateReport", "aggregate_drives", "oracle_scene", "oracle_scores"]
+__all__ = ["AggregateReport", "aggregate_drives", "drive_logs", "oracle_scene", "oracle_scores"]
 
 # weights of the oracle's weighted mean (the PDMS / EPDMS weights of TTC, EP and LK)
 _MEAN_WEIGHTS = {SubScore.TTC: 5.0, SubScore.EP: 5.0, SubScore.LK: 2.0}
@@ -223,6 +223,24 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         os.link(src, dst)
     except OSError:
         shutil.copy2(src, dst)
+
+
+def drive_logs(paths: Iterable[str | Path]) -> list[Path]:
+    """The `.drive.npz` files named, or found in `logs/` of each `momworld drive --out` folder
+    named (AggregateError for a path that is neither, or a folder without drive logs)."""
+    logs: list[Path] = []
+    for d in map(Path, paths):
+        if d.is_file() and d.name.endswith(".drive.npz"):
+            logs.append(d)
+        elif d.is_dir():
+            found = sorted((d / "logs").glob("*.drive.npz")) or sorted(d.glob("*.drive.npz"))
+            if not found:
+                raise AggregateError(f"{d}: no drive logs (a `momworld drive --out` folder "
+                                     "holds them in logs/)")
+            logs += found
+        else:
+            raise AggregateError(f"{d}: neither a drive folder nor a .drive.npz file")
+    return logs
 
 
 def _log_name(path: Path) -> str:

@@ -25,7 +25,7 @@ from momworld.data.target_build import build_target_cache
 from momworld.data.vocab import ego_futures, fit_vocabulary, load_vocabulary, save_vocabulary
 from momworld.training.run import TrainRequest, train
 
-__all__ = ["BUDGETS", "DemoBudget", "base_planner_overrides", "run_demo"]
+__all__ = ["BUDGETS", "DemoBudget", "StageLog", "base_planner_overrides", "run_demo"]
 
 PRESET = "sumo-6s"
 
@@ -69,7 +69,7 @@ def base_planner_overrides() -> tuple[str, ...]:
     return next(r.overrides for r in ablation_rows() if r.table == "component")
 
 
-class _Log:
+class StageLog:
     """Timed log lines, and the stages' progress through `progress` (an object with
     `stage(label, unit)` -> context of `update(done, total, note="")` and
     `lightning_callback(update)`, e.g. `momworld.cli.progress.StageProgress`; None: silent)."""
@@ -100,7 +100,7 @@ class _Log:
             self.update(done, total, label)
 
 
-def _world(out: Path, budget: DemoBudget, seed: int, workers: int, log: _Log) -> Path:
+def _world(out: Path, budget: DemoBudget, seed: int, workers: int, log: StageLog) -> Path:
     data = out / "data"
     cfg = GenerateConfig(out=data, scenes=budget.scenes, seconds=budget.seconds, seed=seed,
                          workers=workers, networks=budget.networks, density=budget.density)
@@ -120,7 +120,7 @@ def _world(out: Path, budget: DemoBudget, seed: int, workers: int, log: _Log) ->
     return data
 
 
-def _vocabulary(data: Path, config, size: int, log: _Log) -> Path:
+def _vocabulary(data: Path, config, size: int, log: StageLog) -> Path:
     path = data / f"vocab-{size}.npy"
     if path.is_file():
         load_vocabulary(path, config.data.num_waypoints)
@@ -133,7 +133,7 @@ def _vocabulary(data: Path, config, size: int, log: _Log) -> Path:
     return path
 
 
-def _targets(data: Path, config, vocab_path: Path, workers: int, log: _Log) -> None:
+def _targets(data: Path, config, vocab_path: Path, workers: int, log: StageLog) -> None:
     vocab = load_vocabulary(vocab_path, config.data.num_waypoints)
     train_set = MomWorldDataset(data, config.data, "train")
     with log.stage("targets") as update:
@@ -142,7 +142,7 @@ def _targets(data: Path, config, vocab_path: Path, workers: int, log: _Log) -> N
 
 
 def _train(data: Path, run: Path, vocab: Path, overrides: tuple[str, ...], budget: DemoBudget,
-           log: _Log, label: str):
+           log: StageLog, label: str):
     with log.stage(f"training {label}", "steps") as update:
         callbacks = () if update is None else (log.stages.lightning_callback(update),)
         request = TrainRequest(data=data, out=run, preset=PRESET, vocab=vocab,
@@ -157,7 +157,7 @@ def _train(data: Path, run: Path, vocab: Path, overrides: tuple[str, ...], budge
 def run_demo(out: Path, budget: str = "default", workers: int = 2, seed: int = 0,
              console=None, progress=None) -> Path:
     """Run the demo into `out`; returns the path of report.md. `progress` shows the long
-    stages (targets, training, evaluation); see `_Log`."""
+    stages (targets, training, evaluation); see `StageLog`."""
     from momworld.training.demo_drive import closed_loop_section
     from momworld.training.demo_report import write_report
     from momworld.training.demo_robustness import closed_loop_robustness, robustness_section
@@ -165,7 +165,7 @@ def run_demo(out: Path, budget: str = "default", workers: int = 2, seed: int = 0
     if budget not in BUDGETS:
         raise ValueError(f"unknown budget {budget!r}; choose one of {', '.join(BUDGETS)}")
     b = BUDGETS[budget]
-    log = _Log(console, progress)
+    log = StageLog(console, progress)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
