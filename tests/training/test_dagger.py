@@ -19,7 +19,7 @@ from momworld.model.example_inputs import arc_vocabulary
 from momworld.training.dagger import DaggerError, DaggerPlan, run_dagger, training_networks
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from cli_helpers import expect_refusal  # noqa: E402
+from cli_helpers import expect_refusal, run_cli  # noqa: E402
 
 
 FOUR_SECONDS = ("data.num_waypoints=8", "data.rollout_steps=8")
@@ -48,7 +48,7 @@ def _plan(world, out: Path, **kw) -> DaggerPlan:
     return DaggerPlan(**{**args, **kw})
 
 
-def test_a_round_adds_the_drivers_samples_and_retrains_every_seed(world, tmp_path):
+def test_a_round_adds_the_drivers_samples_and_retrains_every_seed(world, tmp_path, capsys):
     _, data, _ = world
     out = tmp_path / "dg"
     summary = run_dagger(_plan(world, out))
@@ -74,10 +74,16 @@ def test_a_round_adds_the_drivers_samples_and_retrains_every_seed(world, tmp_pat
         assert (run / "checkpoints" / "last.safetensors").is_file()
     assert json.loads((out / "dagger.json").read_text())["rounds"][1]["samples_added"] == \
         len(added)
-    # a rerun trains, drives and aggregates nothing again
+    # a rerun (here from the command line) trains, drives and aggregates nothing again
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*.safetensors")}
-    again = run_dagger(_plan(world, out))
-    assert again["rounds"][1]["samples_added"] == len(added)
+    capsys.readouterr()
+    assert run_cli(["dagger", data, "--vocab", world[2], "--out", out, "--preset", "tiny",
+                    "--set", FOUR_SECONDS[0], "--set", FOUR_SECONDS[1], "--rounds", "1",
+                    "--seeds", "0,1", "--drivers", "1", "--routes", "1", "--every", "3",
+                    "--max-steps", "2", "--workers", "1", "--route-seconds", "8"]) == 0
+    printed = " ".join(capsys.readouterr().out.split())
+    assert f"round 1: data, {len(added)} samples added" in printed
+    assert "round 0: data; on the training networks: s0 DS" in printed
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*.safetensors")} == stamps
 
 

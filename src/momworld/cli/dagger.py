@@ -90,6 +90,12 @@ def dagger_command(
         summary = run_dagger(plan, console, StageProgress(console))
     except (DaggerError, DataError, TrainError) as exc:
         raise UsageError(str(exc)) from None
+    for r in summary["rounds"]:
+        added = "" if r["samples_added"] is None else f", {r['samples_added']} samples added"
+        drove = "; ".join(f"{s} DS {d['driving_score']:.1f} RC {d['route_completion']:.1f} %"
+                          for s, d in r["drives"].items())
+        console.print(f"round {r['index']}: {Path(r['data']).name}{added}"
+                      + (f"; on the training networks: {drove}" if drove else ""))
     last = summary["rounds"][-1]
     console.print(f"[green]done:[/] round {last['index']} planners: "
                   f"{', '.join(last['runs'].values())}; {out / 'dagger.json'}")
