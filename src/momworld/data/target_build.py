@@ -5,13 +5,16 @@ simulated in the sample's scene (`momworld.metrics.pdm`), and the imitation dist
 sum_k ||vocab_i[k] - gt[k]||^2 over the waypoints at 0.5 s spacing (PROTOCOLS.md section 4;
 the softmax with sigma = 0.5 is applied by the model's loss). Shards are independent: they run
 in parallel worker processes, a machine takes every n-th shard (`shard=(i, n)`), and finished
-shards are skipped, so an interrupted run resumes.
+shards are skipped, so an interrupted run resumes. A shard redone because its samples moved
+(samples added before it, as `momworld aggregate` adds its scenes) copies the rows of the
+samples an earlier shard already holds (`reusable_rows`) and scores only the new ones.
 
 Glossary: S samples, N vocabulary entries, T waypoints.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections.abc import Callable, Iterator
@@ -33,6 +36,7 @@ from momworld.data.target_cache import (
     TARGET_CONVENTION,
     CacheSpec,
     TargetCacheError,
+    sample_key,
     cache_folder,
     shard_paths,
     write_array,
@@ -42,7 +46,8 @@ from momworld.data.targets import trajectory
 from momworld.data.vocab import validate_vocabulary
 from momworld.executor import ExecutorSpec, Setup, WorkerLost, run_tasks
 
-__all__ = ["BuildReport", "build_target_cache", "imitation_distance", "pdm_subscores"]
+__all__ = ["BuildReport", "build_target_cache", "imitation_distance", "pdm_subscores",
+           "reusable_rows"]
 
 Scorer = Callable[[Scene, int, np.ndarray, float], np.ndarray]
 PDM_HORIZON = 4.0  # seconds of plan the PDM scorer simulates
@@ -77,6 +82,7 @@ class BuildReport:
     seconds: float
     candidates: int
     shards_stale: int = 0  # finished before, but of changed scenes or damaged: recomputed
+    reused: int = 0  # samples of the shards done whose rows were found in earlier shards
 
     @property
     def samples_per_second(self) -> float:
@@ -86,6 +92,8 @@ class BuildReport:
         rate = self.samples_per_second
         stale = f", {self.shards_stale} stale or damaged, recomputed" if self.shards_stale \
             else ""
+        if self.reused:
+            stale += f"; {self.reused} of their samples' rows reused from earlier shards"
         return (f"targets: {self.samples} samples in {self.shards_done} shards "
                 f"({self.shards_skipped} already finished, skipped{stale}), {self.candidates} "
                 f"candidates each, {self.seconds:.1f} s: {rate:.2f} samples/s, "
@@ -114,11 +122,17 @@ def _worker_dataset():
     return _WORKER["dataset"]
 
 
-def _compute_shard(out: Path, spec: CacheSpec, shard: int) -> tuple[int, int, float]:
-    """Compute and write one shard (in a worker, or in-process); returns (shard, samples, s).
-    Temporaries of the shard's files that an earlier, killed attempt left are removed first."""
+def _compute_shard(out: Path, spec: CacheSpec, shard: int, known: dict | None = None
+                   ) -> tuple[int, int, float]:
+    """Compute and write one shard (in a worker, or in-process); returns (shard, samples
+    computed, s). known: row -> (scores (N, 7) uint8, imitation (N,) float16) of samples whose
+    rows an earlier shard holds (`reusable_rows`): copied, not computed. Temporaries of the
+    shard's files that an earlier, killed attempt left are removed first, and its done marker
+    before its arrays are replaced (a marker never describes arrays it was not written with)."""
     paths = shard_paths(out, shard)
     remove_orphaned_temporaries(*paths.values())
+    paths["done"].unlink(missing_ok=True)
+    known = known or {}
     dataset, vocab, scorer = _worker_dataset(), _WORKER["vocab"], _WORKER["scorer"]
     start, stop = spec.shard_range(shard)
     tick = time.perf_counter()
@@ -126,6 +140,9 @@ def _compute_shard(out: Path, spec: CacheSpec, shard: int) -> tuple[int, int, fl
     scores = np.zeros((stop - start, len(vocab), 7), np.uint8)  # (S_k, N, 7)
     imitation = np.zeros((stop - start, len(vocab)), np.float16)  # (S_k, N)
     for row, index in enumerate(range(start, stop)):
+        if row in known:
+            scores[row], imitation[row] = known[row]
+            continue
         scene_index, t = dataset.sample_key(index)
         scene = dataset.scene(scene_index)
         if spec.recovery is not None:  # the sample's fixed perturbed start
@@ -144,10 +161,48 @@ def _compute_shard(out: Path, spec: CacheSpec, shard: int) -> tuple[int, int, fl
     write_array(paths["scores"], scores)
     write_array(paths["imitation"], imitation)
     seconds = time.perf_counter() - tick
-    atomic_write_bytes(paths["done"], json.dumps(
-        {"start": start, "stop": stop,  # no timing: the cache's bytes depend on its inputs only
-         "samples_sha256": spec.shard_keys[shard]}).encode())
-    return shard, stop - start, seconds
+    marker = {"start": start, "stop": stop,  # no timing: the cache's bytes depend on its inputs
+              "samples_sha256": spec.shard_keys[shard]}
+    if spec.recovery is None:  # recovery starts depend on the sample's index: not reusable
+        marker["samples"] = [sample_key(dataset, i).decode() for i in range(start, stop)]
+        marker["rows_sha256"] = _rows_digest(scores, imitation)
+    atomic_write_bytes(paths["done"], json.dumps(marker).encode())
+    return shard, stop - start - len(known), seconds
+
+
+def _rows_digest(scores: np.ndarray, imitation: np.ndarray) -> str:
+    h = hashlib.sha256(np.ascontiguousarray(scores).tobytes())
+    h.update(np.ascontiguousarray(imitation).tobytes())
+    return h.hexdigest()
+
+
+def reusable_rows(folder: Path, num_candidates: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Sample key (`scene sha256:log step`) -> (scores (N, 7) uint8, imitation (N,) float16) of
+    every finished shard in cache folder `folder` whose marker lists its samples and whose
+    arrays are intact and match the marker's digest. A sample's row depends only on its scene
+    file, its step and the cache's context (vocabulary, data config: one folder each), so when
+    samples are added to a data folder (e.g. by `momworld aggregate`) and every shard after the
+    first insertion holds other samples, their rows are found here instead of computed again."""
+    from momworld.data.target_shards import SHARD_ARRAYS, array_problem
+
+    rows: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for done in sorted(folder.glob("shard-*.done.json")):
+        try:
+            marker = json.loads(done.read_text())
+            keys = list(marker["samples"])
+            index = int(done.name.split(".")[0].removeprefix("shard-"))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # a marker of an older format, or unreadable: nothing to reuse
+        paths = shard_paths(folder, index)
+        arrays = []
+        for part, (dtype, tail) in SHARD_ARRAYS.items():
+            if array_problem(paths[part], (len(keys), num_candidates, *tail), dtype) is None:
+                arrays.append(np.load(paths[part], allow_pickle=False))
+        if len(arrays) != 2 or _rows_digest(*arrays) != marker.get("rows_sha256"):
+            continue
+        for row, key in enumerate(keys):
+            rows[key] = (arrays[0][row], arrays[1][row])
+    return rows
 
 
 def _recovery_scene(scene: Scene, t: int, index: int, recovery: dict) -> Scene | None:
@@ -189,20 +244,22 @@ def _prepare(dataset, vocab: np.ndarray, shard_size: int, recovery: dict | None 
 
 
 def _run_shards(dataset, vocab: np.ndarray, scorer: Scorer, out: Path, spec: CacheSpec,
-                todo: list[int], workers: int, executor: ExecutorSpec) -> Iterator[int]:
+                todo: list[int], workers: int, executor: ExecutorSpec,
+                known: dict | None = None) -> Iterator[int]:
     """Compute the shards `todo`, in-process or on the executor's `workers` workers; yields
-    each one's sample count as it finishes. On an error the shards not yet started are
-    cancelled."""
+    each one's count of samples computed as it finishes. known: shard -> its rows found in
+    earlier shards (`_known_rows`). On an error the shards not yet started are cancelled."""
+    known = known or {}
     if executor.in_process(workers if len(todo) > 1 else 1):
         _WORKER.update(dataset=dataset, vocab=vocab, scorer=scorer)
         for k in todo:
-            yield _compute_shard(out, spec, k)[1]
+            yield _compute_shard(out, spec, k, known.get(k))[1]
         return
     init = (dataset.folder, dataset.config, dataset.split, vocab, scorer, verified_state())
     setup = Setup(context="spawn", initializer=_init_worker, initargs=init)
     try:
-        with run_tasks(_compute_shard, [(out, spec, k) for k in todo], workers, executor,
-                       setup) as results:
+        with run_tasks(_compute_shard, [(out, spec, k, known.get(k)) for k in todo], workers,
+                       executor, setup) as results:
             for _, (_, samples, _) in results:
                 yield samples
     except WorkerLost as exc:
@@ -233,16 +290,21 @@ def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
         raise TargetCacheError(f"the vocabulary's {vocab.shape[1]} waypoints at "
                                f"{dataset.config.waypoint_interval} s cover {covered:g} s; PDM "
                                f"scoring needs {PDM_HORIZON:g} s (use a 4 s or longer preset)")
+    folder = cache_folder(dataset.folder, validate_vocabulary(vocab), recovery)
+    # rows of the shards there now, read before `_prepare` removes the shards past the end
+    rows = reusable_rows(folder, len(vocab)) if recovery is None and folder.is_dir() else {}
     out, spec = _prepare(dataset, vocab, shard_size, recovery)
     mine = [k for k in range(spec.num_shards) if k % parts == part]
     problems = {k: shard_problem(out, spec, k) for k in mine}
     todo = [k for k in mine if problems[k] is not None]
     stale = sum(problems[k] != "unfinished" for k in todo)
-    total = sum(spec.shard_range(k)[1] - spec.shard_range(k)[0] for k in todo)
+    known = {k: _known_rows(dataset, spec, k, rows) for k in todo} if rows else {}
+    reused = sum(len(v) for v in known.values())
+    total = sum(spec.shard_range(k)[1] - spec.shard_range(k)[0] for k in todo) - reused
     tick, computed = time.perf_counter(), 0
     try:
         for samples in _run_shards(dataset, vocab, scorer, out, spec, todo, workers,
-                                   executor):
+                                   executor, known):
             computed += samples
             if progress:
                 progress(computed, total)
@@ -252,4 +314,15 @@ def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
         raise TargetCacheError(f"{exc} (finished shards are kept: rerun `momworld targets` "
                                "after the repair to finish)") from exc
     return BuildReport(out, computed, len(todo), len(mine) - len(todo),
-                       time.perf_counter() - tick, len(vocab), stale)
+                       time.perf_counter() - tick, len(vocab), stale, reused)
+
+
+def _known_rows(dataset, spec: CacheSpec, shard: int, rows: dict) -> dict:
+    """row -> reusable (scores, imitation) of shard `shard`'s samples found in `rows`."""
+    start, stop = spec.shard_range(shard)
+    found = {}
+    for row, index in enumerate(range(start, stop)):
+        hit = rows.get(sample_key(dataset, index).decode())
+        if hit is not None:
+            found[row] = hit
+    return found

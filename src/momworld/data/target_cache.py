@@ -48,6 +48,7 @@ __all__ = [
     "cache_folder",
     "finished_shards",
     "recovery_spec",
+    "sample_key",
     "sample_keys_digest",
     "shard_paths",
     "write_array",
@@ -97,7 +98,9 @@ def cache_folder(data_folder: str | Path, vocab: np.ndarray, recovery: dict | No
     return Path(data_folder) / "targets" / name
 
 
-def _sample_key(dataset, index: int) -> bytes:
+def sample_key(dataset, index: int) -> bytes:
+    """What a sample's cached row depends on, beside the cache's context: its scene file's
+    sha256 and its log step."""
     scene_index, t = dataset.sample_key(index)
     return f"{dataset.entries[scene_index].sha256}:{t};".encode()
 
@@ -106,7 +109,7 @@ def sample_keys_digest(dataset) -> str:
     """sha256 over the samples' (scene file sha256, log step), in dataset order."""
     h = hashlib.sha256()
     for i in range(len(dataset)):
-        h.update(_sample_key(dataset, i))
+        h.update(sample_key(dataset, i))
     return h.hexdigest()
 
 
@@ -116,7 +119,7 @@ def shard_keys(dataset, shard_size: int, context: str) -> tuple[str, ...]:
     for start in range(0, len(dataset), shard_size):
         h = hashlib.sha256(context.encode())
         for i in range(start, min(start + shard_size, len(dataset))):
-            h.update(_sample_key(dataset, i))
+            h.update(sample_key(dataset, i))
         keys.append(h.hexdigest())
     return tuple(keys)
 
