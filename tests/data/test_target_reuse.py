@@ -111,3 +111,16 @@ def test_a_shard_whose_arrays_do_not_match_its_marker_is_not_reused(world):
     build_target_cache(MomWorldDataset(folder, CFG, "train"), vocab, shard_size=SHARD,
                        scorer=scorer)
     assert scorer.calls == new + SHARD  # the new samples and the tampered shard's
+
+
+def test_markers_written_before_they_listed_samples_learn_them_on_the_next_run(world):
+    folder, vocab = world
+    cache = cache_folder(folder, vocab)
+    for done in cache.glob("shard-*.done.json"):  # as an older momworld wrote them
+        marker = json.loads(done.read_text())
+        done.write_text(json.dumps({k: marker[k] for k in ("start", "stop", "samples_sha256")}))
+    assert reusable_rows(cache, len(vocab)) == {}
+    dataset = MomWorldDataset(folder, CFG, "train")
+    report = build_target_cache(dataset, vocab, shard_size=SHARD, scorer=CountingScorer())
+    assert report.samples == 0 and report.shards_skipped == -(-len(dataset) // SHARD)
+    assert len(reusable_rows(cache, len(vocab))) == len(dataset)

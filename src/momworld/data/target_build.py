@@ -297,6 +297,8 @@ def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
     mine = [k for k in range(spec.num_shards) if k % parts == part]
     problems = {k: shard_problem(out, spec, k) for k in mine}
     todo = [k for k in mine if problems[k] is not None]
+    if recovery is None:
+        _list_samples(dataset, out, spec, [k for k in mine if problems[k] is None])
     stale = sum(problems[k] != "unfinished" for k in todo)
     known = {k: _known_rows(dataset, spec, k, rows) for k in todo} if rows else {}
     reused = sum(len(v) for v in known.values())
@@ -315,6 +317,21 @@ def build_target_cache(dataset, vocab: np.ndarray, workers: int = 1,
                                "after the repair to finish)") from exc
     return BuildReport(out, computed, len(todo), len(mine) - len(todo),
                        time.perf_counter() - tick, len(vocab), stale, reused)
+
+
+def _list_samples(dataset, out: Path, spec: CacheSpec, shards: list[int]) -> None:
+    """Add the sample list and rows digest to the markers of finished, valid shards written
+    before markers held them, so that a later change of the samples can reuse their rows."""
+    for k in shards:
+        paths = shard_paths(out, k)
+        marker = json.loads(paths["done"].read_text())
+        if "samples" in marker:
+            continue
+        start, stop = spec.shard_range(k)
+        marker["samples"] = [sample_key(dataset, i).decode() for i in range(start, stop)]
+        marker["rows_sha256"] = _rows_digest(np.load(paths["scores"]),
+                                             np.load(paths["imitation"]))
+        atomic_write_bytes(paths["done"], json.dumps(marker).encode())
 
 
 def _known_rows(dataset, spec: CacheSpec, shard: int, rows: dict) -> dict:
