@@ -14,6 +14,7 @@ from momworld.data.config import DataConfig
 from momworld.data.dataset import MomWorldDataset
 from momworld.data.manifest import read_manifest
 from momworld.data.schema import AgentIndex
+from momworld.data.scene_io import load_scene
 from momworld.sim.aggregate import AggregateError, aggregate_drives, oracle_scene, oracle_scores
 from momworld.sim.log_io import save_drive_log
 
@@ -256,3 +257,42 @@ def test_a_second_round_keeps_both_drives_of_a_route_and_reuses_the_targets(data
     with pytest.raises(AggregateError, match="the same drive log"):
         aggregate_drives(round1, [second, second], tmp_path / "agg3", vocab, CONFIG)
     assert not (tmp_path / "agg3").exists()
+
+
+def test_stands_get_the_stand_label_and_the_rest_the_label(data_folder, tmp_path):
+    """An ego standing 3 s on a free road, then driving: with `--label none --stand-label
+    pdm-closed` the standing calls carry PDM-Closed's plan (it pulls away), the others none."""
+    vocab = straight_vocab()
+    stand = np.zeros((30, 2))
+    go = constant_speed(8.0, 3.0, x0=0.0)
+    log = drive_log(np.concatenate([stand, go]), [])
+    log.scene.metadata.network = "net-a"
+    out = tmp_path / "agg"
+    report = aggregate_drives(data_folder, [_save(log, tmp_path / "drive", "r00")], out, vocab,
+                              CONFIG, label="none", stand_label="pdm-closed")
+    assert 0 < report.stands < report.samples and "at stands" in report.line()
+    labels = {}
+    for entry in read_manifest(out).scenes:
+        if not entry.scene_id.startswith("cl-"):
+            continue
+        cut = load_scene(out / entry.file)
+        extra = cut.metadata.extra
+        step, now = extra["drive_step"], extra["sample_step"]
+        labels[step] = extra["label"]
+        if step < 30:  # standing: the label drives off along the free lane
+            assert extra["label"] == "pdm-closed"
+            assert cut.ego.states[-1, 0] - cut.ego.states[now, 0] > 5.0
+        else:
+            assert extra["label"] == "none"
+    assert sum(v == "pdm-closed" for v in labels.values()) == report.stands
+    assert read_manifest(out).arguments["stand_label"] == "pdm-closed"
+
+
+def test_cli_refuses_an_unknown_stand_label(data_folder, tmp_path, capsys):
+    vocab = tmp_path / "vocab.npy"
+    np.save(vocab, straight_vocab().astype(np.float32))
+    _save(leader_log(), tmp_path / "drive", "r00")
+    expect_refusal(["aggregate", tmp_path / "drive", "--data", data_folder, "--vocab", vocab,
+                    "--out", tmp_path / "agg", "--stand-label", "oracle"], capsys,
+                   "--stand-label 'oracle'")
+    assert not (tmp_path / "agg").exists()

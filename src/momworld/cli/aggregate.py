@@ -28,6 +28,10 @@ def aggregate_command(
                                    "agents as they drove), vocab (the vocabulary entry the "
                                    "PDM scorer rates best) or none (no imitation target: the "
                                    "samples train the sub-score heads only)"),
+    stand_label: str = typer.Option(None, "--stand-label",
+                                    help="another label for the calls where the ego stands "
+                                         "(< 0.5 m/s), e.g. pdm-closed with --label none: "
+                                         "the planner learns to pull away where it stood"),
     workers: int = typer.Option(1, "--workers", help="parallel worker processes (a drive log "
                                                      "each)"),
     executor: str = executor_option(),
@@ -46,8 +50,9 @@ def aggregate_command(
         raise UsageError(f"--every {every}: must be >= 1")
     from momworld.sim.aggregate import LABELS
 
-    if label not in LABELS:
-        raise UsageError(f"--label {label!r}: choose one of {', '.join(LABELS)}")
+    for flag, value in (("--label", label), ("--stand-label", stand_label)):
+        if value is not None and value not in LABELS:
+            raise UsageError(f"{flag} {value!r}: choose one of {', '.join(LABELS)}")
     if workers < 1:
         raise UsageError(f"--workers {workers}: must be >= 1")
     where = executor_spec(executor, ray_address)
@@ -67,7 +72,8 @@ def aggregate_command(
         try:
             report = aggregate_drives(data, logs, out, np.asarray(table, np.float64), config,
                                       every, workers, where,
-                                      progress=lambda: bar.advance(task), label=label)
+                                      progress=lambda: bar.advance(task), label=label,
+                                      stand_label=stand_label)
         except (DataError, ValueError) as exc:
             raise UsageError(str(exc)) from exc
     console.print(f"aggregate: {report.line()}; {time.perf_counter() - start:.1f} s -> {out}")

@@ -36,6 +36,8 @@ def dagger_command(
     every: int = typer.Option(12, "--every", help="take every k-th planner call"),
     label: str = typer.Option("none", "--label", help="label of the new samples (see "
                                                       "`momworld aggregate --label`)"),
+    stand_label: str = typer.Option(None, "--stand-label", help="label of the calls where "
+                                    "the ego stands (see `momworld aggregate --stand-label`)"),
     max_steps: int = typer.Option(1500, "--max-steps", help="optimiser steps per training"),
     batch_size: int = typer.Option(16, "--batch-size", help="training batch size"),
     overrides: list[str] = typer.Option([], "--set", help="training config override "
@@ -76,7 +78,7 @@ def dagger_command(
         raise UsageError(f"--vocab: {exc}") from None
     plan = DaggerPlan(data=data, vocab=vocab, out=out, preset=preset, rounds=rounds,
                       seeds=chosen, drivers=drivers, routes=routes, every=every,
-                      label=label, max_steps=max_steps,
+                      label=label, stand_label=stand_label, max_steps=max_steps,
                       overrides=(*dagger_overrides(size, batch_size), *overrides),
                       inference=tuple(inference), start=tuple(start), drive_seed=seed,
                       workers=workers, route_seconds=route_seconds or None)

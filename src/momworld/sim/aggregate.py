@@ -24,6 +24,12 @@ logs into training samples:
   for driving fast. PDM-Closed's plan lies 1.5 m from it. `none`: no label; the ego's future
   is the planner's own, so the sample trains the sub-score heads (and the world model) but not
   imitation or MoFlow (`SampleTargets.trajectory_valid`).
+- `stand_label`: another label for the calls where the ego stands. The expert's frames hold
+  almost no standing start beside a junction without a red light (of 92 sampled training
+  frames standing within 8 m of the route's next connector, 79 face red and 12 a leader), so
+  a planner that comes to a stand at an unsignalized junction's entrance stays there; there
+  PDM-Closed's plan moves (22 of 22 such calls of a round's drives: median 15.9 m in 6 s), and
+  with `stand_label="pdm-closed"` it is the imitation target of exactly those states.
 
 The samples land in a new data folder beside the original scenes (hard links where possible), so
 `momworld targets` and `momworld train` read them like any other scene. A second round takes the
@@ -66,6 +72,8 @@ _GATES = (SubScore.NC, SubScore.DAC, SubScore.DDC, SubScore.TLC)
 _DROPPABLE = (SubScore.DAC, SubScore.DDC, SubScore.TLC)  # never NC: see `oracle_scores`
 SOURCE = "sumo-closed-loop-oracle"
 LABELS = ("pdm-closed", "vocab", UNLABELLED)
+# a planner call is a stand when the ego's speed there is below this (m/s): `stand_label`
+STAND_SPEED = 0.5
 SIM_DT = 0.1  # PDM-Closed plans at the simulator's 10 Hz
 
 
@@ -201,14 +209,16 @@ class AggregateReport:
     calls: int = 0
     samples: int = 0
     hopeless: int = 0  # calls whose label collides (`oracle_scene` is None)
+    stands: int = 0  # samples labelled by the stand label (the ego standing at the call)
     original_scenes: int = 0
     per_log: dict[str, int] = field(default_factory=dict)  # samples by log (name-content hash)
 
     def line(self) -> str:
         plural = "s" if self.samples != 1 else ""
-        return (f"{self.samples} closed-loop sample{plural} from {self.calls} planner calls of "
-                f"{self.logs} drive logs ({self.hopeless} calls where the label collides: "
-                f"skipped), beside {self.original_scenes} original scenes")
+        stands = f" ({self.stands} at stands, by the stand label)" if self.stands else ""
+        return (f"{self.samples} closed-loop sample{plural}{stands} from {self.calls} planner "
+                f"calls of {self.logs} drive logs ({self.hopeless} calls where the label "
+                f"collides: skipped), beside {self.original_scenes} original scenes")
 
 
 class AggregateError(DataError):
@@ -252,26 +262,30 @@ def _network_name(name: str) -> str:
 
 
 def _log_samples(path: str, out: str, vocab: np.ndarray, config: DataConfig, every: int,
-                 network: str, label: str, stem: str) -> tuple[list[SceneEntry], int, int]:
+                 network: str, label: str, stand_label: str | None, stem: str
+                 ) -> tuple[list[SceneEntry], int, int, int]:
     """One chunk: the samples of drive log `path` written under `out` as scenes
-    `cl-<stem>-<step>` (scenes already there are kept). -> (their manifest entries, planner
-    calls with a history frame, hopeless)."""
+    `cl-<stem>-<step>` (scenes already there are kept), labelled by `label`, or by
+    `stand_label` where the ego stands (`STAND_SPEED`; None: `label` everywhere). -> (their
+    manifest entries, planner calls with a history frame, hopeless, samples of stands)."""
     from momworld.sim.log_io import load_drive_log
 
     log = load_drive_log(path)
     scene, out = log.scene, Path(out)
     calls = np.round(np.asarray(log.planner_times) / scene.dt).astype(np.int64)[::every]
     history = interval_steps(config.history_interval, scene.dt, "history_interval")
-    entries, count, hopeless = [], 0, 0
+    speed = np.hypot(scene.ego.states[:, EgoIndex.VX], scene.ego.states[:, EgoIndex.VY])
+    entries, count, hopeless, stands = [], 0, 0, 0
     for t in calls[calls >= history]:
         count += 1
         scene_id = f"cl-{stem}-{int(t):05d}"
         file = f"scenes/{scene_id}.npz"
+        here = stand_label if stand_label is not None and speed[t] < STAND_SPEED else label
         cut = load_scene(out / file) if (out / file).is_file() else None
-        if cut is not None and cut.metadata.extra.get("label") == label:
+        if cut is not None and cut.metadata.extra.get("label") == here:
             blob = (out / file).read_bytes()  # written by an interrupted run: kept
         else:
-            cut = oracle_scene(scene, int(t), vocab, config, scene_id, network, label)
+            cut = oracle_scene(scene, int(t), vocab, config, scene_id, network, here)
             if cut is None:
                 (out / file).unlink(missing_ok=True)  # another label's, from an earlier run
                 hopeless += 1
@@ -280,16 +294,18 @@ def _log_samples(path: str, out: str, vocab: np.ndarray, config: DataConfig, eve
         entries.append(SceneEntry(scene_id, file, network, cut.num_steps,
                                   hashlib.sha256(blob).hexdigest(), seed=scene.metadata.seed,
                                   agents_per_frame=float(cut.agents.valid.sum(1).mean())))
-    return entries, count, hopeless
+        stands += int(stand_label is not None and speed[t] < STAND_SPEED)
+    return entries, count, hopeless, stands
 
 
 def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Path,
                      vocab: np.ndarray, config: DataConfig, every: int = 1, workers: int = 1,
-                     executor=None, progress=None, label: str = "pdm-closed"
-                     ) -> AggregateReport:
+                     executor=None, progress=None, label: str = "pdm-closed",
+                     stand_label: str | None = None) -> AggregateReport:
     """Write data folder `out`: the scenes of `data` plus one pinned scene per `every`-th
     planner call of each drive log (`.drive.npz`) in `logs`, labelled by `label` (`LABELS`,
-    see `oracle_scene`); a log
+    see `oracle_scene`), or by `stand_label` at the calls where the ego stands (below
+    `STAND_SPEED`; None: `label` there too); a log
     is a chunk of `momworld.executor.run_tasks` (`workers`, `executor`).
     Raises AggregateError for a log on a network that is not one of `data`'s training
     networks, or when `out` is `data`. Resumable: scenes already written are kept (the
@@ -300,8 +316,9 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
     data, out = Path(data), Path(out)
     if every < 1:
         raise AggregateError(f"every={every}: must be >= 1")
-    if label not in LABELS:
-        raise AggregateError(f"label {label!r}: choose one of {', '.join(LABELS)}")
+    for name, value in (("label", label), ("stand label", stand_label)):
+        if value is not None and value not in LABELS:
+            raise AggregateError(f"{name} {value!r}: choose one of {', '.join(LABELS)}")
     if out.resolve() == data.resolve():
         raise AggregateError(f"{out}: the output folder must not be the data folder itself")
     manifest = read_manifest(data)
@@ -325,7 +342,7 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
                                  f"({len(train)} networks); drive on its training networks "
                                  "only")
         tasks.append((str(path), str(out), np.asarray(vocab, np.float64), config, every, net,
-                      label, stem))
+                      label, stand_label, stem))
     report = AggregateReport(logs=len(logs), original_scenes=len(manifest.scenes))
     entries = list(manifest.scenes)
     for entry in manifest.scenes:
@@ -347,13 +364,18 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
             if progress is not None:
                 progress()
     for i, path in enumerate(logs):  # in the order given, wherever each chunk ran
-        made, calls, hopeless = done[i]
+        made, calls, hopeless, stands = done[i]
         entries += made
         report.per_log[tasks[i][-1]] = len(made)  # by stem: two drives of a route, apart
         report.samples += len(made)
         report.calls += calls
         report.hopeless += hopeless
-    arguments = {"aggregated_from": str(data), "drive_logs": [p.name for p in logs],
-                 "every": every, "label": label, "source": SOURCE, **manifest.arguments}
+        report.stands += stands
+    arguments = {**manifest.arguments, "aggregated_from": str(data),
+                 "drive_logs": [p.name for p in logs], "every": every, "label": label,
+                 "source": SOURCE}
+    arguments.pop("stand_label", None)  # a round before this one's
+    if stand_label is not None:
+        arguments["stand_label"] = stand_label
     write_manifest(out, Manifest(manifest.format_version, arguments, entries))
     return report

@@ -50,11 +50,11 @@ class DaggerPlan:
     """What `run_dagger` does. rounds: aggregation rounds (the planners are trained
     rounds + 1 times, unless `start` gives round 0's); seeds: one planner per training seed;
     drivers: how many of them (the first) drive each round; routes: routes per training
-    network and driver; every: take every k-th planner call; label: `momworld aggregate
-    --label`; overrides: training `--set` overrides; inference: the drives' inference
-    settings (`momworld drive --set`); start: run folders used as round 0's planners, one per
-    seed, instead of training them; route_seconds: a cap on each route's time limit (None:
-    the routes' own)."""
+    network and driver; every: take every k-th planner call; label, stand_label: `momworld
+    aggregate --label / --stand-label`; overrides: training `--set` overrides; inference:
+    the drives' inference settings (`momworld drive --set`); start: run folders used as
+    round 0's planners, one per seed, instead of training them; route_seconds: a cap on each
+    route's time limit (None: the routes' own)."""
 
     data: Path
     vocab: Path
@@ -66,6 +66,7 @@ class DaggerPlan:
     routes: int = 2
     every: int = 12
     label: str = "none"
+    stand_label: str | None = None
     max_steps: int = 1500
     overrides: tuple[str, ...] = ()
     inference: tuple[str, ...] = ()
@@ -88,8 +89,9 @@ class DaggerPlan:
             raise DaggerError("routes, every, max_steps and workers must be >= 1")
         if self.route_seconds is not None and self.route_seconds <= 0:
             raise DaggerError(f"route_seconds={self.route_seconds}: must be > 0")
-        if self.label not in LABELS:
-            raise DaggerError(f"label {self.label!r}: choose one of {', '.join(LABELS)}")
+        for name, value in (("label", self.label), ("stand_label", self.stand_label)):
+            if value is not None and value not in LABELS:
+                raise DaggerError(f"{name} {value!r}: choose one of {', '.join(LABELS)}")
         if self.start and len(self.start) != len(self.seeds):
             raise DaggerError(f"{len(self.start)} start runs for {len(self.seeds)} seeds: give "
                               "one run folder per seed")
@@ -281,6 +283,7 @@ def _aggregate(plan: DaggerPlan, data: Path, drives: list[Path], out: Path, voca
                 update(done[0], len(logs))
 
         report = aggregate(data, logs, out, vocab, config.data, plan.every, plan.workers,
-                           None, progress=advance, label=plan.label)
+                           None, progress=advance, label=plan.label,
+                           stand_label=plan.stand_label)
     log(f"aggregate: {report.line()}; {time.perf_counter() - start:.1f} s")
     return report.samples
