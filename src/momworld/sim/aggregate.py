@@ -36,7 +36,8 @@ The samples land in a new data folder beside the original scenes (hard links whe
 first round's folder as its data: each sample's scene is named after its drive log's route and
 content (`cl-<route>-<log hash>-<step>`), so a new planner's drive of the same route adds its own
 samples, and the data folder's target caches come along (linked), so `momworld targets` scores
-only the shards that hold new samples. Only drive logs on the
+only the new samples (the rows of the others are found in the linked shards, wherever the new
+samples moved them). Only drive logs on the
 data folder's training networks are accepted: a validation network would leak into training.
 
 Glossary: N vocabulary entries, T waypoints.
