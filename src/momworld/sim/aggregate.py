@@ -29,7 +29,9 @@ logs into training samples:
   frames standing within 8 m of the route's next connector, 79 face red and 12 a leader), so
   a planner that comes to a stand at an unsignalized junction's entrance stays there; there
   PDM-Closed's plan moves (22 of 22 such calls of a round's drives: median 15.9 m in 6 s), and
-  with `stand_label="pdm-closed"` it is the imitation target of exactly those states.
+  with `stand_label="pdm-closed"` it is the imitation target of exactly those states. Measured
+  on the validation networks (3 seeds, README): those stands go, but more stands at signalized
+  junctions and more off-road endings take their place (route completion -21 points).
 
 The samples land in a new data folder beside the original scenes (hard links where possible), so
 `momworld targets` and `momworld train` read them like any other scene. A second round takes the
