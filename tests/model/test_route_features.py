@@ -7,8 +7,8 @@ import torch
 
 from conftest import make_model, tiny_config
 from momworld.data.batch import MapAttrIndex
-from momworld.model.encoder import (ROUTE_FEATURES, ROUTE_SCALE, ego_route_features,
-                                    ego_status_features)
+from momworld.model.encoder import (ROUTE_FEATURES, ROUTE_LIGHT_FEATURES, ROUTE_SCALE,
+                                    ego_route_features, ego_status_features)
 from momworld.model.example_inputs import example_batch, example_observation
 
 
@@ -110,3 +110,54 @@ def test_model_with_route_features_reads_them():
 def test_camera_encoder_rejects_route_features():
     with pytest.raises(ValueError, match="route_features"):
         tiny_config("model.encoder.route_features=true", "model.encoder.kind=camera")
+
+
+def test_route_light_is_the_light_of_the_picked_connector():
+    near, far = _left_turn(8.0, y0=-3.0), _straight(30.0)
+    obs = _obs([far, near], [True, True])
+    obs.map_attrs[0, 0, MapAttrIndex.LIGHT_RED] = 1.0  # the far one is red: not the one picked
+    obs.map_attrs[0, 1, MapAttrIndex.LIGHT_GREEN] = 1.0
+    plain = ego_route_features(obs)[0]
+    f = ego_route_features(obs, light=True)[0]
+    assert f.shape[-1] == ROUTE_FEATURES + ROUTE_LIGHT_FEATURES
+    torch.testing.assert_close(f[:ROUTE_FEATURES], plain)  # the same 7 first
+    assert f[-2:].tolist() == [0.0, 0.0]
+    obs.map_attrs[0, 1, MapAttrIndex.LIGHT_GREEN] = 0.0
+    obs.map_attrs[0, 1, MapAttrIndex.LIGHT_RED] = 1.0
+    assert ego_route_features(obs, light=True)[0, -2:].tolist() == [0.0, 1.0]
+    obs.map_attrs[0, 1, MapAttrIndex.LIGHT_RED] = 0.0
+    obs.map_attrs[0, 1, MapAttrIndex.LIGHT_YELLOW] = 1.0
+    assert ego_route_features(obs, light=True)[0, -2:].tolist() == [1.0, 0.0]
+    # no connector ahead: all zero, the flags too
+    behind = _obs([_straight(-30.0, length=20.0)], [True])
+    behind.map_attrs[0, 0, MapAttrIndex.LIGHT_RED] = 1.0
+    torch.testing.assert_close(ego_route_features(behind, light=True)[0],
+                               torch.zeros(ROUTE_FEATURES + ROUTE_LIGHT_FEATURES))
+
+
+def test_model_with_route_light_reads_it():
+    cfg = tiny_config("model.encoder.route_features=true", "model.encoder.route_light=true")
+    model = make_model(cfg).eval()
+    plain = make_model(tiny_config("model.encoder.route_features=true"))
+    extra = ROUTE_LIGHT_FEATURES
+    assert model.encoder.ego_embed[0].in_features == \
+        plain.encoder.ego_embed[0].in_features + extra
+    assert model.scorer.status.in_features == plain.scorer.status.in_features + extra
+    batch = example_batch(cfg.data, batch_size=2, seed=0)
+    obs = batch.inputs.current
+    obs.map_attrs[..., MapAttrIndex.IS_CONNECTOR] = 1.0
+    obs.map_attrs[..., MapAttrIndex.ON_ROUTE] = 1.0
+    obs.map_attrs[..., MapAttrIndex.LIGHT_RED] = 0.0
+    status = ego_status_features(obs, False, True, True)
+    assert status.shape[-1] == model.scorer.status.in_features
+    assert bool((status[:, -1] == 0.0).all())
+    obs.map_attrs[..., MapAttrIndex.LIGHT_RED] = 1.0  # every connector red
+    assert bool((ego_status_features(obs, False, True, True)[:, -1] == 1.0).all())
+    with torch.no_grad():
+        scores = model(batch).scores
+    assert scores.isfinite().all()
+
+
+def test_route_light_needs_route_features():
+    with pytest.raises(ValueError, match="route_light"):
+        tiny_config("model.encoder.route_light=true")

@@ -137,6 +137,10 @@ class EncoderConfig:
     # on-route connector ahead, and its exit direction, from the observation's polylines)
     # appended after them; vector encoder only, off by default
     route_features: bool = False
+    # the light of that connector (yellow, red: 1 or 0) after the route features, so that the
+    # ego status itself says whether the junction passage ahead is closed; needs
+    # route_features, off by default
+    route_light: bool = False
 
     def __post_init__(self) -> None:
         if self.num_queries < 1 or self.layers < 0:
@@ -148,6 +152,10 @@ class EncoderConfig:
             raise ValueError("model.encoder.route_features=true needs model.encoder.kind=vector "
                              "(the route features are read from the map polylines; preset sumo-6s "
                              "turns them on, sumo-6s-camera off)")
+        if self.route_light and not self.route_features:
+            raise ValueError("model.encoder.route_light=true needs "
+                             "model.encoder.route_features=true (the light is that of the "
+                             "route feature's connector)")
 
 
 @dataclass(frozen=True)

@@ -70,12 +70,13 @@ def ego_lane_features(obs: Observation) -> torch.Tensor:
 ROUTE_SCALE = 40.0  # m: the route command's look-ahead
 
 
-def ego_route_features(obs: Observation) -> torch.Tensor:
+def ego_route_features(obs: Observation, light: bool = False) -> torch.Tensor:
     """Where the route's next junction passage is, read from the observation's polylines,
     (*S, 7): the first and last point of the nearest on-route connector whose end lies ahead
     of the ego (x > 0), in the ego frame (m / `ROUTE_SCALE`), the direction of its last segment
     (cos, sin) and 1 where there is one (else all 0). Nearest: by the distance of the
-    connector's first point from the ego. Frames as `Observation`.
+    connector's first point from the ego. Frames as `Observation`. light: (*S, 9), that
+    connector's yellow and red flags after them (`ROUTE_LIGHT_FEATURES`).
 
     The command says which way the route turns, not where: a planner that cannot place the
     junction keeps choosing the entry whose turn starts some metres ahead, and replanning moves
@@ -96,35 +97,42 @@ def ego_route_features(obs: Observation) -> torch.Tensor:
 
     step = pick(pts[..., -1, :] - pts[..., -2, :])
     direction = step / step.norm(dim=-1, keepdim=True).clamp(min=1e-6)
-    out = torch.cat([pick(first) / ROUTE_SCALE, pick(last) / ROUTE_SCALE, direction,
-                     torch.ones_like(direction[..., :1])], dim=-1)
+    parts = [pick(first) / ROUTE_SCALE, pick(last) / ROUTE_SCALE, direction,
+             torch.ones_like(direction[..., :1])]
+    if light:
+        flags = attrs[..., [MapAttrIndex.LIGHT_YELLOW, MapAttrIndex.LIGHT_RED]]  # (*S, L, 2)
+        parts.append((pick(flags) > 0.5).to(direction.dtype))
+    out = torch.cat(parts, dim=-1)
     return torch.where(found[..., None], out, torch.zeros_like(out))
 
 
 def ego_status_features(obs: Observation, lane_features: bool = False,
-                        route_features: bool = False) -> torch.Tensor:
+                        route_features: bool = False, route_light: bool = False
+                        ) -> torch.Tensor:
     """s_t: ego velocity/acceleration/yaw rate (scaled) and the command one-hot, (B, 5 + 4);
     with `lane_features`, `ego_lane_features` after them (+3); with `route_features`,
-    `ego_route_features` after those (+7)."""
+    `ego_route_features` after those (+7; +9 with `route_light`)."""
     status = obs.ego_status / SPEED_SCALE
     command = nn.functional.one_hot(obs.command.clamp(0, len(Command) - 1), len(Command))
     parts = [status, command.to(status.dtype)]
     if lane_features:
         parts.append(ego_lane_features(obs).to(status.dtype))
     if route_features:
-        parts.append(ego_route_features(obs).to(status.dtype))
+        parts.append(ego_route_features(obs, route_light).to(status.dtype))
     return torch.cat(parts, dim=-1)
 
 
 EGO_FEATURES = len(EgoStatusIndex) + len(Command)
 LANE_FEATURES = 3
 ROUTE_FEATURES = 7
+ROUTE_LIGHT_FEATURES = 2  # with route_light: the route connector's yellow and red flags
 
 
 def ego_feature_count(cfg: ModelConfig) -> int:
     """Columns of `ego_status_features` under `cfg`."""
     return (EGO_FEATURES + (LANE_FEATURES if cfg.encoder.lane_features else 0)
-            + (ROUTE_FEATURES if cfg.encoder.route_features else 0))
+            + (ROUTE_FEATURES if cfg.encoder.route_features else 0)
+            + (ROUTE_LIGHT_FEATURES if cfg.encoder.route_light else 0))
 
 
 class SceneEncoder(nn.Module, abc.ABC):
@@ -161,6 +169,7 @@ class VectorSceneEncoder(SceneEncoder):
         self.polyline_embed = mlp(d + len(MapAttrIndex), d, d)
         self.lane_features = cfg.encoder.lane_features
         self.route_features = cfg.encoder.route_features
+        self.route_light = cfg.encoder.route_light
         self.ego_embed = mlp(ego_feature_count(cfg), d, d)
         self.kind_embed = nn.Parameter(torch.randn(3, d) * 0.02)  # agent, polyline, ego
         layer = nn.TransformerEncoderLayer(d, cfg.heads, cfg.ffn, dropout=0.0,
@@ -225,7 +234,8 @@ class VectorSceneEncoder(SceneEncoder):
 
     def forward(self, obs: Observation) -> torch.Tensor:
         """obs with leading dims (B,) -> Q_t (B, Q, D)."""
-        status = ego_status_features(obs, self.lane_features, self.route_features)
+        status = ego_status_features(obs, self.lane_features, self.route_features,
+                                     self.route_light)
         ego = self.ego_embed(status).unsqueeze(1) + self.kind_embed[2]
         tokens = torch.cat([ego, self._agent_tokens(obs.agents, obs.agent_types),
                             self._polyline_tokens(obs.map_points, obs.map_attrs)], dim=1)
@@ -252,7 +262,8 @@ class VectorSceneEncoder(SceneEncoder):
         being embedded again (`_valid_polyline_tokens`)."""
         b = obs.lead_shape[0]
         am, mm = obs.agent_mask, obs.map_mask  # (B, A), (B, L)
-        status = ego_status_features(obs, self.lane_features, self.route_features)
+        status = ego_status_features(obs, self.lane_features, self.route_features,
+                                     self.route_light)
         ego = self.ego_embed(status) + self.kind_embed[2]  # (B, D)
         agents = self._agent_tokens(obs.agents[am], obs.agent_types[am])  # (Na, D)
         lines = self._valid_polyline_tokens(obs, reuse_repeats)  # (Nl, D)

@@ -131,7 +131,7 @@ class MomWorld(nn.Module):
         if excess is not None:  # in the scorer, so that a bf16 shortlist ranks by it too
             offset = -(sc.imitation_weight * sc.prior_correction * excess)
         enc = self.config.model.encoder
-        status = ego_status_features(obs, enc.lane_features, enc.route_features)
+        status = ego_status_features(obs, enc.lane_features, enc.route_features, enc.route_light)
         index = self.candidate_index()
         geometry = None
         if sc.candidate_geometry:
