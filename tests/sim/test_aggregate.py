@@ -288,6 +288,41 @@ def test_stands_get_the_stand_label_and_the_rest_the_label(data_folder, tmp_path
     assert read_manifest(out).arguments["stand_label"] == "pdm-closed"
 
 
+def test_stand_where_open_keeps_the_label_at_a_red_light(data_folder, tmp_path):
+    """An ego standing 10 m before the junction: red for 2.5 s, then green for 1.5 s, then it
+    drives. With `stand_where="open"` only the stands on green take the stand label; those on
+    red (a wait the expert's data already holds) keep `label`. `closed_passage` reads the
+    light of the route feature's connector."""
+    from momworld.sim.aggregate import closed_passage
+
+    vocab = straight_vocab()
+    stand = np.repeat([[140.0, 0.0]], 40, 0)
+    go = constant_speed(8.0, 3.0, x0=140.0)
+    log = drive_log(np.concatenate([stand, go]), [], red=True)
+    log.scene.light_states[25:] = 0  # green from 2.5 s on
+    log.scene.metadata.network = "net-a"
+    closed = closed_passage(log.scene, np.array([10, 20, 25, 35, 60]), CONFIG)
+    assert closed.tolist() == [True, True, False, False, False]
+    out = tmp_path / "agg"
+    report = aggregate_drives(data_folder, [_save(log, tmp_path / "drive", "r00")], out, vocab,
+                              CONFIG, label="none", stand_label="pdm-closed",
+                              stand_where="open")
+    labels = {}
+    for entry in read_manifest(out).scenes:
+        if entry.scene_id.startswith("cl-"):
+            extra = load_scene(out / entry.file).metadata.extra
+            labels[extra["drive_step"]] = extra["label"]
+    assert labels[5] == labels[20] == "none"  # standing on red
+    assert labels[25] == labels[30] == labels[35] == "pdm-closed"  # standing on green
+    assert all(v == "none" for k, v in labels.items() if k >= 40)  # driving
+    assert report.stands == 3
+    assert read_manifest(out).arguments["stand_where"] == "open"
+    with pytest.raises(AggregateError, match="stand where"):
+        aggregate_drives(data_folder, [_save(log, tmp_path / "drive", "r00")],
+                         tmp_path / "agg2", vocab, CONFIG, stand_label="pdm-closed",
+                         stand_where="red")
+
+
 def test_cli_refuses_an_unknown_stand_label(data_folder, tmp_path, capsys):
     vocab = tmp_path / "vocab.npy"
     np.save(vocab, straight_vocab().astype(np.float32))
@@ -295,4 +330,8 @@ def test_cli_refuses_an_unknown_stand_label(data_folder, tmp_path, capsys):
     expect_refusal(["aggregate", tmp_path / "drive", "--data", data_folder, "--vocab", vocab,
                     "--out", tmp_path / "agg", "--stand-label", "oracle"], capsys,
                    "--stand-label 'oracle'")
+    assert not (tmp_path / "agg").exists()
+    expect_refusal(["aggregate", tmp_path / "drive", "--data", data_folder, "--vocab", vocab,
+                    "--out", tmp_path / "agg", "--stand-where", "open"], capsys,
+                   "needs --stand-label")
     assert not (tmp_path / "agg").exists()

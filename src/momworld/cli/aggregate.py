@@ -32,6 +32,10 @@ def aggregate_command(
                                     help="another label for the calls where the ego stands "
                                          "(< 0.5 m/s), e.g. pdm-closed with --label none: "
                                          "the planner learns to pull away where it stood"),
+    stand_where: str = typer.Option("all", "--stand-where",
+                                    help="which stands take --stand-label: all, or open "
+                                         "(only where the route connector ahead is neither "
+                                         "red nor yellow: waits at a light keep --label)"),
     workers: int = typer.Option(1, "--workers", help="parallel worker processes (a drive log "
                                                      "each)"),
     executor: str = executor_option(),
@@ -48,11 +52,15 @@ def aggregate_command(
 
     if every < 1:
         raise UsageError(f"--every {every}: must be >= 1")
-    from momworld.sim.aggregate import LABELS
+    from momworld.sim.aggregate import LABELS, STAND_WHERE
 
     for flag, value in (("--label", label), ("--stand-label", stand_label)):
         if value is not None and value not in LABELS:
             raise UsageError(f"{flag} {value!r}: choose one of {', '.join(LABELS)}")
+    if stand_where not in STAND_WHERE:
+        raise UsageError(f"--stand-where {stand_where!r}: choose one of {', '.join(STAND_WHERE)}")
+    if stand_where != "all" and stand_label is None:
+        raise UsageError(f"--stand-where {stand_where}: needs --stand-label")
     if workers < 1:
         raise UsageError(f"--workers {workers}: must be >= 1")
     where = executor_spec(executor, ray_address)
@@ -73,7 +81,7 @@ def aggregate_command(
             report = aggregate_drives(data, logs, out, np.asarray(table, np.float64), config,
                                       every, workers, where,
                                       progress=lambda: bar.advance(task), label=label,
-                                      stand_label=stand_label)
+                                      stand_label=stand_label, stand_where=stand_where)
         except (DataError, ValueError) as exc:
             raise UsageError(str(exc)) from exc
     console.print(f"aggregate: {report.line()}; {time.perf_counter() - start:.1f} s -> {out}")

@@ -38,6 +38,8 @@ def dagger_command(
                                                       "`momworld aggregate --label`)"),
     stand_label: str = typer.Option(None, "--stand-label", help="label of the calls where "
                                     "the ego stands (see `momworld aggregate --stand-label`)"),
+    stand_where: str = typer.Option("all", "--stand-where", help="which stands: all or open "
+                                    "(see `momworld aggregate --stand-where`)"),
     max_steps: int = typer.Option(1500, "--max-steps", help="optimiser steps per training"),
     batch_size: int = typer.Option(16, "--batch-size", help="training batch size"),
     overrides: list[str] = typer.Option([], "--set", help="training config override "
@@ -78,7 +80,8 @@ def dagger_command(
         raise UsageError(f"--vocab: {exc}") from None
     plan = DaggerPlan(data=data, vocab=vocab, out=out, preset=preset, rounds=rounds,
                       seeds=chosen, drivers=drivers, routes=routes, every=every,
-                      label=label, stand_label=stand_label, max_steps=max_steps,
+                      label=label, stand_label=stand_label, stand_where=stand_where,
+                      max_steps=max_steps,
                       overrides=(*dagger_overrides(size, batch_size), *overrides),
                       inference=tuple(inference), start=tuple(start), drive_seed=seed,
                       workers=workers, route_seconds=route_seconds or None)

@@ -21,7 +21,7 @@ from momworld.data.errors import DatasetError
 from momworld.data.features import ObservationArrays
 
 __all__ = ["Sample", "SampleInputs", "SampleMetaArrays", "SampleTargets", "TargetFreeError",
-           "collate", "collate_inputs"]
+           "collate", "collate_inputs", "stack_observations"]
 
 
 class TargetFreeError(DatasetError):
@@ -90,7 +90,8 @@ def _tensor(arrays: list[np.ndarray]) -> torch.Tensor:
     return torch.from_numpy(np.stack(arrays, dtype=dtype, casting="unsafe"))
 
 
-def _observation(obs: list[ObservationArrays]) -> Observation:
+def stack_observations(obs: list[ObservationArrays]) -> Observation:
+    """Observations (each with the same leading dims) stacked along a new first dim."""
     return Observation(**{f.name: _tensor([getattr(o, f.name) for o in obs])
                           for f in fields(ObservationArrays)})
 
@@ -121,8 +122,8 @@ def _inputs_and_meta(samples: list[Sample]) -> tuple[PlannerInputs, SampleMeta]:
     inputs = [s.inputs for s in samples]
     meta = [s.meta for s in samples]
     planner_inputs = PlannerInputs(
-        current=_observation([x.current for x in inputs]),
-        history=_observation([x.history for x in inputs]),
+        current=stack_observations([x.current for x in inputs]),
+        history=stack_observations([x.history for x in inputs]),
         history_valid=torch.tensor([float(x.history_valid) for x in inputs],
                                    dtype=torch.float32))
     sample_meta = SampleMeta(
@@ -159,7 +160,7 @@ def collate(samples: list[Sample]) -> Batch:
     planner_inputs, sample_meta = _inputs_and_meta(samples)
     planning_targets = PlanningTargets(
         trajectory=_tensor([t.trajectory for t in targets]),
-        future_observations=_observation([t.future_observations for t in targets]),
+        future_observations=stack_observations([t.future_observations for t in targets]),
         future_ego=_tensor([t.future_ego for t in targets]),
         future_agents=_tensor([t.future_agents for t in targets]),
         future_presence=_tensor([t.future_presence for t in targets]),

@@ -67,7 +67,8 @@ from momworld.data.batch import SubScore
 from momworld.data.schema import AgentIndex, AgentTracks, EgoIndex, EgoTrack, Scene
 from momworld.data.scene_io import load_scene, save_scene
 
-__all__ = ["AggregateReport", "aggregate_drives", "drive_logs", "oracle_scene", "oracle_scores"]
+__all__ = ["AggregateReport", "aggregate_drives", "closed_passage", "drive_logs", "oracle_scene",
+           "oracle_scores"]
 
 # weights of the oracle's weighted mean (the PDMS / EPDMS weights of TTC, EP and LK)
 _MEAN_WEIGHTS = {SubScore.TTC: 5.0, SubScore.EP: 5.0, SubScore.LK: 2.0}
@@ -77,6 +78,9 @@ SOURCE = "sumo-closed-loop-oracle"
 LABELS = ("pdm-closed", "vocab", UNLABELLED)
 # a planner call is a stand when the ego's speed there is below this (m/s): `stand_label`
 STAND_SPEED = 0.5
+# where a stand takes `stand_label`: every stand, or only where the route's next junction
+# passage is open (its connector neither red nor yellow, as `ego_route_features` reads it)
+STAND_WHERE = ("all", "open")
 SIM_DT = 0.1  # PDM-Closed plans at the simulator's 10 Hz
 
 
@@ -264,13 +268,35 @@ def _network_name(name: str) -> str:
     return name.removesuffix(".net.xml")
 
 
+def closed_passage(scene: Scene, steps: np.ndarray, config: DataConfig) -> np.ndarray:
+    """(K,) bool: at log steps `steps`, the connector of the route's next junction passage
+    (`ego_route_features`, read from the observation the planner sees there) is red or
+    yellow."""
+    import torch
+
+    from momworld.data.collate import stack_observations
+    from momworld.data.features import encode_observations
+    from momworld.data.map_features import build_map_arrays
+    from momworld.model.encoder import ROUTE_FEATURES, ego_route_features
+
+    steps = np.asarray(steps, np.int64)
+    if not len(steps):
+        return np.zeros(0, bool)
+    obs, _ = encode_observations(scene, build_map_arrays(scene), steps, config)
+    with torch.no_grad():
+        flags = ego_route_features(stack_observations([obs[i] for i in range(len(steps))]),
+                                   light=True)[:, ROUTE_FEATURES:]
+    return (flags > 0.5).any(-1).numpy()
+
+
 def _log_samples(path: str, out: str, vocab: np.ndarray, config: DataConfig, every: int,
-                 network: str, label: str, stand_label: str | None, stem: str
-                 ) -> tuple[list[SceneEntry], int, int, int]:
+                 network: str, label: str, stand_label: str | None, stem: str,
+                 stand_where: str = "all") -> tuple[list[SceneEntry], int, int, int]:
     """One chunk: the samples of drive log `path` written under `out` as scenes
     `cl-<stem>-<step>` (scenes already there are kept), labelled by `label`, or by
-    `stand_label` where the ego stands (`STAND_SPEED`; None: `label` everywhere). -> (their
-    manifest entries, planner calls with a history frame, hopeless, samples of stands)."""
+    `stand_label` where the ego stands (`STAND_SPEED`; None: `label` everywhere; with
+    `stand_where="open"` only where `closed_passage` is false). -> (their manifest entries,
+    planner calls with a history frame, hopeless, samples of stands)."""
     from momworld.sim.log_io import load_drive_log
 
     log = load_drive_log(path)
@@ -278,12 +304,17 @@ def _log_samples(path: str, out: str, vocab: np.ndarray, config: DataConfig, eve
     calls = np.round(np.asarray(log.planner_times) / scene.dt).astype(np.int64)[::every]
     history = interval_steps(config.history_interval, scene.dt, "history_interval")
     speed = np.hypot(scene.ego.states[:, EgoIndex.VX], scene.ego.states[:, EgoIndex.VY])
+    calls = calls[calls >= history]
+    stand = (speed[calls] < STAND_SPEED) if stand_label is not None else np.zeros(len(calls),
+                                                                                  bool)
+    if stand_where == "open" and stand.any():
+        stand[stand] = ~closed_passage(scene, calls[stand], config)
     entries, count, hopeless, stands = [], 0, 0, 0
-    for t in calls[calls >= history]:
+    for t, standing in zip(calls, stand):
         count += 1
         scene_id = f"cl-{stem}-{int(t):05d}"
         file = f"scenes/{scene_id}.npz"
-        here = stand_label if stand_label is not None and speed[t] < STAND_SPEED else label
+        here = stand_label if standing else label
         cut = load_scene(out / file) if (out / file).is_file() else None
         if cut is not None and cut.metadata.extra.get("label") == here:
             blob = (out / file).read_bytes()  # written by an interrupted run: kept
@@ -297,18 +328,20 @@ def _log_samples(path: str, out: str, vocab: np.ndarray, config: DataConfig, eve
         entries.append(SceneEntry(scene_id, file, network, cut.num_steps,
                                   hashlib.sha256(blob).hexdigest(), seed=scene.metadata.seed,
                                   agents_per_frame=float(cut.agents.valid.sum(1).mean())))
-        stands += int(stand_label is not None and speed[t] < STAND_SPEED)
+        stands += int(standing)
     return entries, count, hopeless, stands
 
 
 def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Path,
                      vocab: np.ndarray, config: DataConfig, every: int = 1, workers: int = 1,
                      executor=None, progress=None, label: str = "pdm-closed",
-                     stand_label: str | None = None) -> AggregateReport:
+                     stand_label: str | None = None, stand_where: str = "all"
+                     ) -> AggregateReport:
     """Write data folder `out`: the scenes of `data` plus one pinned scene per `every`-th
     planner call of each drive log (`.drive.npz`) in `logs`, labelled by `label` (`LABELS`,
     see `oracle_scene`), or by `stand_label` at the calls where the ego stands (below
-    `STAND_SPEED`; None: `label` there too); a log
+    `STAND_SPEED`; None: `label` there too), all of them or (`stand_where="open"`) those
+    whose next junction passage is open (`closed_passage`); a log
     is a chunk of `momworld.executor.run_tasks` (`workers`, `executor`).
     Raises AggregateError for a log on a network that is not one of `data`'s training
     networks, or when `out` is `data`. Resumable: scenes already written are kept (the
@@ -322,6 +355,9 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
     for name, value in (("label", label), ("stand label", stand_label)):
         if value is not None and value not in LABELS:
             raise AggregateError(f"{name} {value!r}: choose one of {', '.join(LABELS)}")
+    if stand_where not in STAND_WHERE:
+        raise AggregateError(f"stand where {stand_where!r}: choose one of "
+                             f"{', '.join(STAND_WHERE)}")
     if out.resolve() == data.resolve():
         raise AggregateError(f"{out}: the output folder must not be the data folder itself")
     manifest = read_manifest(data)
@@ -345,7 +381,7 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
                                  f"({len(train)} networks); drive on its training networks "
                                  "only")
         tasks.append((str(path), str(out), np.asarray(vocab, np.float64), config, every, net,
-                      label, stand_label, stem))
+                      label, stand_label, stem, stand_where))
     report = AggregateReport(logs=len(logs), original_scenes=len(manifest.scenes))
     entries = list(manifest.scenes)
     for entry in manifest.scenes:
@@ -369,7 +405,7 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
     for i, path in enumerate(logs):  # in the order given, wherever each chunk ran
         made, calls, hopeless, stands = done[i]
         entries += made
-        report.per_log[tasks[i][-1]] = len(made)  # by stem: two drives of a route, apart
+        report.per_log[tasks[i][-2]] = len(made)  # by stem: two drives of a route, apart
         report.samples += len(made)
         report.calls += calls
         report.hopeless += hopeless
@@ -378,7 +414,9 @@ def aggregate_drives(data: str | Path, logs: Iterable[str | Path], out: str | Pa
                  "drive_logs": [p.name for p in logs], "every": every, "label": label,
                  "source": SOURCE}
     arguments.pop("stand_label", None)  # a round before this one's
+    arguments.pop("stand_where", None)
     if stand_label is not None:
         arguments["stand_label"] = stand_label
+        arguments["stand_where"] = stand_where
     write_manifest(out, Manifest(manifest.format_version, arguments, entries))
     return report

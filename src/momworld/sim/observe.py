@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from momworld.data.batch import PlannerInputs
-from momworld.data.collate import _observation
+from momworld.data.collate import stack_observations
 from momworld.data.config import DataConfig
 from momworld.data.features import ObservationArrays, encode_observations
 from momworld.data.map_features import MapArrays, build_map_arrays
@@ -176,5 +176,5 @@ class LiveObserver:
     def inputs(self, config: DataConfig) -> PlannerInputs:
         """The planner's inputs with a batch of one (float32, as `collate` makes them)."""
         current, history, valid = self.arrays(config)
-        return PlannerInputs(_observation([current]), _observation([history]),
+        return PlannerInputs(stack_observations([current]), stack_observations([history]),
                              torch.tensor([valid], dtype=torch.float32))

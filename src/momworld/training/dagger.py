@@ -50,8 +50,9 @@ class DaggerPlan:
     """What `run_dagger` does. rounds: aggregation rounds (the planners are trained
     rounds + 1 times, unless `start` gives round 0's); seeds: one planner per training seed;
     drivers: how many of them (the first) drive each round; routes: routes per training
-    network and driver; every: take every k-th planner call; label, stand_label: `momworld
-    aggregate --label / --stand-label`; overrides: training `--set` overrides; inference:
+    network and driver; every: take every k-th planner call; label, stand_label,
+    stand_where: `momworld aggregate --label / --stand-label / --stand-where`; overrides:
+    training `--set` overrides; inference:
     the drives' inference settings (`momworld drive --set`); start: run folders used as
     round 0's planners, one per seed, instead of training them; route_seconds: a cap on each
     route's time limit (None: the routes' own)."""
@@ -67,6 +68,7 @@ class DaggerPlan:
     every: int = 12
     label: str = "none"
     stand_label: str | None = None
+    stand_where: str = "all"
     max_steps: int = 1500
     overrides: tuple[str, ...] = ()
     inference: tuple[str, ...] = ()
@@ -76,7 +78,7 @@ class DaggerPlan:
     route_seconds: float | None = None
 
     def check(self) -> None:
-        from momworld.sim.aggregate import LABELS
+        from momworld.sim.aggregate import LABELS, STAND_WHERE
 
         if self.rounds < 1:
             raise DaggerError(f"rounds={self.rounds}: must be >= 1")
@@ -92,6 +94,11 @@ class DaggerPlan:
         for name, value in (("label", self.label), ("stand_label", self.stand_label)):
             if value is not None and value not in LABELS:
                 raise DaggerError(f"{name} {value!r}: choose one of {', '.join(LABELS)}")
+        if self.stand_where not in STAND_WHERE:
+            raise DaggerError(f"stand_where {self.stand_where!r}: choose one of "
+                              f"{', '.join(STAND_WHERE)}")
+        if self.stand_where != "all" and self.stand_label is None:
+            raise DaggerError(f"stand_where={self.stand_where}: needs a stand_label")
         if self.start and len(self.start) != len(self.seeds):
             raise DaggerError(f"{len(self.start)} start runs for {len(self.seeds)} seeds: give "
                               "one run folder per seed")
@@ -284,6 +291,6 @@ def _aggregate(plan: DaggerPlan, data: Path, drives: list[Path], out: Path, voca
 
         report = aggregate(data, logs, out, vocab, config.data, plan.every, plan.workers,
                            None, progress=advance, label=plan.label,
-                           stand_label=plan.stand_label)
+                           stand_label=plan.stand_label, stand_where=plan.stand_where)
     log(f"aggregate: {report.line()}; {time.perf_counter() - start:.1f} s")
     return report.samples

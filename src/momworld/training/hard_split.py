@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from momworld.data.batch import Batch, PlannerInputs, SampleMeta
-from momworld.data.collate import _observation
+from momworld.data.collate import stack_observations
 from momworld.data.features import encode_observations
 from momworld.data.geometry import rotate
 from momworld.data.map_features import build_map_arrays
@@ -46,7 +46,7 @@ def moved_scene(scene: Scene, steps: np.ndarray, offset: np.ndarray) -> Scene:
 
 def _stage2_inputs(scene: Scene, map_arrays, t2: int, history: int, config) -> PlannerInputs:
     obs, _ = encode_observations(scene, map_arrays, np.array([t2, t2 - history]), config)
-    return PlannerInputs(_observation([obs[0]]), _observation([obs[1]]),
+    return PlannerInputs(stack_observations([obs[0]]), stack_observations([obs[1]]),
                          torch.ones(1, dtype=torch.float32))
 
 
