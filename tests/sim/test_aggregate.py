@@ -75,7 +75,10 @@ def test_labels_brake_for_a_standing_leader_and_pad_the_future(label):
     wp = 5 + 5 * np.arange(1, 13)
     plan = trajectory(cut, 5, wp)  # (12, 3) the sample's target, frame of t
     gap = 35.0 - 10.0 - (4.6 + 4.5) / 2
-    assert plan[:, 0].max() < gap and plan[-1, 0] > 5.0
+    # PDM-Closed's label is its plan as the tracker drives it: the tracker's lag carries it
+    # about a metre past the plan's stop, still 4 m short of the car
+    lag = 1.5 if label == "pdm-closed" else 0.0
+    assert plan[:, 0].max() < gap + lag and plan[-1, 0] > 5.0
     assert np.abs(plan[:, 1]).max() < 0.5
     extra = cut.metadata.extra
     assert extra["label"] == label and 0 < extra["label_score"] <= 1
@@ -257,6 +260,43 @@ def test_a_second_round_keeps_both_drives_of_a_route_and_reuses_the_targets(data
     with pytest.raises(AggregateError, match="the same drive log"):
         aggregate_drives(round1, [second, second], tmp_path / "agg3", vocab, CONFIG)
     assert not (tmp_path / "agg3").exists()
+
+
+def test_the_pdm_closed_label_is_driven_not_teleported():
+    """An ego standing 1.2 m right of its lane's centre line: PDM-Closed's path starts on the
+    centre line, and the label is that plan as the tracker drives it, so it leaves from the
+    ego's own pose (no sideways jump) and steers back towards the centre over the 6 s."""
+    stand = np.repeat([[0.0, -1.2]], 20, 0)
+    go = constant_speed(6.0, 2.0, x0=0.0, y=-1.2)
+    log = drive_log(np.concatenate([stand, go]), [])
+    t = 10
+    cut = oracle_scene(log.scene, t, straight_vocab(), CONFIG, "cl-x", "net-a", "pdm-closed")
+    assert cut.metadata.extra["label_tracked"] == 1
+    s = cut.ego.states[5:]  # from the sample step on, world frame (the lane runs along +x)
+    assert abs(s[1, 1] - s[0, 1]) < 0.05  # 0.1 s ahead: still where it stood
+    assert abs(s[1, 2] - s[0, 2]) < np.radians(3.0)
+    assert s[-1, 0] - s[0, 0] > 5.0  # it pulls away
+    assert abs(s[-1, 1]) < 1.2 - 0.15  # and steers back towards the centre line
+
+
+def test_a_raw_pdm_closed_scene_is_labelled_again(data_folder, tmp_path):
+    """Resuming into a folder written before labels were tracked: its pdm-closed scenes carry
+    no `label_tracked`, so they are rebuilt, not kept."""
+    from momworld.data.scene_io import save_scene
+
+    log = leader_log()
+    path = _save(log, tmp_path / "drive", "r00")
+    out = tmp_path / "agg"
+    aggregate_drives(data_folder, [path], out, straight_vocab(), CONFIG)
+    cl = [e for e in read_manifest(out).scenes if e.scene_id.startswith("cl-")]
+    old = load_scene(out / cl[0].file)
+    old.metadata.extra.pop("label_tracked")
+    old.ego.states[6:, 1] += 2.0  # what a raw label might hold
+    save_scene(old, out / cl[0].file)
+    aggregate_drives(data_folder, [path], out, straight_vocab(), CONFIG)
+    again = load_scene(out / cl[0].file)
+    assert again.metadata.extra["label_tracked"] == 1
+    assert np.abs(again.ego.states[6:, 1]).max() < 0.5
 
 
 def test_stands_get_the_stand_label_and_the_rest_the_label(data_folder, tmp_path):

@@ -15,7 +15,11 @@ logs into training samples:
 - the ego's future is the label, written as a 10 Hz track (a cubic spline from the current pose
   and velocity). `pdm-closed` (the default): PDM-Closed's plan over the sample's whole future
   (IDM along the route centreline at several offsets, chosen by the PDM scorer) on the agents
-  as they drove; calls where that plan collides give no sample. `vocab`: the vocabulary entry
+  as they drove, as the tracker and kinematic bicycle of the loop drive it from the ego's
+  state; calls where that plan collides give no sample. The plan itself is no label: its
+  path starts at the ego's projection on the lane's centre line, so from an ego off that
+  line its first pose, 0.1 s ahead, lies sideways (more than 0.3 m in 438 of 902 calls of a
+  round's drives, and in 118 of the 161 calls where the ego stood at an open junction). `vocab`: the vocabulary entry
   rated best by NC x DAC x DDC x TLC x (5 TTC + 5 EP + 2 LK) / 12, without the human filter
   (the planner's own drive is no reference); a gate other than NC that every entry fails is
   left out, since it cannot tell them apart, and calls where every entry collides give no
@@ -82,6 +86,9 @@ STAND_SPEED = 0.5
 # passage is open (its connector neither red nor yellow, as `ego_route_features` reads it)
 STAND_WHERE = ("all", "open")
 SIM_DT = 0.1  # PDM-Closed plans at the simulator's 10 Hz
+# a `pdm-closed` label is PDM-Closed's plan as the tracker drives it (`oracle_scene`); scenes
+# written before, with the raw plan, carry no `label_tracked` and are labelled again
+PDM_LABEL_TRACKED = 1
 
 
 def oracle_scores(subscores: np.ndarray, progress: np.ndarray) -> tuple[np.ndarray, list[str]]:
@@ -150,14 +157,15 @@ def oracle_scene(scene: Scene, t: int, vocab: np.ndarray, config: DataConfig,
     """The one-step training scene of log step `t` of a drive log `scene`: frames from one
     history interval before t to the end of the sample's future, pinned to t, the ego's future
     the label (`LABELS`): PDM-Closed's plan over the whole future on the agents as they drove,
-    the planner's own future (`none`), or the oracle's pick among `vocab` (N, T, 3, ego frame at t, `config.waypoint_interval`
-    apart). `metadata.extra` names the label, its rating and (vocab) the entry. None when
+    as the LQR tracker and bicycle drive it from the ego's state at t, the planner's own future
+    (`none`), or the oracle's pick among `vocab` (N, T, 3, ego frame at t,
+    `config.waypoint_interval` apart). `metadata.extra` names the label, its rating and (vocab) the entry. None when
     the label collides (PDM-Closed: its plan's NC is 0; vocab: every entry rates 0).
     ValueError when t has no history frame in the log, or for an unknown label."""
     from momworld.data.target_cache import TARGET_CONVENTION
     from momworld.metrics.pdm.closed import pdm_closed_plan
     from momworld.metrics.pdm.scene import build_pdm_scene
-    from momworld.metrics.pdm.scorer import score_plans
+    from momworld.metrics.pdm.scorer import score_plans, simulate_plans
 
     if label not in LABELS:
         raise ValueError(f"label {label!r}: choose one of {', '.join(LABELS)}")
@@ -190,14 +198,21 @@ def oracle_scene(scene: Scene, t: int, vocab: np.ndarray, config: DataConfig,
         info = {"label_entry": best, "label_score": round(float(scores[best]), 6),
                 "label_dropped": dropped}
     else:
-        plan = pdm_closed_plan(build_pdm_scene(cut, local, horizon=future * dt))  # (F, 3)
+        pdm_scene = build_pdm_scene(cut, local, horizon=future * dt)
+        plan = pdm_closed_plan(pdm_scene)  # (F, 3)
         plan_dt = SIM_DT
         stride = int(round(interval / SIM_DT))
         result = score_plans(build_pdm_scene(cut, local), plan[None, stride - 1::stride],
                              interval, convention=TARGET_CONVENTION)
         if result.nc[0] <= 0:
             return None
-        info = {"label_score": round(float(result.epdms[0]), 6)}
+        # the label is what the ego drives following that plan (the tracker and bicycle of
+        # the loop and the scorer), not the plan: PDM-Closed's proposals start on the lane's
+        # centreline, so from an ego off it the plan's first pose 0.1 s ahead lies sideways
+        plan = simulate_plans(pdm_scene, plan[None], SIM_DT,
+                              convention=TARGET_CONVENTION).poses[0, 1:]
+        info = {"label_score": round(float(result.epdms[0]), 6),
+                "label_tracked": PDM_LABEL_TRACKED}
     now = cut.ego.states[local]
     poses = pose_to_global(plan, now[: EgoIndex.HEADING + 1])
     cut.ego.states[local + 1:] = _ego_future(now, poses, plan_dt, dt, future)
@@ -289,6 +304,14 @@ def closed_passage(scene: Scene, steps: np.ndarray, config: DataConfig) -> np.nd
     return (flags > 0.5).any(-1).numpy()
 
 
+def _label_current(cut: Scene, label: str) -> bool:
+    """A scene written earlier carries `label`, as this version writes it."""
+    extra = cut.metadata.extra
+    if extra.get("label") != label:
+        return False
+    return label != "pdm-closed" or extra.get("label_tracked") == PDM_LABEL_TRACKED
+
+
 def _log_samples(path: str, out: str, vocab: np.ndarray, config: DataConfig, every: int,
                  network: str, label: str, stand_label: str | None, stem: str,
                  stand_where: str = "all") -> tuple[list[SceneEntry], int, int, int]:
@@ -316,7 +339,7 @@ def _log_samples(path: str, out: str, vocab: np.ndarray, config: DataConfig, eve
         file = f"scenes/{scene_id}.npz"
         here = stand_label if standing else label
         cut = load_scene(out / file) if (out / file).is_file() else None
-        if cut is not None and cut.metadata.extra.get("label") == here:
+        if cut is not None and _label_current(cut, here):
             blob = (out / file).read_bytes()  # written by an interrupted run: kept
         else:
             cut = oracle_scene(scene, int(t), vocab, config, scene_id, network, here)
