@@ -22,7 +22,8 @@ from momworld.data.batch import MapAttrIndex, Observation
 from momworld.data.schema import AgentIndex
 from momworld.metrics.ego_box import EGO_LENGTH, EGO_WIDTH
 
-__all__ = ["GeometryIndex", "candidate_geometry", "geometry_feature_count"]
+__all__ = ["GeometryIndex", "candidate_geometry", "geometry_feature_count",
+           "scene_candidate_geometry"]
 
 DIST_SCALE = 2.0  # m
 DIST_CAP = 3.0  # in scaled units: 6 m
@@ -211,3 +212,15 @@ def candidate_geometry(candidates: torch.Tensor, obs: Observation, interval: flo
             columns.append(gap.cummin(dim=-1).values)
         out.append(torch.stack(columns, dim=-1).flatten(2))  # (b, N, T * C)
     return torch.cat(out, dim=0)
+
+
+def scene_candidate_geometry(candidates: torch.Tensor, obs: Observation, interval: float,
+                             red_at_front: bool = False, clearance_min: bool = False
+                             ) -> torch.Tensor:
+    """`candidate_geometry` of per-scene candidates (B, K, T, 3), each scene's own in its own
+    scene of `obs` (leading dims (B,)) -> (B, K, T * C)."""
+    return torch.cat([
+        candidate_geometry(candidates[i], Observation(**{k: v[i:i + 1] for k, v
+                                                         in vars(obs).items()}),
+                           interval, red_at_front, clearance_min)
+        for i in range(candidates.shape[0])], dim=0)

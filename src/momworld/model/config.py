@@ -259,6 +259,10 @@ class ScorerConfig:
     # a column beside each waypoint's agent clearance: the least clearance up to it (whether
     # the plan has run into an agent's box by then); off by default, as red_at_front
     clearance_min: bool = False
+    # at inference, beside the vocabulary: trajectories along the route's centre line ahead at
+    # a few speeds (`model.route_candidates`), built from the observation's polylines, scored
+    # by the same heads; the plan may be one of them. Off by default; inference only
+    route_candidates: bool = False
 
     def __post_init__(self) -> None:
         if self.inference_chunk < 768 or self.inference_chunk % 256:

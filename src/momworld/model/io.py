@@ -60,11 +60,13 @@ def _selects_on_training_networks(run: Path) -> bool:
         return False
 
 
-# the settings a trained model may be loaded with other values of: how S_i ranks the candidates
-# and the inference precision; none of them changes a weight's shape or what the heads learnt
+# the settings a trained model may be loaded with other values of: how S_i ranks the candidates,
+# which candidates it ranks beside the vocabulary and the inference precision; none of them
+# changes a weight's shape or what the heads learnt
 INFERENCE_KEYS = ("model.scorer.imitation_weight", "model.scorer.score_weights",
                   "model.scorer.prior_correction", "model.scorer.precision",
-                  "model.scorer.rescore_top", "model.scorer.inference_chunk")
+                  "model.scorer.rescore_top", "model.scorer.inference_chunk",
+                  "model.scorer.route_candidates")
 
 
 def inference_config(config, overrides):

@@ -18,12 +18,13 @@ import torch
 from torch import nn
 
 from momworld.data.batch import Batch, Observation, PlannerInputs
-from momworld.model.candidate_geometry import candidate_geometry
+from momworld.model.candidate_geometry import candidate_geometry, scene_candidate_geometry
 from momworld.model.encoder import build_encoder, ego_status_features
 from momworld.model.harf import ResidualFusion, wrap_angle
 from momworld.model.memory import FutureWorldMemory
 from momworld.model.moflow import VectorField, euler_midpoint, flow_path, phi, phi_inverse
 from momworld.model.molwm import MoLWM, WorldRollout
+from momworld.model.route_candidates import route_candidates
 from momworld.model.scorer import CandidateScorer, ScoreOutput, imitation_target, plan_loss
 from momworld.model.target_encoding import encode_targets
 from momworld.model.validation import check_inputs, check_targets, check_vocabulary
@@ -133,12 +134,20 @@ class MomWorld(nn.Module):
         enc = self.config.model.encoder
         status = ego_status_features(obs, enc.lane_features, enc.route_features, enc.route_light)
         index = self.candidate_index()
+        interval = self.config.data.waypoint_interval
         geometry = None
         if sc.candidate_geometry:
-            geometry = candidate_geometry(self.vocab[index], obs,
-                                          self.config.data.waypoint_interval, sc.red_at_front,
+            geometry = candidate_geometry(self.vocab[index], obs, interval, sc.red_at_front,
                                           sc.clearance_min)
-        return self.scorer(self.vocab, context, status, index, offset, geometry)
+        extra = None
+        if sc.route_candidates and not self.training:  # inference only (ScorerConfig)
+            cands, valid = route_candidates(obs, self.vocab.shape[1], interval)
+            cands = cands.to(self.vocab.dtype)
+            extra_geometry = (scene_candidate_geometry(cands, obs, interval, sc.red_at_front,
+                                                       sc.clearance_min)
+                              if sc.candidate_geometry else None)
+            extra = (cands, valid, extra_geometry)
+        return self.scorer(self.vocab, context, status, index, offset, geometry, extra)
 
     def imitation_prior_excess(self) -> torch.Tensor | None:
         """max(0, log(N prior_i)) (N,): how far each vocabulary entry's share of the training
@@ -183,7 +192,7 @@ class MomWorld(nn.Module):
         """Plan from already encoded scene queries (the streaming planner's entry point)."""
         rollout, memory = self.imagine(queries, prev_queries, history_valid)
         score = self.score(queries, memory, current)
-        base = self.vocab[score.best]  # (B, T, 3)
+        base = self.vocab[score.best] if score.chosen is None else score.chosen  # (B, T, 3)
         flow_plan, refined = self.refine(base, self.flow_context(rollout, memory))
         loss_rollout = None
         if rollout is not None and self.training and not self.config.model.world.encoder_gradient:

@@ -36,13 +36,21 @@ NUM_HEADS = 1 + len(SubScore)  # imitation + 7 sub-scores
 class ScoreOutput:
     """candidate_index (N',) rows of the vocabulary that were scored (all N at inference, a
     random half under vocabulary dropout); imitation_logits (B, N'); subscore_logits
-    (B, N', 7) in `SubScore` order; scores S (B, N'); best (B,) vocabulary row of argmax S."""
+    (B, N', 7) in `SubScore` order; scores S (B, N'); best (B,) vocabulary row of argmax S.
+
+    With extra per-scene candidates (`model.scorer.route_candidates`: K of them, after the
+    vocabulary's rows in imitation_logits, subscore_logits and scores, which are then
+    (B, N' + K, ...); a scene's invalid ones score -inf): best is the best vocabulary row,
+    chosen (B, T, 3) the plan, the best of all, and from_extra (B,) whether it is an extra
+    one. Without them both are None (the plan is the vocabulary row `best`)."""
 
     candidate_index: torch.Tensor
     imitation_logits: torch.Tensor
     subscore_logits: torch.Tensor
     scores: torch.Tensor
     best: torch.Tensor
+    chosen: torch.Tensor | None = None
+    from_extra: torch.Tensor | None = None
 
 
 PAPER_SCORE_WEIGHTS = (0.10, 0.10, 0.90, 0.20, 6.0)  # TLC, NC, DAC, DDC, progress
@@ -121,12 +129,19 @@ class _InducedInteraction(nn.Module):
         self.n1, self.n2, self.n3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
         self.ffn = mlp(d, ffn, d)
 
-    def forward(self, e: torch.Tensor) -> torch.Tensor:
-        x = e.unsqueeze(0)  # (1, N, D)
-        summary = self.gather(self.inducing.unsqueeze(0), self.n1(x), self.n1(x),
-                              need_weights=False)[0]  # (1, M, D)
+    def summary(self, e: torch.Tensor) -> torch.Tensor:
+        """(1, M, D): the inducing points' summary of the candidates E (N, D)."""
+        x = self.n1(e.unsqueeze(0))
+        return self.gather(self.inducing.unsqueeze(0), x, x, need_weights=False)[0]
+
+    def attend(self, x: torch.Tensor, summary: torch.Tensor) -> torch.Tensor:
+        """Candidates x (S, n, D) attend to a summary (S or 1, M, D) -> (S, n, D)."""
+        summary = summary.expand(x.shape[0], -1, -1)
         x = x + self.scatter(self.n2(x), summary, summary, need_weights=False)[0]
-        return (x + self.ffn(self.n3(x))).squeeze(0)  # (N, D)
+        return x + self.ffn(self.n3(x))
+
+    def forward(self, e: torch.Tensor) -> torch.Tensor:
+        return self.attend(e.unsqueeze(0), self.summary(e)).squeeze(0)  # (N, D)
 
 
 class _DecoderLayer(nn.Module):
@@ -180,6 +195,16 @@ class CandidateScorer(nn.Module):
             return e
         return self.interaction(e)
 
+    def _embed_extra(self, extra: torch.Tensor, scored: torch.Tensor) -> torch.Tensor:
+        """E (B, K, D) of per-scene candidates (B, K, T, 3), set among the scored vocabulary
+        rows (N', T, 3): each attends to the inducing summary of those rows, which it does not
+        change (the vocabulary's own embeddings stay as they are)."""
+        e = self.candidate_encoder(phi(extra).flatten(2))  # (B, K, D)
+        if self.cfg.interaction == CandidateInteraction.NONE:
+            return e
+        base = self.candidate_encoder(phi(scored).flatten(1))  # (N', D)
+        return self.interaction.attend(e, self.interaction.summary(base))
+
     def candidate_features(self, vocab: torch.Tensor) -> torch.Tensor:
         """E_tau (N, D); cached outside training."""
         if self.training:
@@ -203,9 +228,9 @@ class CandidateScorer(nn.Module):
     def _decode(self, e: torch.Tensor, context: torch.Tensor,
                 status: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
         """The plain forward (training, and whenever gradients are on): head logits
-        (B, N', 8) from E_tau (N', D), C_t (B, C, D) and s_t (B, 9); extra (B, N', D) the
-        candidates' geometry term or None."""
-        h = e.unsqueeze(0).expand(context.shape[0], -1, -1)  # (B, N', D)
+        (B, N', 8) from E_tau (N', D) (or per scene, (B, N', D)), C_t (B, C, D) and s_t
+        (B, 9); extra (B, N', D) the candidates' geometry term or None."""
+        h = e if e.dim() == 3 else e.unsqueeze(0).expand(context.shape[0], -1, -1)
         for layer in self.decoder:
             h = layer(h, context)
         h = self.out_norm(h) + self.status(status).unsqueeze(1)  # h_{t,i} = H + W_s s_t
@@ -252,11 +277,15 @@ class CandidateScorer(nn.Module):
     def forward(self, vocab: torch.Tensor, context: torch.Tensor, status: torch.Tensor,
                 candidate_index: torch.Tensor,
                 score_offset: torch.Tensor | None = None,
-                geometry: torch.Tensor | None = None) -> ScoreOutput:
+                geometry: torch.Tensor | None = None,
+                extra_candidates: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]
+                | None = None) -> ScoreOutput:
         """vocab (N, T, 3); context C_t (B, C, D); status s_t (B, 9); candidate_index (N',);
         score_offset (N,) added to every scene's S of those rows (the imitation prior's
         correction) or None; geometry (B, N', F) the `candidate_geometry` features of those
-        rows (needed with `candidate_geometry`, else ignored)."""
+        rows (needed with `candidate_geometry`, else ignored); extra_candidates: per-scene ones
+        scored beside them, (candidates (B, K, T, 3), valid (B, K) bool, their geometry
+        features (B, K, F) or None), or None (see `ScoreOutput`)."""
         offset = None if score_offset is None else score_offset[candidate_index]  # (N',)
         extra = self.geometry_term(geometry)
         shortlist = None
@@ -268,13 +297,35 @@ class CandidateScorer(nn.Module):
         else:
             logits = self._decode(self.candidate_features(vocab)[candidate_index], context,
                                   status, extra)
+        n = logits.shape[1]
+        if extra_candidates is not None:
+            cands, valid, extra_geometry = extra_candidates
+            extra_logits = self._decode(self._embed_extra(cands, vocab[candidate_index]),
+                                        context, status, self.geometry_term(extra_geometry))
+            # an invalid row takes no share of pi_imi and can never be chosen
+            extra_logits = extra_logits.clone()
+            extra_logits[..., 0] = torch.where(valid, extra_logits[..., 0],
+                                               torch.full_like(extra_logits[..., 0], -1e4))
+            logits = torch.cat([logits, extra_logits], dim=1)  # (B, N' + K, 8)
         imitation, sub = logits[..., 0], logits[..., 1:]
         scores = aggregate_score(imitation, sub, self.cfg.imitation_weight,
                                  self.cfg.score_weights)
         if offset is not None:
-            scores = scores + offset.to(scores.dtype)
+            pad = scores.new_zeros(scores.shape[1] - n)
+            scores = scores + torch.cat([offset.to(scores.dtype), pad])
+        if extra_candidates is not None:
+            scores = torch.cat([scores[:, :n], torch.where(
+                valid, scores[:, n:], torch.full_like(scores[:, n:], float("-inf")))], dim=1)
+        own = scores[:, :n]
         if shortlist is None:
-            best = scores.argmax(dim=-1)  # (B,)
+            best = own.argmax(dim=-1)  # (B,)
         else:  # the best of the fp32-rescored rows
-            best = shortlist.gather(1, scores.gather(1, shortlist).argmax(-1, keepdim=True))[:, 0]
-        return ScoreOutput(candidate_index, imitation, sub, scores, candidate_index[best])
+            best = shortlist.gather(1, own.gather(1, shortlist).argmax(-1, keepdim=True))[:, 0]
+        out = ScoreOutput(candidate_index, imitation, sub, scores, candidate_index[best])
+        if extra_candidates is not None:
+            k = scores[:, n:].argmax(dim=-1)  # (B,)
+            rows = torch.arange(len(k), device=k.device)
+            out.from_extra = scores[rows, n + k] > own[rows, best]
+            out.chosen = torch.where(out.from_extra[:, None, None], cands[rows, k],
+                                     vocab[out.best].to(cands.dtype))
+        return out

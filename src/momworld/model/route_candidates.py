@@ -1,0 +1,200 @@
+"""Route-following candidates: trajectories along the route's centre line ahead, built from the
+observation's own polylines, scored beside the vocabulary (`model.scorer.route_candidates`).
+
+Why: a vocabulary clustered from a few thousand expert futures covers turns coarsely. On the
+SUMO training split the nearest of 256 entries is 0.36 m (median ADE over 6 s) from a straight
+future but 1.3-1.5 m from a turning one (|heading change| >= 15 deg), and on the validation
+networks 2.0-2.3 m (1024 entries: 1.5-1.7 m). At an acute junction turn that is the width of the
+road's edge: before the base planner's off-road endings the PDM scorer found, from the logged
+states, at most a few dozen of the 256 entries on the drivable area, often none, and the pick
+off it. A candidate laid along the route's own centre line turns exactly where the connector
+turns, whatever the junction's angle; the scorer's heads judge it like any other candidate
+(the imitation head through its shape, the sub-score heads through its shape and geometry).
+
+Each scene gets one path: the on-route polyline nearest the ego (among those running forward),
+then the on-route polylines chained end to start (within `CHAIN_GAP`), straight on past the
+last point. Along it, `len(SPEED_SHARES)` speed profiles: from the ego's speed towards a share
+of the route's speed limit where the ego is (accelerating at `ACCEL`, slowing at `DECEL`), and
+never faster than lets it slow to each point's own limit ahead at `CURVE_DECEL`. SUMO gives a
+junction's connectors the speed their curvature allows (5.7 m/s on a 116 deg turn); the path's
+own curvature caps it further at `LAT_ACCEL`, as the tracker that follows the plan swings wide
+of a 4.6 m radius taken at 8 m/s. The ego's lateral offset from the path blends into it over
+the arc the ego drives in `BLEND` seconds at its speed now (at least `BLEND_MIN`), so the first
+waypoint never jumps sideways and a profile that stands stays where the ego is; headings follow
+the motion. Frames as `Observation`: ego at the origin facing +x, y left.
+
+Glossary: B scenes, K profiles, T waypoints, L polylines, P points per polyline, M path points.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from momworld.data.batch import EgoStatusIndex, MapAttrIndex, Observation
+
+__all__ = ["SPEED_SHARES", "curve_speed", "route_candidates", "route_path"]
+
+SPEED_SHARES = (0.0, 0.25, 0.5, 0.75, 1.0)  # target speed / the speed limit where the ego is
+ACCEL = 1.5  # m/s^2 towards a higher target speed
+DECEL = 3.0  # m/s^2 towards a lower one
+CURVE_DECEL = 2.0  # m/s^2 planned to slow to a lower limit ahead (a connector's)
+HARD_DECEL = 4.5  # m/s^2 at most when the ego is already faster than a limit ahead allows
+LAT_ACCEL = 2.0  # m/s^2: each path point's limit also caps v^2 x curvature there
+BLEND = 3.0  # s: the ego's lateral offset blends into the path over what it drives in this time
+BLEND_MIN = 6.0  # m, at least (a car cannot move sideways without moving on)
+CHAIN_GAP = 2.0  # m between one polyline's end and the next one's start
+SIM_DT = 0.1  # s, the profiles' integration step
+_STILL = 0.005  # m per step below which the heading is kept, not read from the motion
+
+
+def route_path(points: torch.Tensor, attrs: torch.Tensor, mask: torch.Tensor
+               ) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """One scene's route ahead: (path (M, 2) from the ego's foot point on it, the speed limit
+    at each point (M,), its polyline's or `curve_speed`'s if lower), or None without an
+    on-route polyline. points (L, P, 2), attrs (L, 7), mask (L,) bool."""
+    route = mask & (attrs[:, MapAttrIndex.ON_ROUTE] > 0.5)
+    ids = torch.nonzero(route).flatten().tolist()
+    if not ids:
+        return None
+    # the start: the nearest on-route segment that runs forward (any, if none does)
+    best = None
+    for forward_only in (True, False):
+        for i in ids:
+            a, b = points[i, :-1], points[i, 1:]  # (P-1, 2)
+            d = b - a
+            length2 = (d * d).sum(-1).clamp(min=1e-9)
+            t = ((-a * d).sum(-1) / length2).clamp(0.0, 1.0)
+            foot = a + t[:, None] * d
+            dist = foot.norm(dim=-1)
+            ok = (d[:, 0] > 0.0) if forward_only else torch.ones_like(dist, dtype=torch.bool)
+            ok &= length2 > 1e-6
+            if not bool(ok.any()):
+                continue
+            dist = torch.where(ok, dist, torch.full_like(dist, float("inf")))
+            j = int(dist.argmin())
+            if best is None or float(dist[j]) < best[0]:
+                best = (float(dist[j]), i, j, foot[j])
+        if best is not None:
+            break
+    if best is None:
+        return None
+    _, line, seg, foot = best
+    parts = [foot[None], points[line, seg + 1:]]
+    limits = [attrs[line, MapAttrIndex.SPEED_LIMIT].expand(1 + points.shape[1] - seg - 1)]
+    used = {line}
+    end = points[line, -1]
+    while True:  # chain the next on-route polyline starting where this one ends
+        gaps = [(float((points[i, 0] - end).norm()), i) for i in ids if i not in used]
+        gaps = [g for g in gaps if g[0] <= CHAIN_GAP]
+        if not gaps:
+            break
+        _, nxt = min(gaps)
+        used.add(nxt)
+        parts.append(points[nxt, 1:])
+        limits.append(attrs[nxt, MapAttrIndex.SPEED_LIMIT].expand(points.shape[1] - 1))
+        end = points[nxt, -1]
+    path = torch.cat(parts)
+    limit = torch.cat(limits)
+    keep = torch.ones(len(path), dtype=torch.bool)
+    keep[1:] = (path[1:] - path[:-1]).norm(dim=-1) > 1e-3  # repeated points
+    path, limit = path[keep], limit[keep]
+    if len(path) < 2:
+        return None
+    return path, torch.minimum(limit, curve_speed(path))
+
+
+def curve_speed(path: torch.Tensor) -> torch.Tensor:
+    """(M,) the speed at each vertex of path (M, 2) at which the lateral acceleration is
+    `LAT_ACCEL`: sqrt(LAT_ACCEL / curvature), the curvature the turn at the vertex over the
+    mean length of its two segments (inf on a straight line and at the ends)."""
+    out = torch.full((len(path),), float("inf"), dtype=path.dtype)
+    if len(path) < 3:
+        return out
+    d = path[1:] - path[:-1]  # (M-1, 2)
+    length = d.norm(dim=-1)
+    turn = torch.atan2(d[:-1, 0] * d[1:, 1] - d[:-1, 1] * d[1:, 0], (d[:-1] * d[1:]).sum(-1))
+    kappa = turn.abs() / (0.5 * (length[:-1] + length[1:])).clamp(min=1e-6)
+    out[1:-1] = torch.sqrt(LAT_ACCEL / kappa.clamp(min=1e-9))
+    return out
+
+
+def _along(path: torch.Tensor, arc: torch.Tensor, s: torch.Tensor
+           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Points (..., 2) and unit tangents (..., 2) at arc lengths s (...) along path (M, 2)
+    whose vertices lie at `arc` (M,); straight on along the last segment past its end."""
+    seg = torch.searchsorted(arc, s.contiguous(), right=True).clamp(1, len(arc) - 1) - 1
+    a, b = path[seg], path[seg + 1]
+    length = (arc[seg + 1] - arc[seg]).clamp(min=1e-6)
+    u = (b - a) / length[..., None]
+    return a + u * (s - arc[seg])[..., None], u
+
+
+def _speed_profiles(v0: float, arc: torch.Tensor, limit: torch.Tensor, steps: int
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Arc length and speed (K, steps + 1) every SIM_DT of each `SPEED_SHARES` profile."""
+    shares = torch.tensor(SPEED_SHARES, dtype=arc.dtype)
+    k = len(SPEED_SHARES)
+    s = torch.zeros(k, steps + 1, dtype=arc.dtype)
+    v = torch.zeros(k, steps + 1, dtype=arc.dtype)
+    v[:, 0] = v0
+    target = shares * limit[0]
+    for n in range(steps):
+        sn, vn = s[:, n], v[:, n]
+        # the fastest speed from which every point ahead is reached at its own limit
+        allow = torch.sqrt(limit[None] ** 2
+                           + 2.0 * CURVE_DECEL * (arc[None] - sn[:, None]).clamp(min=0.0))
+        allow = torch.where(arc[None] >= sn[:, None], allow, torch.full_like(allow, 1e9))
+        allow = allow.min(dim=1).values
+        allow = torch.where(sn >= arc[-1], torch.full_like(sn, float(limit[-1])), allow)
+        goal = torch.minimum(target, allow)
+        dv = (goal - vn).clamp(-DECEL * SIM_DT, ACCEL * SIM_DT)
+        dv = torch.where(allow < vn, (allow - vn).clamp(min=-HARD_DECEL * SIM_DT), dv)
+        v[:, n + 1] = (vn + dv).clamp(min=0.0)
+        s[:, n + 1] = sn + 0.5 * (vn + v[:, n + 1]) * SIM_DT
+    return s, v
+
+
+@torch.no_grad()
+def route_candidates(obs: Observation, num_waypoints: int, interval: float
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(candidates (B, K, T, 3) x, y, heading in each ego frame, waypoint k at (k + 1) *
+    `interval` s; valid (B, K) bool, False where a scene has no route ahead (its rows zero)).
+    obs: leading dims (B,)."""
+    stride = int(round(interval / SIM_DT))
+    if stride < 1 or abs(stride * SIM_DT - interval) > 1e-6:
+        raise ValueError(f"route candidates: the waypoint interval {interval} s must be a "
+                         f"multiple of {SIM_DT} s")
+    steps = stride * num_waypoints
+    b = obs.command.shape[0]
+    k = len(SPEED_SHARES)
+    dtype = obs.map_points.dtype
+    out = torch.zeros(b, k, num_waypoints, 3, dtype=dtype, device=obs.map_points.device)
+    valid = torch.zeros(b, k, dtype=torch.bool, device=obs.map_points.device)
+    for i in range(b):
+        found = route_path(obs.map_points[i].double().cpu(), obs.map_attrs[i].double().cpu(),
+                           obs.map_mask[i].cpu())
+        if found is None:
+            continue
+        path, limit = found
+        arc = torch.cat([torch.zeros(1, dtype=path.dtype),
+                         torch.cumsum((path[1:] - path[:-1]).norm(dim=-1), 0)])
+        v0 = max(float(obs.ego_status[i, EgoStatusIndex.VX]), 0.0)
+        s, _ = _speed_profiles(v0, arc, limit.clamp(min=0.5), steps)  # (K, steps + 1)
+        x = (s / max(BLEND * v0, BLEND_MIN)).clamp(max=1.0)
+        keep_offset = 1.0 - x * x * (3.0 - 2.0 * x)  # smoothstep from 1 to 0 along the arc
+        centre, tangent = _along(path, arc, s)  # (K, steps + 1, 2)
+        normal = torch.stack([-tangent[..., 1], tangent[..., 0]], -1)
+        # the ego (the origin) relative to its foot point on the path (path[0])
+        offset = float((-path[0] * normal[0, 0]).sum())
+        xy = centre + (offset * keep_offset)[..., None] * normal
+        step = xy[:, 1:] - xy[:, :-1]
+        heading = torch.zeros(k, steps + 1, dtype=xy.dtype)
+        for n in range(steps):  # the direction of motion; kept while (nearly) standing
+            moving = step[:, n].norm(dim=-1) > _STILL
+            heading[:, n + 1] = torch.where(moving, torch.atan2(step[:, n, 1], step[:, n, 0]),
+                                            heading[:, n])
+        pick = torch.arange(stride, steps + 1, stride)
+        out[i] = torch.cat([xy[:, pick], heading[:, pick, None]], -1).to(dtype)
+        valid[i] = True
+    return out, valid
+
