@@ -28,6 +28,7 @@ Glossary: B scenes, K profiles, T waypoints, L polylines, P points per polyline,
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from momworld.data.batch import EgoStatusIndex, MapAttrIndex, Observation
@@ -118,40 +119,36 @@ def curve_speed(path: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def _along(path: torch.Tensor, arc: torch.Tensor, s: torch.Tensor
-           ) -> tuple[torch.Tensor, torch.Tensor]:
+def _along(path: np.ndarray, arc: np.ndarray, s: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray]:
     """Points (..., 2) and unit tangents (..., 2) at arc lengths s (...) along path (M, 2)
     whose vertices lie at `arc` (M,); straight on along the last segment past its end."""
-    seg = torch.searchsorted(arc, s.contiguous(), right=True).clamp(1, len(arc) - 1) - 1
+    seg = np.clip(np.searchsorted(arc, s, side="right"), 1, len(arc) - 1) - 1
     a, b = path[seg], path[seg + 1]
-    length = (arc[seg + 1] - arc[seg]).clamp(min=1e-6)
+    length = np.maximum(arc[seg + 1] - arc[seg], 1e-6)
     u = (b - a) / length[..., None]
     return a + u * (s - arc[seg])[..., None], u
 
 
-def _speed_profiles(v0: float, arc: torch.Tensor, limit: torch.Tensor, steps: int
-                    ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Arc length and speed (K, steps + 1) every SIM_DT of each `SPEED_SHARES` profile."""
-    shares = torch.tensor(SPEED_SHARES, dtype=arc.dtype)
-    k = len(SPEED_SHARES)
-    s = torch.zeros(k, steps + 1, dtype=arc.dtype)
-    v = torch.zeros(k, steps + 1, dtype=arc.dtype)
-    v[:, 0] = v0
+def _speed_profiles(v0: float, arc: np.ndarray, limit: np.ndarray, steps: int) -> np.ndarray:
+    """Arc length (K, steps + 1) every SIM_DT of each `SPEED_SHARES` profile."""
+    shares = np.asarray(SPEED_SHARES)
+    s = np.zeros((len(shares), steps + 1))
+    v = np.full(len(shares), v0)
     target = shares * limit[0]
     for n in range(steps):
-        sn, vn = s[:, n], v[:, n]
+        sn = s[:, n]
         # the fastest speed from which every point ahead is reached at its own limit
-        allow = torch.sqrt(limit[None] ** 2
-                           + 2.0 * CURVE_DECEL * (arc[None] - sn[:, None]).clamp(min=0.0))
-        allow = torch.where(arc[None] >= sn[:, None], allow, torch.full_like(allow, 1e9))
-        allow = allow.min(dim=1).values
-        allow = torch.where(sn >= arc[-1], torch.full_like(sn, float(limit[-1])), allow)
-        goal = torch.minimum(target, allow)
-        dv = (goal - vn).clamp(-DECEL * SIM_DT, ACCEL * SIM_DT)
-        dv = torch.where(allow < vn, (allow - vn).clamp(min=-HARD_DECEL * SIM_DT), dv)
-        v[:, n + 1] = (vn + dv).clamp(min=0.0)
-        s[:, n + 1] = sn + 0.5 * (vn + v[:, n + 1]) * SIM_DT
-    return s, v
+        ahead = arc[None] - sn[:, None]  # (K, M)
+        allow = np.sqrt(limit[None] ** 2 + 2.0 * CURVE_DECEL * np.maximum(ahead, 0.0))
+        allow = np.where(ahead >= 0.0, allow, np.inf).min(axis=1)
+        allow = np.where(sn >= arc[-1], limit[-1], allow)
+        dv = np.clip(np.minimum(target, allow) - v, -DECEL * SIM_DT, ACCEL * SIM_DT)
+        dv = np.where(allow < v, np.maximum(allow - v, -HARD_DECEL * SIM_DT), dv)
+        nxt = np.maximum(v + dv, 0.0)
+        s[:, n + 1] = sn + 0.5 * (v + nxt) * SIM_DT
+        v = nxt
+    return s
 
 
 @torch.no_grad()
@@ -175,26 +172,29 @@ def route_candidates(obs: Observation, num_waypoints: int, interval: float
                            obs.map_mask[i].cpu())
         if found is None:
             continue
-        path, limit = found
-        arc = torch.cat([torch.zeros(1, dtype=path.dtype),
-                         torch.cumsum((path[1:] - path[:-1]).norm(dim=-1), 0)])
+        path, limit = (x.numpy() for x in found)
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=-1))])
         v0 = max(float(obs.ego_status[i, EgoStatusIndex.VX]), 0.0)
-        s, _ = _speed_profiles(v0, arc, limit.clamp(min=0.5), steps)  # (K, steps + 1)
-        x = (s / max(BLEND * v0, BLEND_MIN)).clamp(max=1.0)
+        s = _speed_profiles(v0, arc, np.maximum(limit, 0.5), steps)  # (K, steps + 1)
+        x = np.minimum(s / max(BLEND * v0, BLEND_MIN), 1.0)
         keep_offset = 1.0 - x * x * (3.0 - 2.0 * x)  # smoothstep from 1 to 0 along the arc
         centre, tangent = _along(path, arc, s)  # (K, steps + 1, 2)
-        normal = torch.stack([-tangent[..., 1], tangent[..., 0]], -1)
+        normal = np.stack([-tangent[..., 1], tangent[..., 0]], -1)
         # the ego (the origin) relative to its foot point on the path (path[0])
-        offset = float((-path[0] * normal[0, 0]).sum())
+        offset = float(-path[0] @ normal[0, 0])
         xy = centre + (offset * keep_offset)[..., None] * normal
-        step = xy[:, 1:] - xy[:, :-1]
-        heading = torch.zeros(k, steps + 1, dtype=xy.dtype)
-        for n in range(steps):  # the direction of motion; kept while (nearly) standing
-            moving = step[:, n].norm(dim=-1) > _STILL
-            heading[:, n + 1] = torch.where(moving, torch.atan2(step[:, n, 1], step[:, n, 0]),
-                                            heading[:, n])
-        pick = torch.arange(stride, steps + 1, stride)
-        out[i] = torch.cat([xy[:, pick], heading[:, pick, None]], -1).to(dtype)
+        step = np.diff(xy, axis=1)  # (K, steps, 2)
+        moving = np.linalg.norm(step, axis=-1) > _STILL
+        angle = np.arctan2(step[..., 1], step[..., 0])
+        # the direction of motion; the last one kept while (nearly) standing, 0 before any
+        last = np.where(moving, np.arange(steps)[None], -1)
+        last = np.maximum.accumulate(last, axis=1)
+        heading = np.zeros((k, steps + 1))
+        heading[:, 1:] = np.where(last >= 0, np.take_along_axis(angle, np.maximum(last, 0),
+                                                                 axis=1), 0.0)
+        pick = np.arange(stride, steps + 1, stride)
+        wp = np.concatenate([xy[:, pick], heading[:, pick, None]], -1)
+        out[i] = torch.from_numpy(wp).to(dtype=dtype, device=out.device)
         valid[i] = True
     return out, valid
 
