@@ -14,6 +14,7 @@ from momworld.model import StreamingPlanner
 from momworld.model.example_inputs import arc_vocabulary
 from momworld.model.planner import MomWorld
 from momworld.sim.drive import drive_route
+from momworld.sim.drive_log import Termination
 from momworld.sim.loop_health import loop_health, plan_distance
 from momworld.sim.planners import ModelDrivePlanner
 from drive_factories import constant_speed, drive_log
@@ -95,3 +96,24 @@ def test_a_model_drive_logs_each_calls_history_validity_and_plan_distance(world)
     out = loop_health(log)
     assert out["history_valid_share"] == pytest.approx((calls - 1) / calls)
     assert out["calls"] == calls and out["plan_speed_1s_mean"] is not None
+
+
+def test_a_model_drive_with_route_candidates(world):
+    # the streaming planner's path with the extra candidates (model.scorer.route_candidates)
+    # built from the loop's own observations: every call plans, every plan finite (which row
+    # wins and what it is: tests/model/test_route_candidates.py)
+    routes, sim = world
+    cfg = preset_config("tiny", ["model.scorer.route_candidates=true"])
+    torch.manual_seed(0)
+    vocab = arc_vocabulary(cfg.model.scorer.num_candidates, cfg.data.num_waypoints,
+                           cfg.data.waypoint_interval, seed=1)
+    planner = ModelDrivePlanner("base", StreamingPlanner(MomWorld(cfg, vocab).eval()))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        log = drive_route(replace(routes[0], time_limit=4.0), sim, planner, "reactive", 0,
+                          config=LOOP)
+    finally:
+        torch.set_num_threads(threads)
+    assert log.termination != Termination.PLANNER_ERROR, log.reason
+    assert len(log.planner_times) >= 4 and np.isfinite(log.extra["plans_xy"]).all()
