@@ -226,6 +226,15 @@ def test_model_scores_them_beside_the_vocabulary(geometry):
     assert model(batch).score.scores.shape[1] == round(n * cfg.model.scorer.vocab_keep)
 
 
+def test_the_vector_preset_has_them_and_a_camera_encoder_refuses_them():
+    from momworld.config import preset_config
+
+    assert preset_config("sumo-6s").model.scorer.route_candidates
+    assert not preset_config("sumo-6s-camera").model.scorer.route_candidates
+    with pytest.raises(ValueError, match="route_candidates"):
+        tiny_config("model.scorer.route_candidates=true", "model.encoder.kind=camera")
+
+
 def test_the_setting_is_an_inference_key():
     from momworld.model.io import INFERENCE_KEYS, inference_config
 
@@ -261,3 +270,52 @@ def test_an_extra_row_scores_as_the_same_vocabulary_row_and_can_win():
     pick = rows[low.scores[:, n:].argmax(-1)]
     torch.testing.assert_close(low.chosen, model.vocab[pick])
     assert torch.equal(low.best, ref.best)  # best stays the best vocabulary row
+
+
+def test_the_imitation_target_over_extra_rows():
+    from momworld.model.scorer import imitation_target
+
+    gen = torch.Generator().manual_seed(0)
+    vocab = torch.randn(16, STEPS, 3, generator=gen) * 5.0
+    expert = torch.randn(2, STEPS, 3, generator=gen) * 5.0
+    extra = torch.stack([expert, expert + 30.0], dim=1)  # (2, 2, T, 3): the expert, far off
+    valid = torch.tensor([[True, True], [False, True]])
+    plain = imitation_target(vocab, expert, 0.5, 1)
+    both = imitation_target(vocab, expert, 0.5, 1, extra, valid)
+    assert plain.shape == (2, 16) and both.shape == (2, 18)
+    torch.testing.assert_close(both.sum(-1), torch.ones(2))
+    assert float(both[0, 16]) > 0.99  # the expert's own future takes the share
+    assert float(both[1, 16]) == 0.0  # an invalid row takes none
+    # the vocabulary alone keeps its relative shares
+    torch.testing.assert_close(both[1, :16] / both[1, :16].sum(), plain[1], atol=1e-6, rtol=0)
+
+
+def test_route_imitation_trains_on_the_extra_rows():
+    with pytest.raises(ValueError, match="route_candidates=true"):
+        tiny_config("model.scorer.route_imitation=true")
+    cfg = tiny_config("model.scorer.route_candidates=true", "model.scorer.route_imitation=true",
+                      "model.scorer.candidate_geometry=true")
+    from momworld.model.io import INFERENCE_KEYS
+
+    model = make_model(cfg).train()
+    plain = make_model(tiny_config("model.scorer.route_candidates=true",
+                                   "model.scorer.candidate_geometry=true")).train()
+    plain.load_state_dict(model.state_dict())
+    batch = _model_inputs(cfg)
+    torch.manual_seed(0)  # the same vocabulary dropout for both
+    out = model(batch)
+    torch.manual_seed(0)
+    ref = plain(batch)
+    n = round(cfg.model.scorer.num_candidates * cfg.model.scorer.vocab_keep)
+    assert out.score.scores.shape == (2, n + len(SPEED_SHARES))
+    assert ref.score.scores.shape == (2, n)  # route_candidates alone: inference only
+    total, terms = model.loss(batch, out)
+    _, ref_terms = plain.loss(batch, ref)
+    assert torch.isfinite(total)
+    total.backward()
+    # the imitation term now covers scene 0's route rows; the BCE terms are the vocabulary's
+    assert float(terms["imitation"]) != float(ref_terms["imitation"])
+    for key in ref_terms:
+        if key.startswith("bce_"):
+            torch.testing.assert_close(terms[key], ref_terms[key])
+    assert "model.scorer.route_imitation" not in INFERENCE_KEYS  # it changes what is learnt

@@ -261,8 +261,12 @@ class ScorerConfig:
     clearance_min: bool = False
     # at inference, beside the vocabulary: trajectories along the route's centre line ahead at
     # a few speeds (`model.route_candidates`), built from the observation's polylines, scored
-    # by the same heads; the plan may be one of them. Off by default; inference only
+    # by the same heads; the plan may be one of them. Off by default; an inference setting
     route_candidates: bool = False
+    # in training too: the route candidates join the imitation term's softmax, their target
+    # from the expert future as the vocabulary's (no sub-score targets: the BCE terms stay on
+    # the vocabulary rows). Needs route_candidates; off by default
+    route_imitation: bool = False
 
     def __post_init__(self) -> None:
         if self.inference_chunk < 768 or self.inference_chunk % 256:
@@ -280,6 +284,9 @@ class ScorerConfig:
             raise ValueError("model.scorer.clearance_min=true is a column of the candidate "
                              "geometry: set model.scorer.candidate_geometry=true, or "
                              "model.scorer.clearance_min=false with the geometry off")
+        if self.route_imitation and not self.route_candidates:
+            raise ValueError("model.scorer.route_imitation=true trains on the route candidates: "
+                             "set model.scorer.route_candidates=true too")
         if self.rescore_top < 0:
             raise ValueError(f"model.scorer.rescore_top must be >= 0, got {self.rescore_top}")
         if not 0.0 < self.vocab_keep <= 1.0:
@@ -380,6 +387,10 @@ class ModelConfig:
             raise ValueError("model.scorer.candidate_geometry=true needs model.encoder.kind="
                              "vector (the geometry is read from the map polylines and agents; "
                              "preset sumo-6s turns it on, sumo-6s-camera off)")
+        if self.scorer.route_candidates and self.encoder.kind != EncoderKind.VECTOR:
+            raise ValueError("model.scorer.route_candidates=true needs model.encoder.kind=vector "
+                             "(the route is read from the map polylines; preset sumo-6s turns "
+                             "it on, sumo-6s-camera off)")
         if self.refine.enabled and not self.refine.direct_replacement and not self.flow.enabled:
             raise ValueError("model.refine.enabled=true needs model.flow.enabled=true (HARF fuses "
                              "the flow output); set model.refine.enabled=false too")

@@ -140,7 +140,7 @@ class MomWorld(nn.Module):
             geometry = candidate_geometry(self.vocab[index], obs, interval, sc.red_at_front,
                                           sc.clearance_min)
         extra = None
-        if sc.route_candidates and not self.training:  # inference only (ScorerConfig)
+        if sc.route_candidates and (sc.route_imitation or not self.training):
             cands, valid = route_candidates(obs, self.vocab.shape[1], interval)
             cands = cands.to(self.vocab.dtype)
             extra_geometry = (scene_candidate_geometry(cands, obs, interval, sc.red_at_front,

@@ -41,8 +41,9 @@ class ScoreOutput:
     With extra per-scene candidates (`model.scorer.route_candidates`: K of them, after the
     vocabulary's rows in imitation_logits, subscore_logits and scores, which are then
     (B, N' + K, ...); a scene's invalid ones score -inf): best is the best vocabulary row,
-    chosen (B, T, 3) the plan, the best of all, and from_extra (B,) whether it is an extra
-    one. Without them both are None (the plan is the vocabulary row `best`)."""
+    chosen (B, T, 3) the plan, the best of all, from_extra (B,) whether it is an extra one,
+    and extra (B, K, T, 3) / extra_valid (B, K) those candidates. Without them all four are
+    None (the plan is the vocabulary row `best`)."""
 
     candidate_index: torch.Tensor
     imitation_logits: torch.Tensor
@@ -51,6 +52,8 @@ class ScoreOutput:
     best: torch.Tensor
     chosen: torch.Tensor | None = None
     from_extra: torch.Tensor | None = None
+    extra: torch.Tensor | None = None
+    extra_valid: torch.Tensor | None = None
 
 
 PAPER_SCORE_WEIGHTS = (0.10, 0.10, 0.90, 0.20, 6.0)  # TLC, NC, DAC, DDC, progress
@@ -74,13 +77,21 @@ def aggregate_score(imitation_logits: torch.Tensor, subscore_logits: torch.Tenso
 
 
 def imitation_target(candidates: torch.Tensor, expert: torch.Tensor, sigma: float,
-                     stride: int) -> torch.Tensor:
+                     stride: int, extra: torch.Tensor | None = None,
+                     extra_valid: torch.Tensor | None = None) -> torch.Tensor:
     """softmax_i(-sum_k ||vocab_i[k] - gt[k]||^2 / sigma) over xy at every `stride`-th
-    waypoint (the 0.5 s grid). candidates (N, T, 3), expert (B, T, 3) -> (B, N)."""
+    waypoint (the 0.5 s grid). candidates (N, T, 3), expert (B, T, 3) -> (B, N); with extra
+    per-sample candidates (B, K, T, 3) (their invalid ones, extra_valid (B, K) False, get no
+    share) the softmax runs over both -> (B, N + K)."""
     idx = torch.arange(stride - 1, candidates.shape[1], stride, device=candidates.device)
     c = candidates[:, idx, :2].flatten(1)  # (N, K*2)
     e = expert[:, idx, :2].flatten(1)  # (B, K*2)
     dist = torch.cdist(e, c).square()  # (B, N)
+    if extra is not None:
+        d = (extra[:, :, idx, :2].flatten(2) - e[:, None]).square().sum(-1)  # (B, K)
+        if extra_valid is not None:
+            d = torch.where(extra_valid, d, torch.full_like(d, float("inf")))
+        dist = torch.cat([dist, d.to(dist.dtype)], dim=1)
     return torch.softmax(-dist / sigma, dim=-1)
 
 
@@ -92,8 +103,11 @@ def plan_loss(out: ScoreOutput, candidates: torch.Tensor, expert: torch.Tensor,
     0.5 -> 0). candidates (N', T, 3) the scored rows; candidate_scores (B, N, 7) over the whole
     vocabulary or None (then the BCE terms are absent); scores_valid (B,) bool or None (all):
     the BCE terms average over the valid samples only (0 when none is); imitation_valid (B,)
-    bool or None (all): the same for the imitation term."""
-    target = imitation_target(candidates, expert, sigma, stride)
+    bool or None (all): the same for the imitation term. Extra per-sample candidates in `out`
+    (`model.scorer.route_imitation`) join the imitation term's softmax; the BCE terms stay on
+    the vocabulary rows (the only ones with sub-score targets)."""
+    target = imitation_target(candidates, expert, sigma, stride, getattr(out, "extra", None),
+                              getattr(out, "extra_valid", None))
     log_pi = torch.log_softmax(out.imitation_logits, dim=-1)
     ce = -(target * log_pi).sum(-1)  # (B,)
     if imitation_valid is not None and not bool(imitation_valid.all()):
@@ -102,7 +116,7 @@ def plan_loss(out: ScoreOutput, candidates: torch.Tensor, expert: torch.Tensor,
     if candidate_scores is None:
         return terms
     scores = candidate_scores[:, out.candidate_index]  # (B, N', 7)
-    logits = out.subscore_logits
+    logits = out.subscore_logits[:, :scores.shape[1]]
     if scores_valid is not None and not bool(scores_valid.all()):
         scores, logits = scores[scores_valid], logits[scores_valid]
     for sub in SubScore:
@@ -328,4 +342,5 @@ class CandidateScorer(nn.Module):
             out.from_extra = scores[rows, n + k] > own[rows, best]
             out.chosen = torch.where(out.from_extra[:, None, None], cands[rows, k],
                                      vocab[out.best].to(cands.dtype))
+            out.extra, out.extra_valid = cands, valid
         return out
