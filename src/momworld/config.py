@@ -103,7 +103,11 @@ PRESETS: dict[str, tuple[str, ...]] = {
     # the red-connector test at the ego box's front as well (`red_at_front`): with one round
     # of aggregation, validation DS +5.0 [-2.3, +13.2] and red lights run 4.7 vs 8.3 a seed;
     # held out red lights 6.0 vs 10.3 a seed and off-road endings 6.7 vs 11.7 (3 seeds); on
-    # expert frames alone no change (validation DS +2.0 [-3.9, +7.7])
+    # expert frames alone no change (validation DS +2.0 [-3.9, +7.7]); route-following
+    # candidates scored beside the vocabulary (`route_candidates`, inference only; lateral
+    # acceleration cap 2 m/s^2 chosen on the validation networks over 1.5 and 3): with two
+    # rounds of aggregation, validation DS +12.1 [+2.1, +22.1], held out DS 59.4 vs 46.3,
+    # +13.1 [+7.7, +18.5] (3 seeds paired over the 48 routes), blocked endings 1.0 vs 7.7 a seed
     "sumo-6s": ("data.num_waypoints=12", "data.rollout_steps=12", "data.max_polylines=48",
                 "data.points_per_polyline=10", "model.scorer.imitation_weight=4.0",
                 "model.dim=128", "model.ffn=512", "model.heads=4",
@@ -111,7 +115,7 @@ PRESETS: dict[str, tuple[str, ...]] = {
                 "model.refine.gate_lr_scale=50", "model.flow.zero_init_output=true",
                 "model.world.encoder_gradient=false", "model.encoder.route_features=true",
                 "model.scorer.candidate_geometry=true", "model.scorer.red_at_front=true",
-                "model.scorer.score_weights=3,3,3,3,6"),
+                "model.scorer.score_weights=3,3,3,3,6", "model.scorer.route_candidates=true"),
     # unit tests
     "tiny": (
         "data.num_waypoints=6", "data.rollout_steps=6", "data.max_agents=4",
@@ -130,7 +134,7 @@ PRESETS["navsim-camera"] = (*PRESETS["navsim"], *CAMERA_OVERRIDES)
 PRESETS["nuscenes-6s-camera"] = (*PRESETS["nuscenes-6s"], *CAMERA_OVERRIDES)
 # the SUMO world seen by cameras: its route features and candidate geometry read the vectors
 VECTOR_ONLY = ("model.encoder.route_features=true", "model.scorer.candidate_geometry=true",
-               "model.scorer.red_at_front=true")
+               "model.scorer.red_at_front=true", "model.scorer.route_candidates=true")
 PRESETS["sumo-6s-camera"] = (*(o for o in PRESETS["sumo-6s"] if o not in VECTOR_ONLY),
                              *CAMERA_OVERRIDES)
 

@@ -199,17 +199,18 @@ def test_camera_presets_change_only_the_encoder(name, base):
 
 
 def test_sumo_camera_preset_drops_what_the_vectors_feed():
-    """sumo-6s turns on route features and candidate geometry (with its red test at the ego's
-    front), which are read from the map vectors: its camera variant turns them off, and the
-    vector preset with a camera encoder says which preset to use."""
+    """sumo-6s turns on route features, candidate geometry (with its red test at the ego's
+    front) and route candidates, which are read from the map vectors: its camera variant turns
+    them off, and the vector preset with a camera encoder says which preset to use."""
     from momworld.config import ConfigError, config_diff, preset_config
 
     camera, vector = preset_config("sumo-6s-camera"), preset_config("sumo-6s")
     assert camera.model.encoder.kind.value == "camera" and camera.data == vector.data
     assert not camera.model.encoder.route_features and not camera.model.scorer.candidate_geometry
     assert not camera.model.scorer.red_at_front and vector.model.scorer.red_at_front
+    assert not camera.model.scorer.route_candidates and vector.model.scorer.route_candidates
     assert all(line.startswith(("model.encoder.", "model.scorer.candidate_geometry",
-                                "model.scorer.red_at_front"))
+                                "model.scorer.red_at_front", "model.scorer.route_candidates"))
                for line in config_diff(camera, vector))
     with pytest.raises(ConfigError, match="sumo-6s-camera"):
         preset_config("sumo-6s", ["model.encoder.kind=camera"])
