@@ -58,12 +58,14 @@ class MomWorldOutput:
 
     @property
     def scores(self) -> torch.Tensor:
-        """S (B, N') over `score.candidate_index`."""
+        """S (B, N') over `score.candidate_index`; (B, N' + K) with K route candidates after
+        them (`ScoreOutput`)."""
         return self.score.scores
 
     @property
     def subscore_probs(self) -> torch.Tensor:
-        """Sub-score probabilities (B, N', 7), `SubScore` order."""
+        """Sub-score probabilities (B, N', 7) (N' + K rows with route candidates), `SubScore`
+        order."""
         return torch.sigmoid(self.score.subscore_logits)
 
     @property

@@ -95,7 +95,8 @@ def _figures(out: Path, dataset, models: dict[str, MomWorld], result, runs: dict
         o = model(batch.inputs)
         si, t = dataset.sample_key(i)
         scores = np.full(len(vocab), -np.inf)
-        scores[o.score.candidate_index.cpu().numpy()] = o.scores[0].cpu().numpy()
+        rows = o.score.candidate_index.cpu().numpy()  # the vocabulary's (route candidates after)
+        scores[rows] = o.scores[0, :len(rows)].cpu().numpy()
         figs[f"candidates_{label}"] = plot_candidates(
             dataset.scene(si), t, vocab, scores, o.base_plan[0].numpy(),
             o.refined_plan[0].numpy(), batch.targets.trajectory[0].numpy(),
