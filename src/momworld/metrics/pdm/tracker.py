@@ -26,8 +26,11 @@ from momworld.metrics.pdm.boxes import PACIFICA
 from momworld.metrics.pdm.conventions import Convention
 from momworld.metrics.pdm.scene import SIM_DT, EgoStart
 
-__all__ = ["Rollout", "TrackerConfig", "fit_profiles", "interpolate_plans", "simulate",
-           "track_plans"]
+__all__ = ["Rollout", "TrackerConfig", "compensate_plans", "fit_profiles", "interpolate_plans",
+           "simulate", "track_plans"]
+
+MAX_SHIFT = 2.0  # m: the largest lateral shift `compensate_plans` gives a reference
+SLOPE_SPAN = 2  # steps either side over which the shift's slope along the path is taken
 
 
 @dataclass(frozen=True)
@@ -303,3 +306,44 @@ def track_plans(plans: np.ndarray, interval: float, steps: int, start: EgoStart,
     simulate only the first `keep` steps (`simulate`)."""
     ref = interpolate_plans(plans, interval, steps, cfg.dt, start_pose)
     return simulate(ref, start, cfg, start_pose, keep)
+
+
+def compensate_plans(plans: np.ndarray, interval: float, steps: int, start: EgoStart,
+                     cfg: TrackerConfig = TrackerConfig(), iterations: int = 2,
+                     max_shift: float = MAX_SHIFT) -> np.ndarray:
+    """References (N, T, 3) for plans (N, T, 3) (waypoints every `interval` s from `interval`,
+    in the frame of the current pose) such that tracking a reference over `steps` from
+    `start` drives its plan's path: `iterations` rounds of tracking the reference and
+    shifting it along the path's normals against the tracked lateral error (iterative
+    learning control; the plant, this tracker and model, is deterministic), each shift at
+    most `max_shift` metres; headings turned by the slope of the shift along the path.
+    Waypoints past the tracked steps keep the last tracked step's shift. 0 iterations, or an
+    interval that is not a whole number of steps: the plans themselves.
+
+    Why: the LQR lags a change of curvature (into a 90 deg turn of 6 m radius from 8 m/s it
+    runs ~1 m wide of the plan, at 4 m/s still ~0.8 m, whoever replans how often), more than
+    a 3.2 m lane leaves a 2.3 m wide car; two rounds bring that to ~0.2 m."""
+    plans = np.asarray(plans, np.float64)
+    stride = int(round(interval / cfg.dt))
+    if iterations <= 0 or stride < 1 or abs(stride * cfg.dt - interval) > 1e-9:
+        return plans
+    n, t_len, _ = plans.shape
+    total = stride * t_len
+    steps = min(max(int(steps), 1), total)
+    path = interpolate_plans(plans, interval, total, cfg.dt)  # (N, total + 1, 3)
+    xy, heading = path[..., :2], path[..., 2]
+    normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
+    pick = np.arange(stride, total + 1, stride)
+    lo, hi = np.maximum(pick - SLOPE_SPAN, 0), np.minimum(pick + SLOPE_SPAN, total)
+    run = np.linalg.norm(xy[:, hi] - xy[:, lo], axis=-1)  # (N, T) path length of the span
+    shift = np.zeros((n, total + 1))
+    reference = plans
+    for _ in range(iterations):
+        tracked = track_plans(reference, interval, steps, start, cfg).poses[..., :2]
+        error = ((tracked - xy[:, : steps + 1]) * normal[:, : steps + 1]).sum(-1)
+        shift[:, : steps + 1] = np.clip(shift[:, : steps + 1] - error, -max_shift, max_shift)
+        shift[:, steps + 1:] = shift[:, steps: steps + 1]
+        slope = np.where(run > 1e-3, (shift[:, hi] - shift[:, lo]) / np.maximum(run, 1e-3), 0.0)
+        moved = xy[:, pick] + shift[:, pick, None] * normal[:, pick]
+        reference = np.concatenate([moved, (heading[:, pick] + np.arctan(slope))[..., None]], -1)
+    return reference
