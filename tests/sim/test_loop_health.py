@@ -16,7 +16,7 @@ from momworld.model.planner import MomWorld
 from momworld.sim.drive import drive_route
 from momworld.sim.drive_log import Termination
 from momworld.sim.loop_health import loop_health, plan_distance
-from momworld.sim.planners import ModelDrivePlanner
+from momworld.sim.planners import ConstantVelocityDrivePlanner, ModelDrivePlanner
 from drive_factories import constant_speed, drive_log
 from sumo_world import LOOP, simulation, tiny_network, tiny_routes
 
@@ -117,3 +117,34 @@ def test_a_model_drive_with_route_candidates(world):
         torch.set_num_threads(threads)
     assert log.termination != Termination.PLANNER_ERROR, log.reason
     assert len(log.planner_times) >= 4 and np.isfinite(log.extra["plans_xy"]).all()
+
+
+def test_the_model_planners_plans_reach_the_tracker_compensated(world, monkeypatch):
+    # model.control.compensation is read by the closed-loop adapter and handed to the
+    # controller, which compensates every plan before tracking it (what it does:
+    # tests/sim/test_controller.py); the baselines' plans go as they are
+    import momworld.sim.controller as controller
+
+    routes, sim = world
+    rounds = []
+    real = controller.compensate_plans
+
+    def counting(plans, interval, steps, start, cfg, iterations):
+        rounds.append(iterations)
+        return real(plans, interval, steps, start, cfg, iterations)
+
+    monkeypatch.setattr(controller, "compensate_plans", counting)
+    cfg = preset_config("tiny", ["model.control.compensation=3"])
+    torch.manual_seed(0)
+    vocab = arc_vocabulary(cfg.model.scorer.num_candidates, cfg.data.num_waypoints,
+                           cfg.data.waypoint_interval, seed=1)
+    planner = ModelDrivePlanner("base", StreamingPlanner(MomWorld(cfg, vocab).eval()))
+    assert planner.compensation == 3
+    log = drive_route(replace(routes[0], time_limit=2.0), sim, planner, "reactive", 0,
+                      config=LOOP)
+    assert rounds and set(rounds) == {3} and len(rounds) == len(log.planner_times)
+    assert log.extra["compensation"] == 3  # recorded (results.json: tracker_compensation)
+    rounds.clear()
+    log = drive_route(replace(routes[0], time_limit=2.0), sim, ConstantVelocityDrivePlanner(),
+                      "reactive", 0, config=LOOP)
+    assert rounds == [] and log.extra["compensation"] == 0

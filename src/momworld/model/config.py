@@ -366,6 +366,25 @@ class RefineConfig:
 
 
 @dataclass(frozen=True)
+class ControlConfig:
+    """How closed-loop driving (`momworld drive`) hands this model's plans to the loop's LQR
+    tracker (`momworld.sim.controller`); nothing else reads it (an inference setting).
+
+    compensation: rounds of `metrics.pdm.tracker.compensate_plans` on each plan before it is
+    tracked: the reference is shifted against the lateral error the tracker would make, so
+    that the ego drives the planned path (0: the plan as is). The tracker lags a change of
+    curvature by up to ~1 m in a junction turn, and a 3.2 m lane leaves a 2.3 m wide car
+    0.45 m a side.
+    """
+
+    compensation: int = 2
+
+    def __post_init__(self) -> None:
+        if self.compensation < 0:
+            raise ValueError(f"model.control.compensation must be >= 0, got {self.compensation}")
+
+
+@dataclass(frozen=True)
 class ModelConfig:
     dim: int = 256  # D
     ffn: int = 1024
@@ -376,6 +395,7 @@ class ModelConfig:
     scorer: ScorerConfig = field(default_factory=ScorerConfig)
     flow: FlowConfig = field(default_factory=FlowConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
 
     def __post_init__(self) -> None:
         if self.dim < 1 or self.ffn < 1 or self.heads < 1:

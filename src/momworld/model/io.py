@@ -61,12 +61,13 @@ def _selects_on_training_networks(run: Path) -> bool:
 
 
 # the settings a trained model may be loaded with other values of: how S_i ranks the candidates,
-# which candidates it ranks beside the vocabulary and the inference precision; none of them
-# changes a weight's shape or what the heads learnt
+# which candidates it ranks beside the vocabulary, the inference precision and how closed-loop
+# driving hands its plans to the tracker; none of them changes a weight's shape or what the
+# heads learnt
 INFERENCE_KEYS = ("model.scorer.imitation_weight", "model.scorer.score_weights",
                   "model.scorer.prior_correction", "model.scorer.precision",
                   "model.scorer.rescore_top", "model.scorer.inference_chunk",
-                  "model.scorer.route_candidates")
+                  "model.scorer.route_candidates", "model.control.compensation")
 
 
 def inference_config(config, overrides):

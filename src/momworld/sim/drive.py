@@ -184,7 +184,7 @@ def _loop(route, sim, planner, traffic, seed, elements, replay_agents, own_log, 
                               sim.sumo_map.map.name, history, replay_agents=replay_agents),
                  [], [], [], [])
     _push(loop, frame)
-    controller = EgoController()
+    controller = EgoController(compensation=planner.compensation)
     every = max(1, int(round(planner.interval / DT)))
     queue: list[EgoState] = []
     ending: tuple[Termination, str] = (Termination.TIME_LIMIT, "")
@@ -225,7 +225,7 @@ def _loop(route, sim, planner, traffic, seed, elements, replay_agents, own_log, 
         termination=ending[0], reason=ending[1], wall_seconds=time.perf_counter() - wall,
         extra={"seed": int(seed), "sumo_seed": sumo_seed(route.traffic_seed, seed),
                "network": sim.sumo_map.map.name, "planning_interval": planner.interval,
-               "sumo_time0": sim.start_time,
+               "compensation": int(controller.compensation), "sumo_time0": sim.start_time,
                "sumo_collisions": int(sim.recorder.collisions),
                **({"plans_xy": _stack_plans(loop.plans),
                    "plan_distance_1s": np.asarray(loop.plan_distance, np.float64)}

@@ -48,6 +48,7 @@ class DrivePlanner:
     sumo_drives = False
     history_steps = 5
     corruptor = None  # a `LiveCorruptor` of what the planner sees (model planners), reset per route
+    compensation = 0  # rounds of tracker compensation the controller gives its plans
 
     def reset(self) -> None:
         """A new route begins."""
@@ -227,6 +228,7 @@ class ModelDrivePlanner(DrivePlanner):
         self.interval = 1.0 / rate if rate > 0 else float(data.history_interval)
         self.history_steps = int(round(data.history_interval / SIM_DT))
         self.waypoint_interval = float(data.waypoint_interval)
+        self.compensation = int(streaming.model.config.model.control.compensation)
         self.history_valid: list[float] = []
 
     def reset(self) -> None:

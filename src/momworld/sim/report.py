@@ -79,9 +79,13 @@ def run_report(request, results: list[dict]) -> tuple[dict, str, object]:
     label = planner_label(request.planner.name)
     summaries = {label: summary}
     settings = getattr(request.planner, "inference", ())
+    rounds = sorted({int(r.get("tracker_compensation", 0)) for r in results if not r.get("error")})
     markdown = (f"# Closed-loop driving: {label}\n\n"
                 + (f"Inference settings changed from the run's: {', '.join(settings)}.\n\n"
                    if settings else "")
+                + (f"Plans handed to the tracker after {'/'.join(map(str, rounds))} round(s) of "
+                   "tracker compensation (`model.control.compensation`).\n\n"
+                   if any(rounds) else "")
                 + f"{summary_markdown(summaries, context)}\n"
                 f"{ability_markdown(summaries, context)}\n"
                 f"Drive endings: {_terminations(scores) or 'none'}.\n"

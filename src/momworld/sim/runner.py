@@ -188,6 +188,7 @@ def _result(task: DriveTask, route, log) -> dict:
             "realtime_factor": sim_seconds / max(log.wall_seconds, 1e-9),
             "planner_calls": int(latency.size),
             "planner_latency_ms_mean": float(latency.mean() * 1e3) if latency.size else None,
+            "tracker_compensation": int(log.extra.get("compensation", 0)),
             "log_file": Path(task.log_file).name, "error": "", "loop": loop_health(log),
             "events": event_outcomes(log, geo, log.extra.get("events", []), score.events)}
 
