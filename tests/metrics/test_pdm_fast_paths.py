@@ -119,3 +119,41 @@ def test_progress_from_one_shared_start_is_located_per_candidate():
         plain = np.maximum(shapely.line_locate_point(line, shapely.points(end))
                            - shapely.line_locate_point(line, shapely.points(start)), 0.0)
         np.testing.assert_array_equal(route_progress(scene, start, end), plain)
+
+
+def _turning_plans(rng: np.random.Generator, n: int) -> np.ndarray:
+    """n plans of 12 waypoints at 0.5 s: speeds 0-14 m/s, curvatures up to 0.25 1/m, some
+    standing, some turning through pi (unwrapped headings)."""
+    t = np.arange(1, 13) * 0.5
+    speed, accel = rng.uniform(0, 14, (n, 1)), rng.normal(0, 1, (n, 1))
+    s = np.maximum(speed * t + 0.5 * accel * t ** 2, 0.0)
+    s[: n // 8] = 0.0
+    heading = rng.normal(0, 0.08, (n, 1)) * s
+    heading[-2:] += np.linspace(0.3, 3.8, 12)
+    return np.stack([s * np.cos(heading / 2), s * np.sin(heading / 2), heading], -1)
+
+
+@pytest.mark.parametrize("keep", [None, 5])
+def test_one_plan_tracks_bit_for_bit_as_the_batched_loop(keep, monkeypatch):
+    """The tracker's one-plan loop in Python floats (`tracker.ONE_PLAN_LOOP`, the ego
+    controller's case) gives the states the batched numpy loop gives, to the last bit, from
+    moving and standing starts, and so do the compensated references built on it."""
+    from momworld.metrics.pdm import tracker
+    from momworld.metrics.pdm.scene import EgoStart
+
+    plans = _turning_plans(np.random.default_rng(3), 24)
+    starts = (EgoStart(7.5, 0.4, 0.12), EgoStart(0.1, -0.3, 0.0), EgoStart(0.0, 0.0, 0.0))
+
+    def run() -> list[bytes]:
+        out = []
+        for start in starts:
+            for plan in plans:
+                rollout = tracker.track_plans(plan[None], 0.5, 40, start, keep=keep)
+                out += [getattr(rollout, f).tobytes() for f in
+                        ("poses", "speed", "accel", "steering", "yaw_rate")]
+                out.append(tracker.compensate_plans(plan[None], 0.5, 40, start).tobytes())
+        return out
+
+    fast = run()
+    monkeypatch.setattr(tracker, "ONE_PLAN_LOOP", False)
+    assert fast == run()

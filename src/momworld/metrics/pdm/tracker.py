@@ -17,7 +17,9 @@ on a 10 m circle, and the logged human future failed DAC more often.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -31,6 +33,10 @@ __all__ = ["Rollout", "TrackerConfig", "compensate_plans", "fit_profiles", "inte
 
 MAX_SHIFT = 2.0  # m: the largest lateral shift `compensate_plans` gives a reference
 SLOPE_SPAN = 2  # steps either side over which the shift's slope along the path is taken
+# one plan (the ego controller's case) is tracked in Python floats: the same operations in the
+# same order as the batched numpy loop, so the same states bit for bit, ~6x faster (numpy's
+# per-call overhead is most of the batched loop's time for one plan); False: the batched loop
+ONE_PLAN_LOOP = True
 
 
 @dataclass(frozen=True)
@@ -133,11 +139,7 @@ def fit_profiles(ref: np.ndarray, cfg: TrackerConfig) -> tuple[np.ndarray, np.nd
     d = np.diff(ref[..., :2], axis=1)  # (N, n, 2)
     h = ref[:, :-1, 2]
     v_fd = (d[..., 0] * np.cos(h) + d[..., 1] * np.sin(h)) / dt  # (N, n)
-    a = _integration_matrix(n, dt)
-    diff = np.diff(np.eye(n - 1), axis=0) / dt  # (n-2, n-1) jerk from accelerations
-    pen = np.zeros((n, n))
-    pen[1:, 1:] = cfg.jerk_penalty * diff.T @ diff
-    solve_v = np.linalg.solve(a.T @ a + pen, a.T)  # (n, n)
+    a, solve_v = _speed_fit(n, dt, cfg.jerk_penalty)
     z = v_fd @ solve_v.T  # (N, n)
     speed = z @ a.T  # (N, n) speeds at states 0..n-1
     speed = np.concatenate([speed, speed[:, -1:] + dt * z[:, -1:]], 1)  # (N, n+1)
@@ -155,10 +157,26 @@ def fit_profiles(ref: np.ndarray, cfg: TrackerConfig) -> tuple[np.ndarray, np.nd
     return speed, np.concatenate([kappa, kappa[:, -1:]], 1)
 
 
+@lru_cache(maxsize=32)
+def _speed_fit(n: int, dt: float, jerk_penalty: float) -> tuple[np.ndarray, np.ndarray]:
+    """The integration matrix A (n, n) and the least-squares solve (A^T A + P)^-1 A^T (n, n) of
+    `fit_profiles`' speed fit (they depend on the horizon and the penalty only; read-only)."""
+    a = _integration_matrix(n, dt)
+    diff = np.diff(np.eye(n - 1), axis=0) / dt  # (n-2, n-1) jerk from accelerations
+    pen = np.zeros((n, n))
+    pen[1:, 1:] = jerk_penalty * diff.T @ diff
+    solve_v = np.linalg.solve(a.T @ a + pen, a.T)
+    a.flags.writeable = solve_v.flags.writeable = False
+    return a, solve_v
+
+
 def _solve_tridiagonal(diag: np.ndarray, off: float, rhs: np.ndarray) -> np.ndarray:
     """Thomas algorithm for symmetric tridiagonal systems, batched: diag, rhs (N, n), constant
-    off-diagonal `off`."""
+    off-diagonal `off`. One system is solved in Python floats (the same operations in the same
+    order, so the same result bit for bit, without numpy's per-call overhead)."""
     n = diag.shape[1]
+    if diag.shape[0] == 1 and ONE_PLAN_LOOP:
+        return np.array([_solve_tridiagonal_one(diag[0].tolist(), off, rhs[0].tolist())])
     cp = np.zeros_like(diag)
     dp = np.zeros_like(rhs)
     cp[:, 0] = off / diag[:, 0]
@@ -171,6 +189,21 @@ def _solve_tridiagonal(diag: np.ndarray, off: float, rhs: np.ndarray) -> np.ndar
     x[:, -1] = dp[:, -1]
     for i in range(n - 2, -1, -1):
         x[:, i] = dp[:, i] - cp[:, i] * x[:, i + 1]
+    return x
+
+
+def _solve_tridiagonal_one(diag: list[float], off: float, rhs: list[float]) -> list[float]:
+    n = len(diag)
+    cp, dp = [0.0] * n, [0.0] * n
+    cp[0], dp[0] = off / diag[0], rhs[0] / diag[0]
+    for i in range(1, n):
+        denom = diag[i] - off * cp[i - 1]
+        cp[i] = off / denom
+        dp[i] = (rhs[i] - off * dp[i - 1]) / denom
+    x = [0.0] * n
+    x[-1] = dp[-1]
+    for i in range(n - 2, -1, -1):
+        x[i] = dp[i] - cp[i] * x[i + 1]
     return x
 
 
@@ -256,32 +289,94 @@ def simulate(ref: np.ndarray, start: EgoStart, cfg: TrackerConfig = TrackerConfi
     poses = np.zeros((n_cand, s_len, 3))
     speeds, accels, steers = (np.zeros((n_cand, s_len)) for _ in range(3))
     speeds[:, 0], accels[:, 0], steers[:, 0] = v, acc, steer
-    alpha_a = cfg.dt / (cfg.dt + cfg.accel_time_constant)  # backward-Euler first-order lag
-    alpha_s = cfg.dt / (cfg.dt + cfg.steering_time_constant)
+    alpha_a = _lag_gain(cfg.dt, cfg.accel_time_constant)
+    alpha_s = _lag_gain(cfg.dt, cfg.steering_time_constant)
     last = s_len - 1
-    for k in range(last if keep is None else min(keep, last)):
-        target = v_ref[:, min(k + horizon, last)]
-        span = horizon * cfg.dt
-        accel_cmd = (cfg.q_longitudinal * span * (target - v)
-                     / (cfg.q_longitudinal * span ** 2 + cfg.r_longitudinal))
-        stopping = (target <= cfg.stopping_speed) & (v <= cfg.stopping_speed)
-        accel_cmd = np.where(stopping, cfg.stopping_gain * (target - v), accel_cmd)
-        dx, dy = pose[:, 0] - ref[:, k, 0], pose[:, 1] - ref[:, k, 1]
-        c, s = np.cos(ref[:, k, 2]), np.sin(ref[:, k, 2])
-        e_lat, e_head = -s * dx + c * dy, wrap_angle(pose[:, 2] - ref[:, k, 2])
-        rate = _lateral_command(e_lat, e_head, steer, gains[:, :, k], cfg)
-        steer_cmd = np.clip(steer + cfg.dt * rate, -cfg.max_steering, cfg.max_steering)
-        acc = acc + alpha_a * (accel_cmd - acc)
-        steer = np.clip(steer + alpha_s * (steer_cmd - steer), -cfg.max_steering,
-                        cfg.max_steering)
-        pose = pose + cfg.dt * np.stack([v * np.cos(pose[:, 2]), v * np.sin(pose[:, 2]),
-                                         v * np.tan(steer) / cfg.wheelbase], 1)
-        v = np.maximum(v + cfg.dt * acc, 0.0)
-        poses[:, k + 1], speeds[:, k + 1], accels[:, k + 1], steers[:, k + 1] = pose, v, acc, steer
+    count = last if keep is None else min(keep, last)
+    if n_cand == 1 and ONE_PLAN_LOOP:
+        _simulate_one(ref[0], v_ref[0], gains[:, 0], cfg, count, poses[0], speeds[0], accels[0],
+                      steers[0])
+    else:
+        for k in range(count):
+            target = v_ref[:, min(k + horizon, last)]
+            span = horizon * cfg.dt
+            accel_cmd = (cfg.q_longitudinal * span * (target - v)
+                         / (cfg.q_longitudinal * span ** 2 + cfg.r_longitudinal))
+            stopping = (target <= cfg.stopping_speed) & (v <= cfg.stopping_speed)
+            accel_cmd = np.where(stopping, cfg.stopping_gain * (target - v), accel_cmd)
+            dx, dy = pose[:, 0] - ref[:, k, 0], pose[:, 1] - ref[:, k, 1]
+            c, s = np.cos(ref[:, k, 2]), np.sin(ref[:, k, 2])
+            e_lat, e_head = -s * dx + c * dy, wrap_angle(pose[:, 2] - ref[:, k, 2])
+            rate = _lateral_command(e_lat, e_head, steer, gains[:, :, k], cfg)
+            steer_cmd = np.clip(steer + cfg.dt * rate, -cfg.max_steering, cfg.max_steering)
+            acc = acc + alpha_a * (accel_cmd - acc)
+            steer = np.clip(steer + alpha_s * (steer_cmd - steer), -cfg.max_steering,
+                            cfg.max_steering)
+            pose = pose + cfg.dt * np.stack([v * np.cos(pose[:, 2]), v * np.sin(pose[:, 2]),
+                                             v * np.tan(steer) / cfg.wheelbase], 1)
+            v = np.maximum(v + cfg.dt * acc, 0.0)
+            poses[:, k + 1], speeds[:, k + 1] = pose, v
+            accels[:, k + 1], steers[:, k + 1] = acc, steer
     if keep is not None:
         poses, speeds, accels, steers = (x[:, : keep + 1] for x in (poses, speeds, accels, steers))
     yaw = speeds * np.tan(steers) / cfg.wheelbase
     return Rollout(poses, speeds, accels, steers, yaw)
+
+
+def _lag_gain(dt: float, time_constant: float) -> float:
+    """The backward-Euler first-order command lag's gain."""
+    return dt / (dt + time_constant)
+
+
+def _simulate_one(ref: np.ndarray, v_ref: np.ndarray, gains: np.ndarray, cfg: TrackerConfig,
+                  count: int, poses: np.ndarray, speeds: np.ndarray, accels: np.ndarray,
+                  steers: np.ndarray) -> None:
+    """`simulate`'s step loop for one reference (S, 3), in Python floats: the same operations
+    in the same order, so bit for bit the batched loop's states (math's cos and sin are
+    numpy's; tan stays numpy's, whose last bit differs from math's), at a fraction of the
+    cost (numpy's overhead per call is most of the batched loop's time for one plan). Fills
+    rows 1..count of poses (S, 3), speeds, accels, steers (S,) from their row 0."""
+    dt, wb, horizon = cfg.dt, cfg.wheelbase, cfg.tracking_horizon
+    lo, hi, last = -cfg.max_steering, cfg.max_steering, len(v_ref) - 1
+    rx, ry, rh = ref[:, 0].tolist(), ref[:, 1].tolist(), ref[:, 2].tolist()
+    v_target = v_ref.tolist()
+    s0, a1, a2, a3, b1, b2, b3 = (g.tolist() for g in gains)
+    q0, q1, q2 = (float(q) for q in cfg.q_lateral)
+    g_steer = horizon * dt
+    alpha_a = _lag_gain(dt, cfg.accel_time_constant)
+    alpha_s = _lag_gain(dt, cfg.steering_time_constant)
+    span = horizon * dt
+    gain_long = cfg.q_longitudinal * span
+    den_long = cfg.q_longitudinal * span ** 2 + cfg.r_longitudinal
+    x = y = h = 0.0
+    v, acc, steer = float(speeds[0]), float(accels[0]), float(steers[0])
+    out = np.empty((count, 6))
+    for k in range(count):
+        target = v_target[min(k + horizon, last)]
+        if target <= cfg.stopping_speed and v <= cfg.stopping_speed:
+            accel_cmd = cfg.stopping_gain * (target - v)
+        else:
+            accel_cmd = gain_long * (target - v) / den_long
+        dx, dy = x - rx[k], y - ry[k]
+        c, s = math.cos(rh[k]), math.sin(rh[k])
+        e_lat = -s * dx + c * dy
+        e_head = (h - rh[k] + math.pi) % (2.0 * math.pi) - math.pi
+        if e_head == -math.pi:
+            e_head = math.pi
+        f0 = e_lat + s0[k] * e_head + a1[k] * steer - a3[k]
+        f1 = e_head + b1[k] * steer - b3[k]
+        num = 0 + q0 * a2[k] * f0 + q1 * b2[k] * f1 + q2 * g_steer * steer
+        den = 0 + q0 * a2[k] * a2[k] + q1 * b2[k] * b2[k] + q2 * g_steer * g_steer + cfg.r_lateral
+        rate = -num / den
+        steer_cmd = min(max(steer + dt * rate, lo), hi)
+        acc = acc + alpha_a * (accel_cmd - acc)
+        steer = min(max(steer + alpha_s * (steer_cmd - steer), lo), hi)
+        x, y, h = (x + dt * (v * math.cos(h)), y + dt * (v * math.sin(h)),
+                   h + dt * (v * float(np.tan(steer)) / wb))
+        v = max(v + dt * acc, 0.0)
+        out[k] = x, y, h, v, acc, steer
+    poses[1:count + 1] = out[:, :3]
+    speeds[1:count + 1], accels[1:count + 1], steers[1:count + 1] = out[:, 3], out[:, 4], out[:, 5]
 
 
 def _to_frame(poses: np.ndarray, origin: np.ndarray) -> np.ndarray:
