@@ -319,3 +319,52 @@ def test_route_imitation_trains_on_the_extra_rows():
         if key.startswith("bce_"):
             torch.testing.assert_close(terms[key], ref_terms[key])
     assert "model.scorer.route_imitation" not in INFERENCE_KEYS  # it changes what is learnt
+
+
+def _junction(route_from_left: bool):
+    """Two lanes along +x to a junction at x = 40 (right y = 0, left y = 3.2), a left-turn
+    connector from one of them up to the next edge's lane (x = 51.2, +y); the straight
+    connectors are off the route."""
+    turn_y = 3.2 if route_from_left else 0.0
+    radius = 11.2
+    lines = [_segment((-30.0, 0.0), (40.0, 0.0)), _segment((-30.0, 3.2), (40.0, 3.2)),
+             _arc((40.0, turn_y + radius), radius, -math.pi / 2, 0.0)]
+    lines.append(_segment((40.0 + radius, turn_y + radius), (40.0 + radius, 100.0)))
+    lines.append(_segment((40.0, 0.0), (90.0, 0.0)))  # straight on: not the route
+    return lines, [1.0, 1.0, 1.0, 1.0, 0.0], [False, False, True, False, True]
+
+
+def test_a_lane_of_the_route_that_does_not_turn_hands_the_path_to_the_lane_that_does():
+    # the ego in the right lane, the route turning left from the left lane only: the path
+    # starts on the left lane (its candidates change lanes), and never on the straight-on one
+    lines, on_route, connector = _junction(route_from_left=True)
+    obs = _obs(lines, speed=8.0, on_route=on_route, connector=connector, points=40)
+    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0])
+    torch.testing.assert_close(path[0], torch.tensor([0.0, 3.2], dtype=path.dtype), atol=1e-6,
+                               rtol=0)
+    assert float(path[-1, 1]) > 90.0  # through the turn to the next edge
+    c = route_candidates(obs, STEPS, INTERVAL)[0][0]
+    # the moving profiles' first waypoint starts sideways smoothly, the fastest is in the
+    # left lane before the junction
+    assert float(c[1:, 0, 1].abs().max()) < 0.5
+    before = c[-1, :, 0] < 38.0
+    assert bool(before.any()) and abs(float(c[-1][before][-1, 1]) - 3.2) < 0.3
+    # lateral blend over at least BLEND_SLOPE metres per metre of offset
+    first = c[-1, c[-1, :, 1] > 3.1][0]
+    assert float(first[0]) >= 4.0 * 3.2 - 1.0
+
+
+def test_the_lane_the_ego_is_in_keeps_the_path_where_it_turns_itself():
+    lines, on_route, connector = _junction(route_from_left=False)
+    obs = _obs(lines, speed=8.0, on_route=on_route, connector=connector, points=40)
+    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0])
+    assert float(path[0].norm()) < 1e-6 and float(path[-1, 1]) > 90.0
+
+
+def test_at_the_destination_the_path_stays_in_the_ego_lane():
+    # both lanes end inside the map (the route's last edge): no lane change
+    lines = [_segment((-30.0, 0.0), (40.0, 0.0)), _segment((-30.0, 3.2), (40.0, 3.2)),
+             _segment((-30.0, -40.0), (-30.0, 60.0))]  # a far road setting the map's radius
+    obs = _obs(lines, speed=8.0, on_route=[1.0, 1.0, 0.0])
+    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0])
+    assert float(path[0].norm()) < 1e-6

@@ -13,15 +13,21 @@ turns, whatever the junction's angle; the scorer's heads judge it like any other
 
 Each scene gets one path: the on-route polyline nearest the ego (among those running forward),
 then the on-route polylines chained end to start (within `CHAIN_GAP`), straight on past the
-last point. Along it, `len(SPEED_SHARES)` speed profiles: from the ego's speed towards a share
+last point. Every lane of the route's edges is on the route, but where the route turns only
+some of them have a connector that goes on: when the nearest lane's chain ends inside the
+observed map, the path starts on the nearest lane beside the ego (`LANE_REACH`) whose chain
+goes on, and the lateral blend below is the lane change (without it the candidates ran
+straight on through the junction, and the ego turned across it from the wrong lane: 37 of
+the 40 off-route excursions of one held-out drive of 48 routes were in a connector off the
+route). Along it, `len(SPEED_SHARES)` speed profiles: from the ego's speed towards a share
 of the route's speed limit where the ego is (accelerating at `ACCEL`, slowing at `DECEL`), and
 never faster than lets it slow to each point's own limit ahead at `CURVE_DECEL`. SUMO gives a
 junction's connectors the speed their curvature allows (5.7 m/s on a 116 deg turn); the path's
 own curvature caps it further at `LAT_ACCEL`, as the tracker that follows the plan swings wide
 of a 4.6 m radius taken at 8 m/s. The ego's lateral offset from the path blends into it over
-the arc the ego drives in `BLEND` seconds at its speed now (at least `BLEND_MIN`), so the first
-waypoint never jumps sideways and a profile that stands stays where the ego is; headings follow
-the motion. Frames as `Observation`: ego at the origin facing +x, y left.
+the arc the ego drives in `BLEND` seconds at its speed now (at least `BLEND_MIN`, and
+`BLEND_SLOPE` metres per metre of offset), so the first waypoint never jumps sideways and a
+profile that stands stays where the ego is; headings follow the motion. Frames as `Observation`: ego at the origin facing +x, y left.
 
 Glossary: B scenes, K profiles, T waypoints, L polylines, P points per polyline, M path points.
 """
@@ -44,6 +50,10 @@ LAT_ACCEL = 2.0  # m/s^2: each path point's limit also caps v^2 x curvature ther
 BLEND = 3.0  # s: the ego's lateral offset blends into the path over what it drives in this time
 BLEND_MIN = 6.0  # m, at least (a car cannot move sideways without moving on)
 CHAIN_GAP = 2.0  # m between one polyline's end and the next one's start
+LANE_REACH = 8.0  # m: an on-route lane this near the ego may start the path (two lanes away)
+BESIDE = 1.5  # m: ... if its nearest point is this near the ego along the ego's heading
+DEAD_END = 3.0  # m: a chain ending farther than this inside the observed map's radius stops
+BLEND_SLOPE = 4.0  # m: a lateral offset blends in over at least this many metres per metre
 SIM_DT = 0.1  # s, the profiles' integration step
 _STILL = 0.005  # m per step below which the heading is kept, not read from the motion
 
@@ -52,34 +62,68 @@ def route_path(points: torch.Tensor, attrs: torch.Tensor, mask: torch.Tensor
                ) -> tuple[torch.Tensor, torch.Tensor] | None:
     """One scene's route ahead: (path (M, 2) from the ego's foot point on it, the speed limit
     at each point (M,), its polyline's or `curve_speed`'s if lower), or None without an
-    on-route polyline. points (L, P, 2), attrs (L, 7), mask (L,) bool."""
+    on-route polyline. points (L, P, 2), attrs (L, 7), mask (L,) bool.
+
+    The path starts on the nearest on-route polyline running forward, unless its chain ends
+    inside the observed map (a lane of the route's edge with no on-route connector: the route
+    turns from another lane). Then it starts on the nearest on-route lane beside the ego
+    (within `LANE_REACH`) whose chain goes on to the map's edge, and the candidates' lateral
+    blend is the lane change the route needs."""
     route = mask & (attrs[:, MapAttrIndex.ON_ROUTE] > 0.5)
     ids = torch.nonzero(route).flatten().tolist()
     if not ids:
         return None
-    # the start: the nearest on-route segment that runs forward (any, if none does)
-    best = None
-    for forward_only in (True, False):
-        for i in ids:
-            a, b = points[i, :-1], points[i, 1:]  # (P-1, 2)
-            d = b - a
-            length2 = (d * d).sum(-1).clamp(min=1e-9)
-            t = ((-a * d).sum(-1) / length2).clamp(0.0, 1.0)
-            foot = a + t[:, None] * d
-            dist = foot.norm(dim=-1)
-            ok = (d[:, 0] > 0.0) if forward_only else torch.ones_like(dist, dtype=torch.bool)
-            ok &= length2 > 1e-6
-            if not bool(ok.any()):
-                continue
-            dist = torch.where(ok, dist, torch.full_like(dist, float("inf")))
-            j = int(dist.argmin())
-            if best is None or float(dist[j]) < best[0]:
-                best = (float(dist[j]), i, j, foot[j])
-        if best is not None:
-            break
-    if best is None:
+    starts = _starts(points, ids, forward_only=True) or _starts(points, ids, forward_only=False)
+    if not starts:
         return None
-    _, line, seg, foot = best
+    reach = float(points[mask].norm(dim=-1).max())  # the observed map's radius
+    found = None
+    for k, (dist, line, seg, foot) in enumerate(starts):
+        if k and (dist > LANE_REACH or abs(float(foot[0])) > BESIDE):
+            continue  # only a lane beside the ego replaces the nearest
+        path, limit = _chain(points, attrs, ids, line, seg, foot)
+        if found is None:
+            found = path, limit  # the nearest: kept when no lane beside goes on
+        if float(path[-1].norm()) >= reach - DEAD_END:
+            found = path, limit
+            break
+    path, limit = found
+    keep = torch.ones(len(path), dtype=torch.bool)
+    keep[1:] = (path[1:] - path[:-1]).norm(dim=-1) > 1e-3  # repeated points
+    path, limit = path[keep], limit[keep]
+    if len(path) < 2:
+        return None
+    return path, torch.minimum(limit, curve_speed(path))
+
+
+def _starts(points: torch.Tensor, ids: list[int], forward_only: bool
+            ) -> list[tuple[float, int, int, torch.Tensor]]:
+    """(distance, polyline, segment, foot point) of the ego's (the origin's) nearest point on
+    each of the polylines `ids` (on segments running forward, +x, if `forward_only`), nearest
+    first."""
+    out = []
+    for i in ids:
+        a, b = points[i, :-1], points[i, 1:]  # (P-1, 2)
+        d = b - a
+        length2 = (d * d).sum(-1).clamp(min=1e-9)
+        t = ((-a * d).sum(-1) / length2).clamp(0.0, 1.0)
+        foot = a + t[:, None] * d
+        dist = foot.norm(dim=-1)
+        ok = (d[:, 0] > 0.0) if forward_only else torch.ones_like(dist, dtype=torch.bool)
+        ok &= length2 > 1e-6
+        if not bool(ok.any()):
+            continue
+        dist = torch.where(ok, dist, torch.full_like(dist, float("inf")))
+        j = int(dist.argmin())
+        out.append((float(dist[j]), i, j, foot[j]))
+    return sorted(out, key=lambda x: (x[0], x[1]))
+
+
+def _chain(points: torch.Tensor, attrs: torch.Tensor, ids: list[int], line: int, seg: int,
+           foot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The path from `foot` on segment `seg` of polyline `line` along it, then along the
+    on-route polylines (`ids`) chained end to start (within `CHAIN_GAP`), and each point's
+    polyline speed limit."""
     parts = [foot[None], points[line, seg + 1:]]
     limits = [attrs[line, MapAttrIndex.SPEED_LIMIT].expand(1 + points.shape[1] - seg - 1)]
     used = {line}
@@ -94,14 +138,7 @@ def route_path(points: torch.Tensor, attrs: torch.Tensor, mask: torch.Tensor
         parts.append(points[nxt, 1:])
         limits.append(attrs[nxt, MapAttrIndex.SPEED_LIMIT].expand(points.shape[1] - 1))
         end = points[nxt, -1]
-    path = torch.cat(parts)
-    limit = torch.cat(limits)
-    keep = torch.ones(len(path), dtype=torch.bool)
-    keep[1:] = (path[1:] - path[:-1]).norm(dim=-1) > 1e-3  # repeated points
-    path, limit = path[keep], limit[keep]
-    if len(path) < 2:
-        return None
-    return path, torch.minimum(limit, curve_speed(path))
+    return torch.cat(parts), torch.cat(limits)
 
 
 def curve_speed(path: torch.Tensor) -> torch.Tensor:
@@ -176,12 +213,12 @@ def route_candidates(obs: Observation, num_waypoints: int, interval: float
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=-1))])
         v0 = max(float(obs.ego_status[i, EgoStatusIndex.VX]), 0.0)
         s = _speed_profiles(v0, arc, np.maximum(limit, 0.5), steps)  # (K, steps + 1)
-        x = np.minimum(s / max(BLEND * v0, BLEND_MIN), 1.0)
-        keep_offset = 1.0 - x * x * (3.0 - 2.0 * x)  # smoothstep from 1 to 0 along the arc
         centre, tangent = _along(path, arc, s)  # (K, steps + 1, 2)
         normal = np.stack([-tangent[..., 1], tangent[..., 0]], -1)
         # the ego (the origin) relative to its foot point on the path (path[0])
         offset = float(-path[0] @ normal[0, 0])
+        x = np.minimum(s / max(BLEND * v0, BLEND_MIN, BLEND_SLOPE * abs(offset)), 1.0)
+        keep_offset = 1.0 - x * x * (3.0 - 2.0 * x)  # smoothstep from 1 to 0 along the arc
         xy = centre + (offset * keep_offset)[..., None] * normal
         step = np.diff(xy, axis=1)  # (K, steps, 2)
         moving = np.linalg.norm(step, axis=-1) > _STILL
