@@ -339,11 +339,12 @@ def test_a_lane_of_the_route_that_does_not_turn_hands_the_path_to_the_lane_that_
     # starts on the left lane (its candidates change lanes), and never on the straight-on one
     lines, on_route, connector = _junction(route_from_left=True)
     obs = _obs(lines, speed=8.0, on_route=on_route, connector=connector, points=40)
-    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0])
+    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0],
+                         lane_change=True)
     torch.testing.assert_close(path[0], torch.tensor([0.0, 3.2], dtype=path.dtype), atol=1e-6,
                                rtol=0)
     assert float(path[-1, 1]) > 90.0  # through the turn to the next edge
-    c = route_candidates(obs, STEPS, INTERVAL)[0][0]
+    c = route_candidates(obs, STEPS, INTERVAL, lane_change=True)[0][0]
     # the moving profiles' first waypoint starts sideways smoothly, the fastest is in the
     # left lane before the junction
     assert float(c[1:, 0, 1].abs().max()) < 0.5
@@ -357,7 +358,8 @@ def test_a_lane_of_the_route_that_does_not_turn_hands_the_path_to_the_lane_that_
 def test_the_lane_the_ego_is_in_keeps_the_path_where_it_turns_itself():
     lines, on_route, connector = _junction(route_from_left=False)
     obs = _obs(lines, speed=8.0, on_route=on_route, connector=connector, points=40)
-    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0])
+    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0],
+                         lane_change=True)
     assert float(path[0].norm()) < 1e-6 and float(path[-1, 1]) > 90.0
 
 
@@ -366,5 +368,74 @@ def test_at_the_destination_the_path_stays_in_the_ego_lane():
     lines = [_segment((-30.0, 0.0), (40.0, 0.0)), _segment((-30.0, 3.2), (40.0, 3.2)),
              _segment((-30.0, -40.0), (-30.0, 60.0))]  # a far road setting the map's radius
     obs = _obs(lines, speed=8.0, on_route=[1.0, 1.0, 0.0])
-    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0])
+    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0],
+                         lane_change=True)
     assert float(path[0].norm()) < 1e-6
+
+
+def test_a_lane_whose_connector_is_seen_goes_on_even_if_the_next_lane_is_not():
+    # the observation's polyline cap can leave out the lane after the connector: the right
+    # lane's chain still goes on through its connector, the ego's lane ends at the junction
+    radius = 11.2
+    lines = [_segment((-30.0, 0.0), (40.0, 0.0)), _segment((-30.0, -3.2), (40.0, -3.2)),
+             _arc((40.0, -3.2 - radius), radius, math.pi / 2, 0.0),
+             _segment((-30.0, -40.0), (-30.0, 60.0))]  # a far road setting the map's radius
+    obs = _obs(lines, speed=8.0, on_route=[1.0, 1.0, 1.0, 0.0],
+               connector=[False, False, True, False], points=40)
+    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0],
+                         lane_change=True)
+    torch.testing.assert_close(path[0], torch.tensor([0.0, -3.2], dtype=path.dtype), atol=1e-6,
+                               rtol=0)
+
+
+def test_no_lane_change_without_room_before_the_junction():
+    # 20 m before the junction at 8 m/s the blend (24 m) would end inside it: the path stays
+    # on the ego's lane
+    lines, on_route, connector = _junction(route_from_left=True)
+    obs = _obs(lines, speed=8.0, on_route=on_route, connector=connector, points=40)
+    obs.map_points[0, :, :, 0] -= 20.0  # the junction 20 m ahead instead of 40
+    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0],
+                         speed=8.0, lane_change=True)
+    assert float(path[0].norm()) < 1e-6
+    # standing 25 m before it, the change (over 4 m per metre of offset, 12.8 m, + 10 m) fits
+    obs.map_points[0, :, :, 0] += 5.0
+    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0],
+                         speed=0.0, lane_change=True)
+    torch.testing.assert_close(path[0], torch.tensor([0.0, 3.2], dtype=path.dtype), atol=1e-6,
+                               rtol=0)
+
+
+def test_lane_changes_are_an_inference_setting_off_by_default():
+    from momworld.config import preset_config
+    from momworld.model.io import INFERENCE_KEYS, inference_config
+
+    # off: the path stays on the nearest lane, as the candidates always did
+    lines, on_route, connector = _junction(route_from_left=True)
+    obs = _obs(lines, speed=8.0, on_route=on_route, connector=connector, points=40)
+    path, _ = route_path(obs.map_points[0].double(), obs.map_attrs[0].double(), obs.map_mask[0],
+                         speed=8.0)
+    assert float(path[0].norm()) < 1e-6
+    assert not preset_config("sumo-6s").model.scorer.route_lane_change
+    assert "model.scorer.route_lane_change" in INFERENCE_KEYS
+    cfg = inference_config(preset_config("sumo-6s"), ["model.scorer.route_lane_change=true"])
+    assert cfg.model.scorer.route_lane_change
+    with pytest.raises(ValueError, match="route_candidates=true too"):
+        tiny_config("model.scorer.route_lane_change=true")
+
+
+@pytest.mark.parametrize("lane_change", [False, True])
+def test_the_model_builds_them_with_its_lane_change_setting(lane_change, monkeypatch):
+    import momworld.model.planner as planner
+
+    seen = []
+
+    def spy(obs, num_waypoints, interval, lane_change=False):
+        seen.append(lane_change)
+        return route_candidates(obs, num_waypoints, interval, lane_change)
+
+    monkeypatch.setattr(planner, "route_candidates", spy)
+    cfg = tiny_config("model.scorer.route_candidates=true",
+                      f"model.scorer.route_lane_change={str(lane_change).lower()}")
+    with torch.no_grad():
+        make_model(cfg).eval()(_model_inputs(cfg))
+    assert seen == [lane_change]

@@ -267,6 +267,12 @@ class ScorerConfig:
     # from the expert future as the vocabulary's (no sub-score targets: the BCE terms stay on
     # the vocabulary rows). Needs route_candidates; off by default
     route_imitation: bool = False
+    # the route candidates change lanes to the lane the route turns from, where the nearest
+    # lane of the route's edge has no connector of the route (`route_path`): off-route
+    # excursions (turns across lanes) fall, validation success rate +10.0 [+1.7, +20.0], but DS
+    # -4.1 [-8.6, -0.2] (rf2, 3 seeds; more at-fault collisions). Off by default; an
+    # inference setting. Needs route_candidates
+    route_lane_change: bool = False
 
     def __post_init__(self) -> None:
         if self.inference_chunk < 768 or self.inference_chunk % 256:
@@ -287,6 +293,9 @@ class ScorerConfig:
         if self.route_imitation and not self.route_candidates:
             raise ValueError("model.scorer.route_imitation=true trains on the route candidates: "
                              "set model.scorer.route_candidates=true too")
+        if self.route_lane_change and not self.route_candidates:
+            raise ValueError("model.scorer.route_lane_change=true is a setting of the route "
+                             "candidates: set model.scorer.route_candidates=true too")
         if self.rescore_top < 0:
             raise ValueError(f"model.scorer.rescore_top must be >= 0, got {self.rescore_top}")
         if not 0.0 < self.vocab_keep <= 1.0:

@@ -67,7 +67,8 @@ def _selects_on_training_networks(run: Path) -> bool:
 INFERENCE_KEYS = ("model.scorer.imitation_weight", "model.scorer.score_weights",
                   "model.scorer.prior_correction", "model.scorer.precision",
                   "model.scorer.rescore_top", "model.scorer.inference_chunk",
-                  "model.scorer.route_candidates", "model.control.compensation")
+                  "model.scorer.route_candidates", "model.scorer.route_lane_change",
+                  "model.control.compensation")
 
 
 def inference_config(config, overrides):

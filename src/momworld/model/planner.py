@@ -143,7 +143,8 @@ class MomWorld(nn.Module):
                                           sc.clearance_min)
         extra = None
         if sc.route_candidates and (sc.route_imitation or not self.training):
-            cands, valid = route_candidates(obs, self.vocab.shape[1], interval)
+            cands, valid = route_candidates(obs, self.vocab.shape[1], interval,
+                                            sc.route_lane_change)
             cands = cands.to(self.vocab.dtype)
             extra_geometry = (scene_candidate_geometry(cands, obs, interval, sc.red_at_front,
                                                        sc.clearance_min)

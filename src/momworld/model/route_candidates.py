@@ -14,20 +14,24 @@ turns, whatever the junction's angle; the scorer's heads judge it like any other
 Each scene gets one path: the on-route polyline nearest the ego (among those running forward),
 then the on-route polylines chained end to start (within `CHAIN_GAP`), straight on past the
 last point. Every lane of the route's edges is on the route, but where the route turns only
-some of them have a connector that goes on: when the nearest lane's chain ends inside the
-observed map, the path starts on the nearest lane beside the ego (`LANE_REACH`) whose chain
-goes on, and the lateral blend below is the lane change (without it the candidates ran
-straight on through the junction, and the ego turned across it from the wrong lane: 37 of
-the 40 off-route excursions of one held-out drive of 48 routes were in a connector off the
-route). Along it, `len(SPEED_SHARES)` speed profiles: from the ego's speed towards a share
-of the route's speed limit where the ego is (accelerating at `ACCEL`, slowing at `DECEL`), and
-never faster than lets it slow to each point's own limit ahead at `CURVE_DECEL`. SUMO gives a
+some of them have a connector that goes on. With lane changes (`model.scorer.route_lane_change`,
+off by default), when the nearest lane's chain ends inside the observed map the path starts on
+the nearest lane beside the ego (`LANE_REACH`) whose chain goes on, and the lateral blend below
+is the lane change. Without them the candidates run straight on through such a junction, and
+the ego may turn across it from the wrong lane (37 of the 40 off-route excursions of one
+held-out drive of 48 routes were in a connector off the route); with them, on the validation
+networks, the turns were legal more often but the Driving Score fell.
+
+Along the path, `len(SPEED_SHARES)` speed profiles: from the ego's speed towards a share of the
+route's speed limit where the ego is (accelerating at `ACCEL`, slowing at `DECEL`), and never
+faster than lets it slow to each point's own limit ahead at `CURVE_DECEL`. SUMO gives a
 junction's connectors the speed their curvature allows (5.7 m/s on a 116 deg turn); the path's
 own curvature caps it further at `LAT_ACCEL`, as the tracker that follows the plan swings wide
 of a 4.6 m radius taken at 8 m/s. The ego's lateral offset from the path blends into it over
-the arc the ego drives in `BLEND` seconds at its speed now (at least `BLEND_MIN`, and
-`BLEND_SLOPE` metres per metre of offset), so the first waypoint never jumps sideways and a
-profile that stands stays where the ego is; headings follow the motion. Frames as `Observation`: ego at the origin facing +x, y left.
+the arc the ego drives in `BLEND` seconds at its speed now (at least `BLEND_MIN`; with lane
+changes also `BLEND_SLOPE` metres per metre of offset), so the first waypoint never jumps
+sideways and a profile that stands stays where the ego is; headings follow the motion. Frames
+as `Observation`: ego at the origin facing +x, y left.
 
 Glossary: B scenes, K profiles, T waypoints, L polylines, P points per polyline, M path points.
 """
@@ -39,7 +43,7 @@ import torch
 
 from momworld.data.batch import EgoStatusIndex, MapAttrIndex, Observation
 
-__all__ = ["SPEED_SHARES", "curve_speed", "route_candidates", "route_path"]
+__all__ = ["SPEED_SHARES", "blend_length", "curve_speed", "route_candidates", "route_path"]
 
 SPEED_SHARES = (0.0, 0.25, 0.5, 0.75, 1.0)  # target speed / the speed limit where the ego is
 ACCEL = 1.5  # m/s^2 towards a higher target speed
@@ -54,21 +58,25 @@ LANE_REACH = 8.0  # m: an on-route lane this near the ego may start the path (tw
 BESIDE = 1.5  # m: ... if its nearest point is this near the ego along the ego's heading
 DEAD_END = 3.0  # m: a chain ending farther than this inside the observed map's radius stops
 BLEND_SLOPE = 4.0  # m: a lateral offset blends in over at least this many metres per metre
+LANE_CHANGE_ROOM = 10.0  # m left on the nearest lane after a lane change's blend ends
 SIM_DT = 0.1  # s, the profiles' integration step
 _STILL = 0.005  # m per step below which the heading is kept, not read from the motion
 
 
-def route_path(points: torch.Tensor, attrs: torch.Tensor, mask: torch.Tensor
+def route_path(points: torch.Tensor, attrs: torch.Tensor, mask: torch.Tensor,
+               speed: float = 0.0, lane_change: bool = False
                ) -> tuple[torch.Tensor, torch.Tensor] | None:
     """One scene's route ahead: (path (M, 2) from the ego's foot point on it, the speed limit
     at each point (M,), its polyline's or `curve_speed`'s if lower), or None without an
-    on-route polyline. points (L, P, 2), attrs (L, 7), mask (L,) bool.
+    on-route polyline. points (L, P, 2), attrs (L, 7), mask (L,) bool; speed: the ego's (m/s).
 
-    The path starts on the nearest on-route polyline running forward, unless its chain ends
-    inside the observed map (a lane of the route's edge with no on-route connector: the route
-    turns from another lane). Then it starts on the nearest on-route lane beside the ego
-    (within `LANE_REACH`) whose chain goes on to the map's edge, and the candidates' lateral
-    blend is the lane change the route needs."""
+    The path starts on the nearest on-route polyline running forward. With `lane_change`
+    (`model.scorer.route_lane_change`), unless its chain ends inside the observed map without
+    passing a connector (a lane of the route's edge with no on-route connector: the route
+    turns from another lane): then it starts on the nearest on-route lane beside the ego
+    (within `LANE_REACH`) whose chain goes on, and the candidates' lateral blend is the lane
+    change the route needs, if that blend (at `speed`) ends `LANE_CHANGE_ROOM` before the
+    nearest lane does (no lane change into a junction)."""
     route = mask & (attrs[:, MapAttrIndex.ON_ROUTE] > 0.5)
     ids = torch.nonzero(route).flatten().tolist()
     if not ids:
@@ -77,14 +85,19 @@ def route_path(points: torch.Tensor, attrs: torch.Tensor, mask: torch.Tensor
     if not starts:
         return None
     reach = float(points[mask].norm(dim=-1).max())  # the observed map's radius
-    found = None
+    found, room = None, 0.0
     for k, (dist, line, seg, foot) in enumerate(starts):
-        if k and (dist > LANE_REACH or abs(float(foot[0])) > BESIDE):
-            continue  # only a lane beside the ego replaces the nearest
-        path, limit = _chain(points, attrs, ids, line, seg, foot)
+        if k and (not lane_change or dist > LANE_REACH or abs(float(foot[0])) > BESIDE
+                  or room < blend_length(speed, dist) + LANE_CHANGE_ROOM):
+            continue  # only a lane beside the ego replaces the nearest, with room to change
+        path, limit, lines = _chain(points, attrs, ids, line, seg, foot)
         if found is None:
             found = path, limit  # the nearest: kept when no lane beside goes on
-        if float(path[-1].norm()) >= reach - DEAD_END:
+            room = float((path[1:] - path[:-1]).norm(dim=-1).sum())
+        # it goes on through a connector of the route, or to the edge of the observed map (a
+        # connector's next lane may be left out of the observation, by the polyline cap)
+        through = bool((attrs[lines, MapAttrIndex.IS_CONNECTOR] > 0.5).any())
+        if through or float(path[-1].norm()) >= reach - DEAD_END:
             found = path, limit
             break
     path, limit = found
@@ -94,6 +107,12 @@ def route_path(points: torch.Tensor, attrs: torch.Tensor, mask: torch.Tensor
     if len(path) < 2:
         return None
     return path, torch.minimum(limit, curve_speed(path))
+
+
+def blend_length(speed: float, offset: float, lane_change: bool = False) -> float:
+    """Metres over which the candidates blend a lateral offset (m) into the path at `speed`
+    (with lane changes at least `BLEND_SLOPE` metres per metre of offset)."""
+    return max(BLEND * speed, BLEND_MIN, BLEND_SLOPE * abs(offset) if lane_change else 0.0)
 
 
 def _starts(points: torch.Tensor, ids: list[int], forward_only: bool
@@ -120,13 +139,13 @@ def _starts(points: torch.Tensor, ids: list[int], forward_only: bool
 
 
 def _chain(points: torch.Tensor, attrs: torch.Tensor, ids: list[int], line: int, seg: int,
-           foot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+           foot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, list[int]]:
     """The path from `foot` on segment `seg` of polyline `line` along it, then along the
-    on-route polylines (`ids`) chained end to start (within `CHAIN_GAP`), and each point's
-    polyline speed limit."""
+    on-route polylines (`ids`) chained end to start (within `CHAIN_GAP`), each point's
+    polyline speed limit, and the polylines in order."""
     parts = [foot[None], points[line, seg + 1:]]
     limits = [attrs[line, MapAttrIndex.SPEED_LIMIT].expand(1 + points.shape[1] - seg - 1)]
-    used = {line}
+    used = [line]
     end = points[line, -1]
     while True:  # chain the next on-route polyline starting where this one ends
         gaps = [(float((points[i, 0] - end).norm()), i) for i in ids if i not in used]
@@ -134,11 +153,11 @@ def _chain(points: torch.Tensor, attrs: torch.Tensor, ids: list[int], line: int,
         if not gaps:
             break
         _, nxt = min(gaps)
-        used.add(nxt)
+        used.append(nxt)
         parts.append(points[nxt, 1:])
         limits.append(attrs[nxt, MapAttrIndex.SPEED_LIMIT].expand(points.shape[1] - 1))
         end = points[nxt, -1]
-    return torch.cat(parts), torch.cat(limits)
+    return torch.cat(parts), torch.cat(limits), used
 
 
 def curve_speed(path: torch.Tensor) -> torch.Tensor:
@@ -189,11 +208,11 @@ def _speed_profiles(v0: float, arc: np.ndarray, limit: np.ndarray, steps: int) -
 
 
 @torch.no_grad()
-def route_candidates(obs: Observation, num_waypoints: int, interval: float
-                     ) -> tuple[torch.Tensor, torch.Tensor]:
+def route_candidates(obs: Observation, num_waypoints: int, interval: float,
+                     lane_change: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """(candidates (B, K, T, 3) x, y, heading in each ego frame, waypoint k at (k + 1) *
     `interval` s; valid (B, K) bool, False where a scene has no route ahead (its rows zero)).
-    obs: leading dims (B,)."""
+    obs: leading dims (B,); lane_change: `route_path`'s."""
     stride = int(round(interval / SIM_DT))
     if stride < 1 or abs(stride * SIM_DT - interval) > 1e-6:
         raise ValueError(f"route candidates: the waypoint interval {interval} s must be a "
@@ -205,19 +224,19 @@ def route_candidates(obs: Observation, num_waypoints: int, interval: float
     out = torch.zeros(b, k, num_waypoints, 3, dtype=dtype, device=obs.map_points.device)
     valid = torch.zeros(b, k, dtype=torch.bool, device=obs.map_points.device)
     for i in range(b):
+        v0 = max(float(obs.ego_status[i, EgoStatusIndex.VX]), 0.0)
         found = route_path(obs.map_points[i].double().cpu(), obs.map_attrs[i].double().cpu(),
-                           obs.map_mask[i].cpu())
+                           obs.map_mask[i].cpu(), v0, lane_change)
         if found is None:
             continue
         path, limit = (x.numpy() for x in found)
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=-1))])
-        v0 = max(float(obs.ego_status[i, EgoStatusIndex.VX]), 0.0)
         s = _speed_profiles(v0, arc, np.maximum(limit, 0.5), steps)  # (K, steps + 1)
         centre, tangent = _along(path, arc, s)  # (K, steps + 1, 2)
         normal = np.stack([-tangent[..., 1], tangent[..., 0]], -1)
         # the ego (the origin) relative to its foot point on the path (path[0])
         offset = float(-path[0] @ normal[0, 0])
-        x = np.minimum(s / max(BLEND * v0, BLEND_MIN, BLEND_SLOPE * abs(offset)), 1.0)
+        x = np.minimum(s / blend_length(v0, offset, lane_change), 1.0)
         keep_offset = 1.0 - x * x * (3.0 - 2.0 * x)  # smoothstep from 1 to 0 along the arc
         xy = centre + (offset * keep_offset)[..., None] * normal
         step = np.diff(xy, axis=1)  # (K, steps, 2)
